@@ -1,0 +1,1 @@
+../../config/paper-4dof.yaml

@@ -1,0 +1,1 @@
+../../config/paper-beam.yaml

@@ -1,0 +1,91 @@
+"""Least squares with exact linear equality constraints, column scaling and an SVD report.
+
+min ‖W(Gx − f)‖² (+ μ²‖Sx‖²)  subject to  Ax = b, solved in the null space of A so that the
+constraints hold to round-off — not as one more weighted row, which lets the solution drift by a
+common factor (the source of the paper's 0.12 error on β₁, see NOTES.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sl
+
+
+@dataclass(frozen=True)
+class LstsqResult:
+    """Solution and diagnostics of one constrained least-squares solve."""
+
+    x: np.ndarray
+    rank: int  # numerical rank of the reduced (constrained, scaled) system
+    n_free: int  # unknowns left free by the constraints
+    singular_values: np.ndarray  # of the reduced, column-scaled system
+    condition: float  # σ_max / σ_min of the kept singular values
+    residual_norm: float  # ‖W(Gx − f)‖
+    rhs_norm: float  # ‖Wf‖
+    constraint_error: float  # ‖Ax − b‖∞
+    null_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (k, n)
+
+    @property
+    def full_rank(self) -> bool:
+        return self.rank == self.n_free
+
+    @property
+    def relative_residual(self) -> float:
+        return self.residual_norm / self.rhs_norm if self.rhs_norm else 0.0
+
+
+def constrained_lstsq(G: np.ndarray, f: np.ndarray, A: np.ndarray | None = None,
+                      b: np.ndarray | None = None, regularization: float = 0.0,
+                      rcond: float = 1e-12) -> LstsqResult:
+    """Solve min ‖Gx − f‖ s.t. Ax = b (rows of G and f already weighted).
+
+    Columns are scaled to unit norm; singular values below ``rcond``·σ_max are treated as zero
+    and their right singular vectors, mapped back to x, returned as ``null_directions``.
+    ``regularization`` μ adds Tikhonov damping μ²‖Sx‖² (S the column scaling).
+    """
+    G = np.asarray(G, float)
+    f = np.asarray(f, float)
+    n = G.shape[1]
+    scale = np.linalg.norm(G, axis=0)
+    scale[scale == 0] = 1.0
+    Gs = G / scale  # columns of unit norm: y = scale·x
+    if A is not None and len(A):
+        As = np.asarray(A, float) / scale
+        y0 = np.linalg.lstsq(As, np.asarray(b, float), rcond=None)[0]
+        null = sl.null_space(As)
+    else:
+        As, y0, null = np.zeros((0, n)), np.zeros(n), np.eye(n)
+    Gr = Gs @ null
+    rhs = f - Gs @ y0
+    short = max(null.shape[1] - len(rhs), 0)  # pad rows so that vt spans every free unknown
+    Gr = np.vstack([Gr, np.zeros((short, Gr.shape[1]))])
+    rhs = np.append(rhs, np.zeros(short))
+    u, s, vt = np.linalg.svd(Gr, full_matrices=False)
+    keep = s > rcond * (s[0] if len(s) else 0.0)
+    rank = int(np.count_nonzero(keep))
+    u, sk, vk = u[:, :rank], s[:rank], vt[:rank]
+    damped = sk / (sk**2 + regularization**2)
+    z = vk.T @ (damped * (u.T @ rhs))  # y0 ⟂ null space, so ‖y‖² = ‖y0‖² + ‖z‖²
+    x = (y0 + null @ z) / scale
+    null_dirs = (null @ vt[rank:].T).T / scale
+    if len(null_dirs):
+        null_dirs /= np.linalg.norm(null_dirs, axis=1, keepdims=True)
+    cond = float(sk[0] / sk[-1]) if rank else float("inf")
+    return LstsqResult(
+        x=x, rank=rank, n_free=null.shape[1], singular_values=s, condition=cond,
+        residual_norm=float(np.linalg.norm(G @ x - f)), rhs_norm=float(np.linalg.norm(f)),
+        constraint_error=float(np.abs(np.asarray(A) @ x - b).max()) if A is not None and len(A)
+        else 0.0,
+        null_directions=null_dirs,
+    )
+
+
+def describe_direction(direction: np.ndarray, names: Sequence[str], top: int = 4,
+                       tol: float = 0.05) -> str:
+    """A null direction as text, e.g. '+0.71·e1.alpha −0.71·e2.alpha'."""
+    order = np.argsort(-np.abs(direction))[:top]
+    terms = [f"{direction[k]:+.2f}·{names[k]}" for k in order if abs(direction[k]) >= tol]
+    return " ".join(terms)
