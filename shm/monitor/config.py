@@ -1,0 +1,366 @@
+"""The monitoring service's YAML configuration, validated at start into frozen dataclasses.
+
+Every problem raises one :class:`ShmError` naming the file and the dotted field, e.g.
+``config/monitor.yaml: structures.paper-beam.mac_min: must be in (0, 1], got 1.5``.
+See ``config/monitor.yaml`` for a commented example.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from shm.errors import ShmError
+
+MODES = ("peer", "client", "router")
+EXPANSIONS = ("auto", "complete", "guyan", "serep", "dynamic")
+SYNCHRONOUS = ("normal", "full")
+KEY_CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
+
+
+@dataclass(frozen=True)
+class TlsConfig:
+    """TLS files for zenoh links (all optional; ``mtls`` needs certificate and key)."""
+
+    root_ca: str | None = None
+    certificate: str | None = None
+    private_key: str | None = None
+    mtls: bool = False
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    tls: TlsConfig = field(default_factory=TlsConfig)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Absolute limits on the smoothed coefficients: α below ``alpha_min``, γ above
+    ``gamma_max`` (None: no absolute limit)."""
+
+    alpha_min: float | None = -0.2
+    gamma_max: float | None = 0.1
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """EWMA control charts per element coefficient (see :mod:`shm.monitor.detect`)."""
+
+    baseline_estimates: int = 100  # estimates (with every mode paired) that learn μ and σ
+    ewma_lambda: float = 0.25
+    control_limit: float = 6.0  # L: the chart limit is μ ∓ L·σ·√(λ/(2−λ))
+    persistence: int = 3  # consecutive estimates beyond a limit before an alarm is raised
+    clear_after: int = 5  # consecutive estimates back inside before it is cleared
+    min_sigma_alpha: float = 1e-3
+    min_sigma_gamma: float = 1e-4
+    min_change_alpha: float = 0.02  # dead band: smaller changes of the EWMA never alarm
+    min_change_gamma: float = 0.01
+    limits: Limits = field(default_factory=Limits)
+    element_limits: Mapping[str, Limits] = field(default_factory=dict)
+
+    def limits_for(self, element: str) -> Limits:
+        return self.element_limits.get(element, self.limits)
+
+
+@dataclass(frozen=True)
+class StructureConfig:
+    name: str
+    model: str  # a model file (relative to the config file) or a built-in model name
+    family: str | None = "bending"
+    test_modes: int = 10  # baseline modes used as CMCM test vectors
+    modes: tuple[int, ...] = (1, 2, 3, 4)  # analytical modes (1-based, of family) to pair with
+    min_modes: int = 2  # fewer paired modes: the estimate is unusable
+    mac_min: float = 0.9
+    max_frequency_error: float = 0.15
+    expansion: str = "auto"
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
+
+
+@dataclass(frozen=True)
+class RerunConfig:
+    file: str | None = "monitor-{run}.rrd"  # {run}: start time of the run; None: no file
+    connect: str | None = None  # e.g. rerun+http://127.0.0.1:9876/proxy
+    history: bool = True  # start each run's recording with the stored history
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    structures: Mapping[str, StructureConfig]
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    key_prefix: str = "shm"
+    store: str = "monitor-store/monitor.sqlite"
+    synchronous: str = "full"
+    queue_size: int = 1024
+    max_message_bytes: int = 1_000_000
+    fit: bool = True  # per-estimate fit of the updated model (one small eigen-solve)
+    rerun: RerunConfig = field(default_factory=RerunConfig)
+    source: str = "<config>"
+
+    def key(self, structure: str, leaf: str) -> str:
+        return f"{self.key_prefix}/{structure}/{leaf}"
+
+    def with_(self, **changes: Any) -> MonitorConfig:
+        return replace(self, **changes)
+
+
+# ----------------------------------------------------------------------------- reading
+
+class _Fields:
+    """Typed, checked access to one YAML mapping; errors name ``source`` and the field."""
+
+    def __init__(self, obj: Any, where: str, source: str, known: set[str]):
+        self.source, self.where = source, where
+        if obj is None:
+            obj = {}
+        if not isinstance(obj, Mapping):
+            raise ShmError("must be a mapping", source, where or None)
+        unknown = sorted(set(map(str, obj)) - known)
+        if unknown:
+            raise ShmError(f"unknown field (known: {', '.join(sorted(known))})", source,
+                           self._name(unknown[0]))
+        self.obj = obj
+
+    def _name(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def fail(self, key: str, message: str) -> ShmError:
+        return ShmError(message, self.source, self._name(key))
+
+    def has(self, key: str) -> bool:
+        return self.obj.get(key) is not None
+
+    def raw(self, key: str, default: Any = None) -> Any:
+        value = self.obj.get(key)
+        return default if value is None else value
+
+    def number(self, key: str, default: float | None, lo: float | None = None,
+               hi: float | None = None, integer: bool = False, open_lo: bool = False,
+               optional: bool = False) -> Any:
+        if key in self.obj and self.obj[key] is None and optional:
+            return None
+        value = self.raw(key, default)
+        if value is None:
+            if optional:
+                return None
+            raise self.fail(key, "missing")
+        kind = int if integer else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise self.fail(key, f"must be {'an integer' if integer else 'a number'}, "
+                            f"got {value!r}")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise self.fail(key, "must be finite")
+        if lo is not None and (value <= lo if open_lo else value < lo):
+            raise self.fail(key, f"must be {'>' if open_lo else '≥'} {lo:g}, got {value:g}")
+        if hi is not None and value > hi:
+            raise self.fail(key, f"must be ≤ {hi:g}, got {value:g}")
+        return value
+
+    def text(self, key: str, default: str | None, choices: tuple[str, ...] | None = None,
+             optional: bool = False) -> Any:
+        value = self.raw(key, default)
+        if value is None:
+            if optional:
+                return None
+            raise self.fail(key, "missing")
+        if not isinstance(value, str) or not value.strip():
+            raise self.fail(key, f"must be a non-empty string, got {value!r}")
+        if choices and value not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def flag(self, key: str, default: bool) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            raise self.fail(key, f"must be true or false, got {value!r}")
+        return value
+
+    def strings(self, key: str) -> tuple[str, ...]:
+        value = self.raw(key, [])
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise self.fail(key, "must be a list of strings")
+        return tuple(value)
+
+
+def load_config(path: str | Path) -> MonitorConfig:
+    """Read and validate a monitor configuration file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ShmError(f"cannot be read ({exc.strerror})", str(path)) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ShmError(f"is not valid YAML{where}", str(path)) from None
+    return config_from_dict(data, str(path), base=path.parent)
+
+
+def config_from_dict(data: Any, source: str = "<config>", base: Path | None = None
+                     ) -> MonitorConfig:
+    """Validate a decoded configuration; relative paths are resolved against ``base``."""
+    base = base or Path(".")
+    top = _Fields(data, "", source, {"zenoh", "key_prefix", "structures", "detection", "store",
+                                     "queue", "max_message_bytes", "fit", "rerun"})
+    prefix = top.text("key_prefix", "shm")
+    if not all(KEY_CHUNK.match(c) for c in prefix.split("/")):
+        raise top.fail("key_prefix", f"{prefix!r} is not a zenoh key of plain chunks")
+    detection = _detection(top.raw("detection"), "detection", source, DetectionConfig())
+    raw_structures = top.raw("structures")
+    if not isinstance(raw_structures, Mapping) or not raw_structures:
+        raise top.fail("structures", "must map at least one structure name to its settings")
+    structures = {str(n): _structure(str(n), s, source, base, detection)
+                  for n, s in raw_structures.items()}
+    store = _Fields(top.raw("store"), "store", source, {"path", "synchronous"})
+    queue = _Fields(top.raw("queue"), "queue", source, {"size"})
+    return MonitorConfig(
+        structures=structures,
+        zenoh=_zenoh(top.raw("zenoh"), source, base),
+        key_prefix=prefix,
+        store=_path(store.text("path", "monitor-store/monitor.sqlite"), base),
+        synchronous=store.text("synchronous", "full", SYNCHRONOUS),
+        queue_size=queue.number("size", 1024, lo=1, integer=True),
+        max_message_bytes=top.number("max_message_bytes", 1_000_000, lo=1, integer=True),
+        fit=top.flag("fit", True),
+        rerun=_rerun(top.raw("rerun"), source, base),
+        source=source,
+    )
+
+
+def _path(value: str, base: Path) -> str:
+    p = Path(value)
+    return str(p if p.is_absolute() else base / p)
+
+
+def _zenoh(obj: Any, source: str, base: Path) -> ZenohConfig:
+    z = _Fields(obj, "zenoh", source, {"mode", "listen", "connect", "multicast_scouting",
+                                       "tls"})
+    endpoints = {k: z.strings(k) for k in ("listen", "connect")}
+    for k, eps in endpoints.items():
+        for e in eps:
+            if "/" not in e:
+                raise z.fail(k, f"{e!r} is not a zenoh endpoint such as tcp/127.0.0.1:7447")
+    t = _Fields(z.raw("tls"), "zenoh.tls", source, {"root_ca", "certificate", "private_key",
+                                                   "mtls"})
+    files = {}
+    for key in ("root_ca", "certificate", "private_key"):
+        value = t.text(key, None, optional=True)
+        if value is not None:
+            value = _path(value, base)
+            if not Path(value).is_file():
+                raise t.fail(key, f"no such file {value!r}")
+        files[key] = value
+    tls = TlsConfig(**files, mtls=t.flag("mtls", False))
+    if tls.mtls and not (tls.certificate and tls.private_key):
+        raise t.fail("mtls", "needs certificate and private_key")
+    uses_tls = any(e.startswith(("tls/", "quic/")) for eps in endpoints.values() for e in eps)
+    if uses_tls and not tls.root_ca and endpoints["connect"]:
+        raise t.fail("root_ca", "a tls/ endpoint to connect to needs the CA certificate")
+    return ZenohConfig(mode=z.text("mode", "peer", MODES), listen=endpoints["listen"],
+                       connect=endpoints["connect"],
+                       multicast_scouting=z.flag("multicast_scouting", False), tls=tls)
+
+
+def _limits(obj: Any, where: str, source: str, default: Limits) -> Limits:
+    f = _Fields(obj, where, source, {"alpha_min", "gamma_max"})
+    a = f.number("alpha_min", default.alpha_min, lo=-1, hi=0, open_lo=True, optional=True) \
+        if "alpha_min" in f.obj else default.alpha_min
+    g = f.number("gamma_max", default.gamma_max, optional=True) \
+        if "gamma_max" in f.obj else default.gamma_max
+    return Limits(a, g)
+
+
+def _detection(obj: Any, where: str, source: str, default: DetectionConfig) -> DetectionConfig:
+    d = _Fields(obj, where, source, {"baseline_estimates", "ewma_lambda", "control_limit",
+                                     "persistence", "clear_after", "min_sigma_alpha",
+                                     "min_sigma_gamma", "min_change_alpha", "min_change_gamma",
+                                     "limits", "element_limits"})
+    limits = _limits(d.raw("limits"), f"{where}.limits", source, default.limits) \
+        if d.has("limits") else default.limits
+    raw_el = d.raw("element_limits", {})
+    if not isinstance(raw_el, Mapping):
+        raise d.fail("element_limits", "must map element ids to limits")
+    element = dict(default.element_limits)
+    element.update({str(e): _limits(v, f"{where}.element_limits.{e}", source, limits)
+                    for e, v in raw_el.items()})
+    return DetectionConfig(
+        baseline_estimates=d.number("baseline_estimates", default.baseline_estimates, lo=2,
+                                    integer=True),
+        ewma_lambda=d.number("ewma_lambda", default.ewma_lambda, lo=0, hi=1, open_lo=True),
+        control_limit=d.number("control_limit", default.control_limit, lo=0, open_lo=True),
+        persistence=d.number("persistence", default.persistence, lo=1, integer=True),
+        clear_after=d.number("clear_after", default.clear_after, lo=1, integer=True),
+        min_sigma_alpha=d.number("min_sigma_alpha", default.min_sigma_alpha, lo=0),
+        min_sigma_gamma=d.number("min_sigma_gamma", default.min_sigma_gamma, lo=0),
+        min_change_alpha=d.number("min_change_alpha", default.min_change_alpha, lo=0),
+        min_change_gamma=d.number("min_change_gamma", default.min_change_gamma, lo=0),
+        limits=limits, element_limits=element,
+    )
+
+
+def _structure(name: str, obj: Any, source: str, base: Path,
+               detection: DetectionConfig) -> StructureConfig:
+    where = f"structures.{name}"
+    if not KEY_CHUNK.match(name) or "." in name:
+        raise ShmError("a structure name must be one zenoh key chunk (letters, digits, _ -)",
+                       source, where)
+    s = _Fields(obj, where, source, {"model", "family", "test_modes", "modes", "min_modes",
+                                     "mac_min", "max_frequency_error", "expansion",
+                                     "detection"})
+    model = s.text("model", None)
+    if Path(model).suffix:  # a file, not a built-in name
+        model = _path(model, base)
+        if not Path(model).is_file():
+            raise s.fail("model", f"no such model file {model!r}")
+    family = s.raw("family", "bending")
+    if family in ("all", "none"):
+        family = None
+    elif family not in ("bending", "axial"):
+        raise s.fail("family", f"must be bending, axial or all, got {family!r}")
+    modes = s.raw("modes", 4)
+    if isinstance(modes, int) and not isinstance(modes, bool) and modes >= 1:
+        modes = tuple(range(1, modes + 1))
+    elif (isinstance(modes, list) and modes and all(isinstance(m, int) and not
+                                                    isinstance(m, bool) and m >= 1
+                                                    for m in modes)
+          and len(set(modes)) == len(modes)):
+        modes = tuple(sorted(modes))
+    else:
+        raise s.fail("modes", "must be a count or a list of distinct mode numbers (1-based)")
+    test_modes = s.number("test_modes", max(10, max(modes)), lo=1, integer=True)
+    if max(modes) > test_modes:
+        raise s.fail("modes", f"mode {max(modes)} is beyond test_modes ({test_modes})")
+    min_modes = s.number("min_modes", min(2, len(modes)), lo=1, hi=len(modes), integer=True)
+    det = _detection(s.raw("detection"), f"{where}.detection", source, detection) \
+        if s.has("detection") else detection
+    return StructureConfig(
+        name=name, model=model, family=family, test_modes=test_modes, modes=modes,
+        min_modes=min_modes, mac_min=s.number("mac_min", 0.9, lo=0, hi=1, open_lo=True),
+        max_frequency_error=s.number("max_frequency_error", 0.15, lo=0, open_lo=True),
+        expansion=s.text("expansion", "auto", EXPANSIONS), detection=det,
+    )
+
+
+def _rerun(obj: Any, source: str, base: Path) -> RerunConfig:
+    r = _Fields(obj, "rerun", source, {"file", "connect", "history"})
+    if "file" in r.obj and r.obj["file"] is None:
+        file = None
+    else:
+        file = _path(r.text("file", "monitor-{run}.rrd"), base)
+    connect = r.text("connect", None, optional=True)
+    if connect and not connect.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        raise r.fail("connect", f"must be a rerun+http://host:port/proxy URL, got {connect!r}")
+    return RerunConfig(file=file, connect=connect,
+                       history=r.flag("history", True))

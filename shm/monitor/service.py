@@ -1,0 +1,291 @@
+"""The monitoring service: zenoh in, a worker thread through the pipeline, store, publish, Rerun.
+
+Threads: zenoh's callback threads only copy samples into the :class:`HandOver` queue (and the
+state queryable replies with bytes the worker prepared); one worker thread takes batches of up
+to ``BATCH`` messages, runs each through the :class:`Pipeline`, commits the batch to the store
+in one transaction, and only then publishes alerts, rejections and updates and draws them in
+Rerun. ``stop()`` undeclares the subscriber, lets the worker drain the queue, closes the Rerun
+recording and the store, and always closes the zenoh session (a session with callbacks left
+open keeps the process from exiting).
+
+Keys (``p`` the prefix, ``s`` a structure): subscribes ``p/*/modal``; publishes ``p/s/alerts``,
+``p/s/rejected``, ``p/s/updates``; answers ``p/s/state``; holds liveliness ``p/s/service``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from typing import Any
+
+from shm.errors import ShmError
+from shm.monitor.config import MonitorConfig
+from shm.monitor.detect import Detector
+from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
+from shm.monitor.stages import Monitored
+from shm.monitor.store import Batch, Store
+from shm.monitor.transport import HandOver, open_session
+from shm.monitor.viz import RerunSink
+
+log = logging.getLogger(__name__)
+BATCH = 64
+
+
+def run_name(now: datetime | None = None) -> str:
+    return (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%SZ")
+
+
+class Service:
+    """One process watching every configured structure."""
+
+    def __init__(self, cfg: MonitorConfig, rrd: str | None = None,
+                 structures: dict[str, Monitored] | None = None):
+        self.cfg = cfg
+        self.structures = structures or {n: Monitored.build(s)
+                                         for n, s in cfg.structures.items()}
+        file = rrd if rrd is not None else cfg.rerun.file
+        self.rrd = file.replace("{run}", run_name()) if file else None
+        self.queue = HandOver(cfg.queue_size)
+        self.processed = 0
+        self.store_errors = 0
+        self._idle = threading.Condition()
+        self._stopping = threading.Event()
+        self._state: dict[str, bytes] = {}
+        self._last_time: dict[str, str] = {}
+        self._entities: list[Any] = []
+        self.session = self.store = self.viz = self.pipeline = self._worker = None
+        self._subscriber = None
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def start(self) -> Service:
+        """Open store, Rerun and zenoh; restore state; start the worker."""
+        try:
+            self.store = Store(self.cfg.store, self.cfg.synchronous)
+            self.pipeline = self._restore()
+            self.viz = RerunSink(self.structures, self.rrd, self.cfg.rerun.connect,
+                                 recording_id=f"shm-monitor-{run_name()}")
+            if self.cfg.rerun.history:
+                self._replay_history()
+            for s in self.structures:
+                self._refresh_state(s)
+            self.session = open_session(self.cfg.zenoh)
+            self._declare()
+            self._worker = threading.Thread(target=self._work, name="shm-worker", daemon=True)
+            self._worker.start()
+        except BaseException:
+            self.stop()
+            raise
+        log.info("monitoring %s on %s/*/modal", ", ".join(self.structures),
+                 self.cfg.key_prefix)
+        return self
+
+    def _restore(self) -> Pipeline:
+        detectors, counters = {}, {}
+        for name, m in self.structures.items():
+            state, counts = self.store.state(name)
+            detectors[name] = Detector.restore(name, m.elements, m.cfg.detection, state)
+            counters[name] = counts
+            if state:
+                log.info("%s: continuing from %d stored estimates", name, self.store.count(name))
+        return Pipeline(self.cfg, self.structures, self.store.seen, detectors, counters)
+
+    def _replay_history(self, chunk: int = 2000) -> None:
+        batch = []
+        for r in self.store.records():
+            if r["structure"] in self.structures:
+                batch.append(r)
+                self._last_time[r["structure"]] = r["time"]
+            if len(batch) >= chunk:
+                self.viz.records(batch)
+                batch = []
+        self.viz.records(batch)
+
+    def _declare(self) -> None:
+        import zenoh
+
+        z, p = self.session, self.cfg.key_prefix
+        block = zenoh.CongestionControl.BLOCK
+        self._pubs = {}
+        for s in self.structures:
+            for leaf in ("alerts", "rejected", "updates"):
+                self._pubs[(s, leaf)] = z.declare_publisher(f"{p}/{s}/{leaf}",
+                                                            congestion_control=block)
+            self._entities.append(z.declare_queryable(f"{p}/{s}/state", self._answer(s)))
+            self._entities.append(z.liveliness().declare_token(f"{p}/{s}/service"))
+        self._subscriber = z.declare_subscriber(f"{p}/*/modal", self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        """zenoh callback: copy and hand over, nothing else."""
+        self.queue.put(Message(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+    def _answer(self, structure: str) -> Callable:
+        def reply(query) -> None:
+            query.reply(query.key_expr, self._state[structure])
+        return reply
+
+    def stop(self, drain_timeout: float = 30.0) -> None:
+        """Stop intake, drain the queue, flush store and Rerun, close zenoh (idempotent)."""
+        try:
+            if self._subscriber is not None:
+                self._subscriber.undeclare()
+                self._subscriber = None
+            self._stopping.set()
+            if self._worker is not None:
+                self._worker.join(drain_timeout)
+                if self._worker.is_alive():
+                    log.error("worker still busy after %.0f s; %d messages not processed",
+                              drain_timeout, len(self.queue))
+            if self.viz is not None:
+                self.viz.close()
+                self.viz = None
+            if self.store is not None:
+                self.store.close()
+                self.store = None
+        finally:
+            if self.session is not None:
+                try:
+                    self.session.close()
+                finally:
+                    self.session = None
+
+    # -- the worker -----------------------------------------------------------------------
+
+    def _work(self) -> None:
+        while True:
+            items = self.queue.take(BATCH, 0.05)
+            if items:
+                try:
+                    self._round(items)
+                except Exception:  # never let the worker die
+                    log.exception("worker round failed")
+                with self._idle:
+                    self.processed += len(items)
+                    self._idle.notify_all()
+            elif self._stopping.is_set():
+                return
+
+    def _round(self, items: list[Message]) -> None:
+        pipe = self.pipeline
+        outcomes = [pipe.process(m) for m in items]
+        accepted = [o for o in outcomes if isinstance(o, Accepted)]
+        refused = [o for o in outcomes if isinstance(o, Refused)]
+        touched = {o.structure for o in outcomes if o.structure in self.structures}
+        batch = Batch([a.row() for a in accepted], [r.row() for r in refused],
+                      {s: pipe.snapshot(s) for s in touched})
+        try:
+            self.store.write(batch)
+        except Exception:
+            self.store_errors += 1
+            log.exception("store write failed; %d estimates not recorded", len(accepted))
+            self.pipeline = self._restore()  # back to what the store holds
+            return
+        finally:
+            pipe.committed()
+        self._publish(accepted, refused)
+        for a in accepted:
+            self._last_time[a.structure] = a.time
+        try:
+            self.viz.records([a.record for a in accepted])
+            for s in touched:
+                self.viz.counts(s, self._last_time.get(s), self.counters(s))
+        except Exception:
+            log.exception("Rerun logging failed")
+        for s in touched:
+            self._refresh_state(s)
+
+    def _publish(self, accepted: list[Accepted], refused: list[Refused]) -> None:
+        for a in accepted:
+            for alert in a.alerts:
+                self._put(a.structure, "alerts", alert.to_dict())
+            rec = a.record
+            self._put(a.structure, "updates", {
+                "structure": a.structure, "sequence": a.sequence, "time": a.time,
+                "status": rec["status"], "reason": rec["reason"], "alpha": rec["alpha"],
+                "gamma": rec["gamma"], "charted": rec["detection"]["charted"],
+                "alarms": rec["alarms"]})
+        for r in refused:
+            body = r.row()
+            if r.structure in self.structures:
+                body["rejected"] = self.pipeline.counters[r.structure]["rejected"]
+                self._put(r.structure, "rejected", body)
+            elif r.structure:
+                self._put(r.structure, "rejected", body)
+
+    def _put(self, structure: str, leaf: str, body: dict[str, Any]) -> None:
+        data = json.dumps(body).encode()
+        try:
+            pub = self._pubs.get((structure, leaf))
+            if pub is not None:
+                pub.put(data)
+            else:
+                self.session.put(f"{self.cfg.key_prefix}/{structure}/{leaf}", data)
+        except Exception:
+            log.exception("publishing on %s/%s failed", structure, leaf)
+
+    # -- state ----------------------------------------------------------------------------
+
+    def counters(self, structure: str) -> dict[str, int]:
+        c = dict(self.pipeline.counters[structure])
+        c["dropped"] = self.queue.dropped
+        return c
+
+    def _refresh_state(self, structure: str) -> None:
+        state = self.pipeline.state(structure, self.queue.dropped)
+        state["queue"] = {"size": self.queue.size, "waiting": len(self.queue),
+                          "dropped": self.queue.dropped, "policy": "drop-oldest"}
+        state["store_errors"] = self.store_errors
+        self._state[structure] = json.dumps(state).encode()
+
+    def state(self, structure: str) -> dict[str, Any]:
+        return json.loads(self._state[structure])
+
+    def wait_processed(self, n: int, timeout: float) -> bool:
+        """Block until ``n`` messages in all have been through the worker."""
+        deadline = time.monotonic() + timeout
+        with self._idle:
+            while self.processed < n:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._idle.wait(left)
+        return True
+
+    def wait_idle(self, timeout: float, quiet: float = 0.3) -> bool:
+        """Block until nothing has arrived or been processed for ``quiet`` seconds."""
+        deadline = time.monotonic() + timeout
+        last = (-1, -1)
+        while time.monotonic() < deadline:
+            now = (self.queue.put_count, self.processed)
+            if now == last and not len(self.queue) and self.processed == self.queue.put_count:
+                return True
+            last = now
+            time.sleep(quiet)
+        return False
+
+
+def run_forever(cfg: MonitorConfig, stop: threading.Event | None = None,
+                ready: Callable[[Service], None] | None = None) -> int:
+    """``shm run``: serve until SIGTERM or SIGINT, then shut down cleanly."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    service = Service(cfg)
+    try:
+        service.start()
+        if ready:
+            ready(service)
+        while not stop.wait(0.2):
+            pass
+        log.info("stopping")
+    except ShmError:
+        raise
+    finally:
+        service.stop()
+    return 0

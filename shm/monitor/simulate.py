@@ -1,0 +1,255 @@
+"""Simulated identification: ``shm.modal/1`` estimates of a truth model that changes over time.
+
+The truth is the structure's model with every element's damping coefficient at ``healthy_gamma``
+and scripted damage steps (an element's α and γ from a given day on). Each estimate is the truth's
+complex modes with noise on frequencies, damping ratios and shapes, optionally on a subset of
+DOFs, with modes missing or spurious ones added at random, and — when asked — malformed messages
+of every kind the service must reject. Simulated time runs at ``interval`` per estimate, as fast
+as the publisher sends.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+
+from shm.estimates import ModalEstimate, make_estimate
+from shm.modal import Modes, model_modes
+from shm.model import load_model
+
+BAD_KINDS = ("not-json", "not-utf8", "wrong-schema", "missing-field", "non-finite",
+             "oversized", "unknown-structure", "unknown-dof", "inconsistent-shape",
+             "structure-mismatch", "bad-eigenvalue", "bad-time")
+
+
+@dataclass(frozen=True)
+class Damage:
+    """From ``day`` on, ``element`` has stiffness correction ``alpha`` and damping ``gamma``."""
+
+    day: float
+    element: str
+    alpha: float
+    gamma: float | None = None  # None: unchanged
+
+
+@dataclass(frozen=True)
+class Noise:
+    frequency: float = 5e-4  # relative σ of frequencies
+    damping: float = 0.02  # relative σ of damping ratios
+    shape: float = 2e-3  # relative σ (complex) of every shape entry
+
+
+@dataclass(frozen=True)
+class Scenario:
+    structure: str = "paper-beam"
+    model: str = "paper-beam"
+    family: str | None = "bending"
+    modes: int = 4
+    start: datetime = datetime(2027, 1, 1, tzinfo=UTC)
+    interval: timedelta = timedelta(hours=2)
+    count: int = 1000
+    healthy_gamma: float = 0.002
+    damage: tuple[Damage, ...] = ()
+    noise: Noise = field(default_factory=Noise)
+    dofs: tuple[str, ...] | None = None  # None: every model DOF
+    p_missing: float = 0.0  # per mode
+    p_spurious: float = 0.0  # per estimate
+    bad_every: int = 0  # a malformed message after every n-th estimate (0: none)
+    oversized_bytes: int = 1_100_000
+    seed: int = 0
+    first_sequence: int = 0
+
+    def with_(self, **changes) -> Scenario:
+        return replace(self, **changes)
+
+
+def beam_damage(element: str = "e4", start_day: float = 42.0, step_days: float = 28.0
+                ) -> tuple[Damage, ...]:
+    """e4 losing 5 %, 10 %, then 25 % of its stiffness four weeks apart, gaining damping."""
+    return (Damage(start_day, element, -0.05, 0.02),
+            Damage(start_day + step_days, element, -0.10, 0.05),
+            Damage(start_day + 2 * step_days, element, -0.25, 0.2))
+
+
+def parse_damage(text: str) -> Damage:
+    """'DAY:ELEMENT:ALPHA[:GAMMA]', e.g. '42:e4:-0.05:0.2'."""
+    parts = text.split(":")
+    try:
+        if len(parts) not in (3, 4):
+            raise ValueError
+        return Damage(float(parts[0]), parts[1], float(parts[2]),
+                      float(parts[3]) if len(parts) == 4 else None)
+    except ValueError:
+        from shm.errors import ShmError
+        raise ShmError(f"{text!r} is not DAY:ELEMENT:ALPHA[:GAMMA]", "--damage") from None
+
+
+class Simulator:
+    """Generates the messages of a scenario (pure: no I/O)."""
+
+    def __init__(self, scenario: Scenario):
+        self.s = scenario
+        self.model = load_model(scenario.model)
+        self.rng = np.random.default_rng(scenario.seed)
+        self._modes: dict[tuple, Modes] = {}
+        self.dofs = tuple(scenario.dofs) if scenario.dofs else self.model.dofs
+        self.dof_index = self.model.dof_indices(self.dofs, "--dofs")
+
+    def day(self, k: int) -> float:
+        return k * self.s.interval.total_seconds() / 86400.0
+
+    def time(self, k: int) -> datetime:
+        return self.s.start + k * self.s.interval
+
+    def truth(self, k: int) -> tuple[dict[str, float], dict[str, float]]:
+        """(α, γ) of the truth model at estimate ``k``."""
+        alpha: dict[str, float] = {}
+        gamma = {e: self.s.healthy_gamma for e in self.model.damping.names}
+        for d in sorted(self.s.damage, key=lambda d: d.day):
+            if self.day(k) >= d.day:
+                alpha[d.element] = d.alpha
+                if d.gamma is not None:
+                    gamma[d.element] = d.gamma
+        return alpha, gamma
+
+    def truth_modes(self, k: int) -> Modes:
+        alpha, gamma = self.truth(k)
+        key = (tuple(sorted(alpha.items())), tuple(sorted(gamma.items())))
+        if key not in self._modes:
+            self._modes[key] = model_modes(self.model, self.s.modes, alpha=alpha, gamma=gamma,
+                                           family=self.s.family)
+        return self._modes[key]
+
+    def estimate(self, k: int) -> ModalEstimate:
+        """The noisy estimate number ``k``."""
+        modes, noise, rng = self.truth_modes(k), self.s.noise, self.rng
+        n = len(modes)
+        f = modes.frequency_hz * (1 + noise.frequency * rng.standard_normal(n))
+        z = modes.damping_ratio * (1 + noise.damping * rng.standard_normal(n))
+        z = np.clip(z, 0.0, 0.99)
+        w = 2 * np.pi * f
+        lam = -z * w + 1j * w * np.sqrt(1 - z**2)
+        shapes = modes.shapes[self.dof_index]
+        shapes = shapes * (1 + noise.shape / math.sqrt(2) * (rng.standard_normal(shapes.shape)
+                                                           + 1j * rng.standard_normal(
+                                                               shapes.shape)))
+        keep = [j for j in range(n) if rng.random() >= self.s.p_missing] or [0]
+        lam, shapes = lam[keep], shapes[:, keep]
+        std_f, std_z = noise.frequency * f[keep], noise.damping * z[keep]
+        if rng.random() < self.s.p_spurious:
+            fs = rng.uniform(0.5, 1.3) * float(modes.frequency_hz[-1])
+            zs = rng.uniform(0.01, 0.05)
+            ws = 2 * np.pi * fs
+            lam = np.append(lam, -zs * ws + 1j * ws * math.sqrt(1 - zs**2))
+            shapes = np.column_stack([shapes, rng.standard_normal(len(self.dofs))
+                                      + 0.3j * rng.standard_normal(len(self.dofs))])
+            std_f, std_z = np.append(std_f, 0.01 * fs), np.append(std_z, 0.2 * zs)
+            order = np.argsort(np.abs(lam))
+            lam, shapes, std_f, std_z = lam[order], shapes[:, order], std_f[order], std_z[order]
+        return make_estimate(self.s.structure, self.dofs, lam, shapes, time=self.time(k),
+                             sequence=self.s.first_sequence + k,
+                             std_frequency_hz=std_f, std_damping_ratio=std_z)
+
+    def messages(self) -> Iterator[tuple[str, bytes, str]]:
+        """(structure key chunk, payload, kind) — kind 'estimate' or one of BAD_KINDS."""
+        bad = 0
+        for k in range(self.s.count):
+            yield self.s.structure, self.estimate(k).to_json().encode(), "estimate"
+            if self.s.bad_every and (k + 1) % self.s.bad_every == 0:
+                kind = BAD_KINDS[bad % len(BAD_KINDS)]
+                bad += 1
+                yield (*self.malformed(kind, k), kind)
+
+    def malformed(self, kind: str, k: int = 0) -> tuple[str, bytes]:
+        """A message of ``kind`` (one of BAD_KINDS) derived from estimate ``k``."""
+        good = self.estimate(k).to_dict()
+        good["sequence"] = 10**9 + k  # never collides with a real estimate
+        name = self.s.structure
+        if kind == "not-json":
+            return name, b'{"schema": "shm.modal/1", "structure": '
+        if kind == "not-utf8":
+            return name, b"\xff\xfe" + json.dumps(good).encode()
+        if kind == "wrong-schema":
+            good["schema"] = "shm.modal/0"
+        elif kind == "missing-field":
+            del good["modes"]
+        elif kind == "non-finite":
+            text = json.dumps(good)
+            head, _, tail = text.partition('"eigenvalue": [')
+            return name, (head + '"eigenvalue": [NaN, ' + tail.split(",", 1)[1]).encode()
+        elif kind == "oversized":
+            good["padding"] = "x" * self.s.oversized_bytes
+        elif kind == "unknown-structure":
+            good["structure"] = "no-such-structure"
+            return "no-such-structure", json.dumps(good).encode()
+        elif kind == "unknown-dof":
+            good["dofs"] = ["n99.uy"] + list(good["dofs"][1:])
+        elif kind == "inconsistent-shape":
+            good["modes"][0]["shape"] = good["modes"][0]["shape"][:-1]
+        elif kind == "structure-mismatch":
+            good["structure"] = name + "-other"
+        elif kind == "bad-eigenvalue":
+            good["modes"][0]["eigenvalue"] = [-1.0, -5.0]
+        elif kind == "bad-time":
+            good["time"] = "yesterday"
+        else:
+            raise ValueError(f"unknown kind {kind!r}")
+        return name, json.dumps(good).encode()
+
+
+def publish(session, scenario: Scenario, prefix: str = "shm", rate: float = 200.0,
+            stop=None, on_sent=None) -> dict[str, int]:
+    """Publish a scenario's messages on ``<prefix>/<structure>/modal`` at ``rate`` per second
+    (0: as fast as possible); ``on_sent(k, kind, t)`` after each. Returns counts by kind."""
+    import zenoh
+
+    sim = Simulator(scenario)
+    pubs: dict[str, object] = {}
+    counts: dict[str, int] = {}
+    t0 = time.perf_counter()
+    for k, (name, payload, kind) in enumerate(sim.messages()):
+        if stop is not None and stop.is_set():
+            break
+        if name not in pubs:
+            pubs[name] = session.declare_publisher(
+                f"{prefix}/{name}/modal", congestion_control=zenoh.CongestionControl.BLOCK)
+        if rate > 0:
+            delay = t0 + k / rate - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+        pubs[name].put(payload)
+        counts[kind] = counts.get(kind, 0) + 1
+        if on_sent is not None:
+            on_sent(k, kind, time.perf_counter())
+    for p in pubs.values():
+        p.undeclare()
+    return counts
+
+
+def describe(scenario: Scenario) -> list[str]:
+    """One line per scripted damage step, with its simulated date."""
+    return [f"day {d.day:g} ({(scenario.start + timedelta(days=d.day)):%Y-%m-%d}): "
+            f"{d.element} α={d.alpha:+.2f}" + ("" if d.gamma is None else f" γ={d.gamma:g}")
+            for d in sorted(scenario.damage, key=lambda d: d.day)]
+
+
+def first_index_after(scenario: Scenario, day: float) -> int:
+    """Index of the first estimate on or after ``day``."""
+    per_day = 86400.0 / scenario.interval.total_seconds()
+    return math.ceil(day * per_day - 1e-9)
+
+
+def subset_dofs(model_dofs: Sequence[str], spec: str) -> tuple[str, ...]:
+    """'uy' → every '<node>.uy'; 'n2.uy,n4.uy' → those; 'all' → all."""
+    if spec == "all":
+        return tuple(model_dofs)
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if all("." not in n for n in names):
+        return tuple(d for d in model_dofs if d.rsplit(".", 1)[1] in names)
+    return tuple(names)

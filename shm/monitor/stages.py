@@ -1,0 +1,265 @@
+"""The per-estimate stages before detection: decode → validate → pair → update (→ fit).
+
+Each stage is a small function; a bad message raises :class:`Rejected` with its reason, and an
+estimate that cannot be used (too few modes paired, rank deficient) comes back as an
+:class:`UpdateOutcome` with ``status == "unusable"`` and the reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from shm.cmcm import Baseline, Measurement, prepare, update
+from shm.errors import ShmError
+from shm.estimates import ModalEstimate, parse_estimate
+from shm.modal import Modes, mac, model_modes, pair_modes, real_modes
+from shm.model import Model, load_model
+from shm.monitor.config import StructureConfig
+
+log = logging.getLogger(__name__)
+
+
+class Rejected(Exception):
+    """A message the service refuses; ``reason`` is one line naming what is wrong."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Monitored:
+    """A structure under watch: its settings, model, CMCM baseline and reference modes."""
+
+    cfg: StructureConfig
+    model: Model
+    baseline: Baseline
+    reference: Modes  # the analytical modes estimates are paired with (cfg.modes)
+    dense: DenseBasis | None = None  # for a fast fit of small models
+
+    @property
+    def name(self) -> str:
+        return self.cfg.name
+
+    @property
+    def elements(self) -> tuple[str, ...]:
+        """Elements with both a stiffness and a damping coefficient, in model order."""
+        both = set(self.model.stiffness.names) & set(self.model.damping.names)
+        return tuple(e for e in self.model.stiffness.names if e in both)
+
+    @classmethod
+    def build(cls, cfg: StructureConfig) -> Monitored:
+        """Load the model and precompute what every update needs (errors name the field)."""
+        where = f"structures.{cfg.name}"
+        try:
+            model = load_model(cfg.model)
+            baseline = prepare(model, n_modes=cfg.test_modes, family=cfg.family)
+            modes = model_modes(model, cfg.test_modes, family=cfg.family)
+        except ShmError as exc:
+            raise ShmError(str(exc), where, "model") from None
+        if len(modes) < max(cfg.modes):
+            raise ShmError(f"model {model.name!r} has only {len(modes)} "
+                           f"{cfg.family or ''} modes, fewer than mode {max(cfg.modes)}",
+                           where, "modes")
+        reference = modes.select([m - 1 for m in cfg.modes])
+        return cls(cfg, model, baseline, reference, DenseBasis.of(model))
+
+
+@dataclass(frozen=True)
+class DenseBasis:
+    """Dense K₀, C₀, M and the per-parameter Kₙ, Cₙ of a small model: K' = K₀ + Σ αₙKₙ."""
+
+    K0: np.ndarray
+    C0: np.ndarray
+    M: np.ndarray
+    Kn: np.ndarray  # (p, n, n)
+    Cn: np.ndarray
+    k_names: tuple[str, ...]
+    c_names: tuple[str, ...]
+
+    @classmethod
+    def of(cls, model: Model, max_entries: int = 20_000_000) -> DenseBasis | None:
+        n = model.ndof
+        p = model.stiffness.n + model.damping.n
+        if p * n * n > max_entries:
+            return None
+
+        def stack(family) -> np.ndarray:
+            return np.array([family.combine(np.eye(family.n)[k]).toarray()
+                             for k in range(family.n)]).reshape(family.n, n, n)
+
+        return cls(model.K.toarray(), model.C.toarray(), model.M.toarray(),
+                   stack(model.stiffness), stack(model.damping), model.stiffness.names,
+                   model.damping.names)
+
+    def matrices(self, alpha: dict[str, float], gamma: dict[str, float]):
+        a = np.array([alpha.get(k, 0.0) for k in self.k_names])
+        g = np.array([gamma.get(k, 0.0) for k in self.c_names])
+        return (self.K0 + np.tensordot(a, self.Kn, 1), self.C0 + np.tensordot(g, self.Cn, 1),
+                self.M)
+
+
+# ----------------------------------------------------------------------------- decode
+
+def structure_of_key(key: str, prefix: str) -> str | None:
+    """``<prefix>/<structure>/modal`` → structure (None for any other key)."""
+    head, sep, rest = key.partition(prefix + "/")
+    if head or not sep:
+        return None
+    parts = rest.split("/")
+    return parts[0] if len(parts) == 2 and parts[1] == "modal" and parts[0] else None
+
+
+def decode(payload: bytes, source: str, max_bytes: int) -> ModalEstimate:
+    """Bytes → a format-valid estimate (size first, then ``shm.modal/1``)."""
+    if len(payload) > max_bytes:
+        raise Rejected(f"oversized: {len(payload)} bytes, more than the limit of {max_bytes}")
+    try:
+        return parse_estimate(payload, source)
+    except ShmError as exc:
+        raise Rejected(str(exc)) from None
+
+
+def validate(estimate: ModalEstimate, key_structure: str, monitored: Monitored,
+             source: str) -> Measurement:
+    """Check the estimate against the structure: name, DOFs, expansion; → a Measurement."""
+    if estimate.structure != key_structure:
+        raise Rejected(f"{source}: structure: {estimate.structure!r} was published on the key "
+                       f"of {key_structure!r}")
+    model = monitored.model
+    try:
+        measurement = Measurement.from_estimate(model, estimate, source)
+    except ShmError as exc:
+        raise Rejected(str(exc)) from None
+    complete = measurement.complete(model.ndof)
+    if not complete and monitored.cfg.expansion == "complete":
+        raise Rejected(f"{source}: dofs: measures {len(estimate.dofs)} of the model's "
+                       f"{model.ndof} DOFs, but the structure's expansion is 'complete'")
+    if not complete and len(estimate.dofs) < 2:
+        raise Rejected(f"{source}: dofs: one measured DOF cannot be expanded")
+    if not np.all(np.isfinite(measurement.shapes)):
+        raise Rejected(f"{source}: modes: a shape cannot be normalized (overflow)")
+    return measurement
+
+
+# ----------------------------------------------------------------------------- pair
+
+@dataclass(frozen=True)
+class PairOutcome:
+    """Measured modes paired with the reference modes, and what did not pair."""
+
+    measured: tuple[int, ...]  # indices of the paired measured modes
+    modes: tuple[int, ...]  # the reference mode number (cfg.modes) of each
+    mac: tuple[float, ...]
+    frequency_error: tuple[float, ...]  # (f_measured − f_model)/f_model
+    unpaired: dict[int, str] = field(default_factory=dict)  # measured index → reason
+    missing: tuple[int, ...] = ()  # reference mode numbers nothing paired with
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"measured": list(self.measured), "modes": list(self.modes),
+                "mac": list(self.mac), "frequency_error": list(self.frequency_error),
+                "unpaired": {str(k): v for k, v in self.unpaired.items()},
+                "missing": list(self.missing)}
+
+
+def pair(measurement: Measurement, dofs: Sequence[str], monitored: Monitored) -> PairOutcome:
+    """One-to-one pairing by MAC and frequency with the structure's reference modes."""
+    cfg = monitored.cfg
+    p = pair_modes(measurement.eigenvalues, measurement.shapes, monitored.reference, dofs,
+                   mac_min=cfg.mac_min, max_frequency_error=cfg.max_frequency_error)
+    numbers = tuple(cfg.modes[a] for a in p.analytical)
+    missing = tuple(cfg.modes[a] for a in p.unpaired_analytical)
+    return PairOutcome(tuple(int(i) for i in p.measured), numbers,
+                       tuple(float(m) for m in p.mac),
+                       tuple(float(e) for e in p.frequency_error), dict(p.reasons), missing)
+
+
+# ----------------------------------------------------------------------------- update
+
+@dataclass(frozen=True)
+class UpdateOutcome:
+    """The CMCM update of one estimate, or why it could not be used."""
+
+    status: str  # updated | unusable
+    reason: str | None
+    alpha: dict[str, float] = field(default_factory=dict)
+    gamma: dict[str, float] = field(default_factory=dict)
+    residual: float | None = None
+    expansion: str | None = None
+    fit: list[dict[str, float]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def usable(self) -> bool:
+        return self.status == "updated"
+
+
+def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutcome,
+               with_fit: bool = True) -> UpdateOutcome:
+    """Stiffness + damping CMCM update (masses fixed) on the paired modes."""
+    cfg = monitored.cfg
+    start = time.perf_counter()
+    n = len(pairing.measured)
+    if n < cfg.min_modes:
+        why = "; ".join(f"measured mode {k + 1}: {r}" for k, r in pairing.unpaired.items())
+        return UpdateOutcome("unusable", f"{n} of the modes {list(cfg.modes)} paired, fewer "
+                             f"than min_modes {cfg.min_modes}" + (f" ({why})" if why else ""))
+    selected = measurement.select(list(pairing.measured))
+    try:
+        result = update(monitored.baseline, selected, families=("stiffness", "damping"),
+                        expansion=cfg.expansion)
+    except ShmError as exc:
+        return UpdateOutcome("unusable", f"update failed: {exc}")
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        return UpdateOutcome("unusable", f"update failed: {type(exc).__name__}: {exc}")
+    if not result.success:
+        return UpdateOutcome("unusable", f"not identifiable from modes "
+                             f"{list(pairing.modes)}: {result.message}")
+    if not np.all(np.isfinite(result.x)):
+        return UpdateOutcome("unusable", "update gave non-finite coefficients")
+    fit = quick_fit(monitored, result.alpha, result.gamma, selected) if with_fit else []
+    return UpdateOutcome("updated", None, dict(result.alpha), dict(result.gamma),
+                         float(result.solve.relative_residual), result.expansion, fit,
+                         time.perf_counter() - start)
+
+
+def quick_fit(monitored: Monitored, alpha: dict[str, float], gamma: dict[str, float],
+              measurement: Measurement) -> list[dict[str, float]]:
+    """How the updated model reproduces each measured mode, cheaply.
+
+    Real modes of (K', M') with modal damping ζ = φᵀC'φ/2ω (first order, fine for light
+    damping): frequency error, damping error and MAC on the measured DOFs per measured mode.
+    """
+    model = monitored.model
+    if monitored.dense is not None:
+        K, C, M = monitored.dense.matrices(alpha, gamma)
+    else:
+        K, C, M = model.matrices(alpha=alpha, gamma=gamma)
+    n = min(model.ndof, 2 * measurement.n + 10)
+    rm = real_modes(K, M, None if n >= model.ndof - 1 else n)
+    keep = rm.omega2 > 0
+    omega = np.sqrt(rm.omega2[keep])
+    phi = rm.shapes[:, keep]
+    zeta = np.einsum("ik,ik->k", phi, C @ phi) / (2 * omega)
+    shapes = phi[measurement.dof_index]
+    m = mac(measurement.shapes, shapes)
+    f_pred = omega / (2 * np.pi)
+    fm = np.abs(measurement.eigenvalues) / (2 * np.pi)
+    rel = np.abs(fm[:, None] - f_pred[None, :]) / f_pred[None, :]
+    out = []
+    for j in range(measurement.n):
+        a = int(np.argmin((1 - m[j]) + rel[j]))
+        zm = float(-measurement.eigenvalues[j].real / abs(measurement.eigenvalues[j]))
+        za = float(zeta[a])
+        out.append({"frequency_hz": float(fm[j]), "predicted_frequency_hz": float(f_pred[a]),
+                    "frequency_error": float((f_pred[a] - fm[j]) / fm[j]),
+                    "damping_ratio": zm, "predicted_damping_ratio": za,
+                    "damping_error": (za - zm) / zm if zm else za - zm,
+                    "mac": float(m[j, a])})
+    return out

@@ -1,0 +1,193 @@
+"""Durable history in SQLite (WAL): accepted estimates with their results, alarms, rejections
+and each structure's detector state, written in one transaction per batch *before* anything of
+that batch is published.
+
+An estimate is identified by (structure, sequence, time); a second copy is a duplicate and is
+neither stored nor charted again. The detector state is saved in the same transaction as the
+estimates that produced it, so a restart after kill -9 continues exactly where the last commit
+left off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sqlite3
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from shm.errors import ShmError
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS estimates (
+    id INTEGER PRIMARY KEY,
+    structure TEXT NOT NULL,
+    sequence INTEGER NOT NULL,
+    time TEXT NOT NULL,
+    received TEXT NOT NULL,
+    status TEXT NOT NULL,
+    reason TEXT,
+    record TEXT NOT NULL,
+    payload TEXT NOT NULL,
+    UNIQUE (structure, sequence, time)
+);
+CREATE INDEX IF NOT EXISTS estimates_by_time ON estimates (structure, time);
+CREATE TABLE IF NOT EXISTS alerts (
+    id INTEGER PRIMARY KEY,
+    estimate_id INTEGER REFERENCES estimates (id),
+    structure TEXT NOT NULL,
+    element TEXT NOT NULL,
+    parameter TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    severity TEXT NOT NULL,
+    state TEXT NOT NULL,
+    time TEXT NOT NULL,
+    sequence INTEGER NOT NULL,
+    alert TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS rejected (
+    id INTEGER PRIMARY KEY,
+    structure TEXT,
+    key TEXT NOT NULL,
+    received TEXT NOT NULL,
+    reason TEXT NOT NULL,
+    size INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS state (
+    structure TEXT PRIMARY KEY,
+    detector TEXT,
+    counters TEXT NOT NULL
+);
+"""
+MAX_REASON = 500
+
+
+@dataclass
+class Batch:
+    """What one worker round writes: estimates (each with its alerts), rejections, states."""
+
+    estimates: list[dict[str, Any]] = field(default_factory=list)  # keys: see Store.write
+    rejected: list[dict[str, Any]] = field(default_factory=list)
+    states: dict[str, tuple[dict | None, dict]] = field(default_factory=dict)
+
+    def __bool__(self) -> bool:
+        return bool(self.estimates or self.rejected or self.states)
+
+
+class Store:
+    """The service's SQLite database (one writer: the worker thread that opened it)."""
+
+    def __init__(self, path: str | Path, synchronous: str = "full", readonly: bool = False):
+        self.path = Path(path)
+        try:
+            if readonly:
+                if not self.path.is_file():
+                    raise ShmError("no such store file", str(path))
+                self.db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True,
+                                          check_same_thread=False)
+            else:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self.db = sqlite3.connect(self.path, check_same_thread=False)
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute(f"PRAGMA synchronous={synchronous.upper()}")
+                self.db.executescript(SCHEMA)
+        except sqlite3.Error as exc:
+            raise ShmError(f"cannot open the store ({exc})", str(path)) from None
+
+    # -- writing --------------------------------------------------------------------------
+
+    def seen(self, structure: str, sequence: int, time: str) -> bool:
+        row = self.db.execute("SELECT 1 FROM estimates WHERE structure=? AND sequence=? AND "
+                              "time=?", (structure, sequence, time)).fetchone()
+        return row is not None
+
+    def write(self, batch: Batch) -> list[int | None]:
+        """Commit a batch atomically; the row id of each estimate (None: already stored)."""
+        ids: list[int | None] = []
+        with self.db:
+            for e in batch.estimates:
+                cur = self.db.execute(
+                    "INSERT OR IGNORE INTO estimates (structure, sequence, time, received, "
+                    "status, reason, record, payload) VALUES (?,?,?,?,?,?,?,?)",
+                    (e["structure"], e["sequence"], e["time"], e["received"], e["status"],
+                     e["reason"], json.dumps(e["record"]), e["payload"]))
+                rowid = cur.lastrowid if cur.rowcount else None
+                ids.append(rowid)
+                if rowid is None:
+                    continue
+                for a in e.get("alerts", []):
+                    self.db.execute(
+                        "INSERT INTO alerts (estimate_id, structure, element, parameter, kind, "
+                        "severity, state, time, sequence, alert) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                        (rowid, a["structure"], a["element"], a["parameter"], a["kind"],
+                         a["severity"], a["state"], a["time"], a["sequence"], json.dumps(a)))
+            self.db.executemany(
+                "INSERT INTO rejected (structure, key, received, reason, size) "
+                "VALUES (?,?,?,?,?)",
+                [(r["structure"], r["key"][:MAX_REASON], r["received"],
+                  r["reason"][:MAX_REASON], r["size"]) for r in batch.rejected])
+            for structure, (detector, counters) in batch.states.items():
+                self.db.execute(
+                    "INSERT INTO state (structure, detector, counters) VALUES (?,?,?) "
+                    "ON CONFLICT (structure) DO UPDATE SET detector=excluded.detector, "
+                    "counters=excluded.counters",
+                    (structure, None if detector is None else json.dumps(detector),
+                     json.dumps(counters)))
+        return ids
+
+    def close(self) -> None:
+        """Checkpoint the WAL into the database file and close."""
+        with contextlib.suppress(sqlite3.Error):
+            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        self.db.close()
+
+    # -- reading --------------------------------------------------------------------------
+
+    def state(self, structure: str) -> tuple[dict | None, dict]:
+        row = self.db.execute("SELECT detector, counters FROM state WHERE structure=?",
+                              (structure,)).fetchone()
+        if row is None:
+            return None, {}
+        return (None if row[0] is None else json.loads(row[0])), json.loads(row[1])
+
+    def structures(self) -> list[str]:
+        return [r[0] for r in self.db.execute(
+            "SELECT DISTINCT structure FROM estimates ORDER BY structure")]
+
+    def records(self, structure: str | None = None) -> Iterator[dict[str, Any]]:
+        """Stored result records in measurement-time order (then arrival order)."""
+        sql = "SELECT record FROM estimates"
+        args: tuple = ()
+        if structure:
+            sql, args = sql + " WHERE structure=?", (structure,)
+        for (rec,) in self.db.execute(sql + " ORDER BY structure, time, id", args):
+            yield json.loads(rec)
+
+    def alerts(self, structure: str | None = None) -> list[dict[str, Any]]:
+        sql = "SELECT alert FROM alerts"
+        args: tuple = ()
+        if structure:
+            sql, args = sql + " WHERE structure=?", (structure,)
+        return [json.loads(a) for (a,) in self.db.execute(sql + " ORDER BY time, id", args)]
+
+    def rejected(self, structure: str | None = None) -> list[dict[str, Any]]:
+        sql = "SELECT structure, key, received, reason, size FROM rejected"
+        args: tuple = ()
+        if structure:
+            sql, args = sql + " WHERE structure=?", (structure,)
+        cols = ("structure", "key", "received", "reason", "size")
+        return [dict(zip(cols, r, strict=True)) for r in self.db.execute(sql + " ORDER BY id",
+                                                                         args)]
+
+    def count(self, structure: str | None = None) -> int:
+        if structure:
+            return self.db.execute("SELECT COUNT(*) FROM estimates WHERE structure=?",
+                                   (structure,)).fetchone()[0]
+        return self.db.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
+
+    def keys(self, structure: str) -> list[tuple[int, str]]:
+        """(sequence, time) of every stored estimate of ``structure``."""
+        return [(s, t) for s, t in self.db.execute(
+            "SELECT sequence, time FROM estimates WHERE structure=? ORDER BY id", (structure,))]

@@ -1,0 +1,256 @@
+"""Rerun output: per structure, every element's α and γ with their limits on the
+``measurement_time`` timeline, alarms as events, fit quality, input counts, and the structure
+drawn with each element coloured by its current α — plus a blueprint for reviewing a whole
+history.
+
+Entity paths (``s`` the structure, ``e`` an element)::
+
+    /s/elements/e/alpha, /s/elements/e/gamma   Scalars [estimate, EWMA, control, absolute limit]
+    /s/alarms                                   TextLog: one entry per raised/cleared alarm
+    /s/fit/mac/mode<k>, /s/fit/frequency_error/mode<k>, /s/fit/residual, /s/fit/modes
+    /s/input/counts                  Scalars [accepted, unusable, rejected, duplicates, dropped]
+    /s/map                                      LineStrips2D coloured by α (red: stiffness lost)
+
+The same :class:`RerunSink` draws live batches and rebuilds a recording from the store.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from shm.monitor.stages import Monitored
+
+log = logging.getLogger(__name__)
+TIMELINE = "measurement_time"
+SERIES = ["estimate", "EWMA", "control limit", "absolute limit"]
+SERIES_COLORS = {"alpha": [[70, 130, 220], [20, 20, 120], [240, 160, 30], [220, 30, 30]],
+                 "gamma": [[60, 170, 110], [10, 90, 40], [240, 160, 30], [220, 30, 30]]}
+COUNTS = ["accepted", "unusable", "rejected", "duplicates", "dropped"]
+COLUMNS_FROM = 8  # batches at least this long are sent as columns
+ALPHA_RED = -0.3  # α drawn fully red
+
+
+def blueprint(structures: Mapping[str, Monitored]):
+    """Tabs per structure: damage map and alarms on top, α / γ / fit grids below."""
+    import rerun.blueprint as rrb
+
+    whole = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
+                                 end=rrb.TimeRangeBoundary.infinite())
+
+    def series(origin: str, name: str):
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole)
+
+    tabs = []
+    for s, m in structures.items():
+        alpha = rrb.Grid(*[series(f"/{s}/elements/{e}/alpha", f"{e} α") for e in m.elements],
+                         name=f"{s}: α (stiffness)")
+        gamma = rrb.Grid(*[series(f"/{s}/elements/{e}/gamma", f"{e} γ") for e in m.elements],
+                         name=f"{s}: γ (damping)")
+        fit = rrb.Grid(series(f"/{s}/fit/mac", "MAC (updated model)"),
+                       series(f"/{s}/fit/frequency_error", "frequency error"),
+                       series(f"/{s}/fit/residual", "CMCM relative residual"),
+                       series(f"/{s}/fit/modes", "modes paired / unpaired / missing"),
+                       series(f"/{s}/input", "input counts"), name=f"{s}: fit & input")
+        top = rrb.Horizontal(rrb.Spatial2DView(origin=f"/{s}/map", name=f"{s}: damage map"),
+                             rrb.TextLogView(origin=f"/{s}/alarms", name=f"{s}: alarms"),
+                             column_shares=[3, 2])
+        tabs.append(rrb.Vertical(top, rrb.Tabs(alpha, gamma, fit), row_shares=[2, 3],
+                                 name=s))
+    root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
+    return rrb.Blueprint(root, rrb.TimePanel(timeline=TIMELINE, play_state="paused"),
+                         collapse_panels=True)
+
+
+def _nan(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def _time64(iso: str) -> np.datetime64:
+    return np.datetime64(iso.rstrip("Z"), "ns")
+
+
+def alpha_color(alpha: float | None) -> list[int]:
+    """Green (α ≥ 0) through yellow to red (α ≤ ALPHA_RED); grey when unknown."""
+    if alpha is None or not math.isfinite(alpha):
+        return [150, 150, 150]
+    t = min(max(alpha / ALPHA_RED, 0.0), 1.0)
+    return [int(40 + 215 * min(1.0, 2 * t)), int(180 * min(1.0, 2 * (1 - t))), 40]
+
+
+class RerunSink:
+    """One recording for a run (file and/or a viewer), fed with records, alerts and counts."""
+
+    def __init__(self, structures: Mapping[str, Monitored], file: str | None = None,
+                 connect: str | None = None, recording_id: str = "shm-monitor",
+                 application_id: str = "shm-monitor"):
+        import rerun as rr
+
+        self.rr = rr
+        self.structures = dict(structures)
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        self.rec.set_log_time_enabled(False)
+        self.rec.set_log_tick_enabled(False)
+        sinks = []
+        if file:
+            sinks.append(rr.FileSink(file))
+        if connect:
+            sinks.append(rr.GrpcSink(connect))
+        self.enabled = bool(sinks)
+        if sinks:
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.structures))
+        self.file = file
+        self._styles()
+
+    def _styles(self) -> None:
+        rr = self.rr
+        for s, m in self.structures.items():
+            for e in m.elements:
+                for p in ("alpha", "gamma"):
+                    self.rec.log(f"/{s}/elements/{e}/{p}", rr.SeriesLines(
+                        names=[f"{e} {p} {n}" for n in SERIES], colors=SERIES_COLORS[p],
+                        widths=[1.0, 2.5, 1.5, 1.5]), static=True)
+            self.rec.log(f"/{s}/fit/modes", rr.SeriesLines(
+                names=["paired", "unpaired", "missing"]), static=True)
+            self.rec.log(f"/{s}/input/counts", rr.SeriesLines(names=COUNTS), static=True)
+
+    # -- data -----------------------------------------------------------------------------
+
+    def records(self, records: Sequence[Mapping[str, Any]]) -> None:
+        """Draw accepted estimates (in time order) of any structures."""
+        if not self.enabled or not records:
+            return
+        by_structure: dict[str, list[Mapping[str, Any]]] = {}
+        for r in records:
+            if r["structure"] in self.structures:
+                by_structure.setdefault(r["structure"], []).append(r)
+        for s, recs in by_structure.items():
+            self._structure_records(s, recs)
+
+    def _series(self, entity: str, times: list[np.datetime64], rows: list[list[float]]
+                ) -> None:
+        rr = self.rr
+        if not rows:
+            return
+        if len(rows) < COLUMNS_FROM:
+            for t, row in zip(times, rows, strict=True):
+                self.rec.set_time(TIMELINE, timestamp=t)
+                self.rec.log(entity, rr.Scalars(row))
+            return
+        width = len(rows[0])
+        values = np.asarray(rows, float).reshape(-1)
+        self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, timestamp=np.array(
+            times))], columns=rr.Scalars.columns(scalars=values).partition([width] * len(rows)))
+
+    def _structure_records(self, s: str, recs: Sequence[Mapping[str, Any]]) -> None:
+        m = self.structures[s]
+        updated = [r for r in recs if r["status"] == "updated"]
+        times = [_time64(r["time"]) for r in updated]
+        for e in m.elements:
+            for p in ("alpha", "gamma"):
+                rows = []
+                for r in updated:
+                    chart = r.get("charts", {}).get(e, {}).get(p, [None] * 4)
+                    rows.append([_nan(r[p].get(e)), *(_nan(v) for v in chart[1:])])
+                self._series(f"/{s}/elements/{e}/{p}", times, rows)
+        self._fit(s, m, updated, times)
+        all_times = [_time64(r["time"]) for r in recs]
+        pairing = [r["pairing"] for r in recs]
+        self._series(f"/{s}/fit/modes", all_times,
+                     [[len(p["modes"]), len(p["unpaired"]), len(p["missing"])]
+                      for p in pairing])
+        step = 1 if len(recs) < COLUMNS_FROM else max(1, len(recs) // 200)
+        for k, r in enumerate(recs):
+            if k % step == 0 or k == len(recs) - 1 or r.get("alerts"):
+                self._map(s, m, r)
+            for a in r.get("alerts", []):
+                self._alert(a)
+
+    def _fit(self, s: str, m: Monitored, updated: Sequence[Mapping[str, Any]],
+             times: list[np.datetime64]) -> None:
+        self._series(f"/{s}/fit/residual", times, [[_nan(r["residual"])] for r in updated])
+        for n in m.cfg.modes:
+            mac_rows, err_rows, mode_times = [], [], []
+            for t, r in zip(times, updated, strict=True):
+                modes = r["pairing"]["modes"]
+                if n in modes and r.get("fit"):
+                    f = r["fit"][modes.index(n)]
+                    mac_rows.append([f["mac"]])
+                    err_rows.append([f["frequency_error"]])
+                    mode_times.append(t)
+            self._series(f"/{s}/fit/mac/mode{n}", mode_times, mac_rows)
+            self._series(f"/{s}/fit/frequency_error/mode{n}", mode_times, err_rows)
+
+    def _map(self, s: str, m: Monitored, r: Mapping[str, Any]) -> None:
+        rr = self.rr
+        nodes = m.model.nodes
+        strips, colors, labels, radii = [], [], [], []
+        active = {(e, p) for e, p, _k in r.get("alarms", [])}
+        span = max(1e-9, np.ptp([xy[0] for xy in nodes.values()]),
+                   np.ptp([xy[1] for xy in nodes.values()]))
+        for e in m.elements:
+            el = m.model.elements[e]
+            pts = [list(nodes[n]) for n in el.nodes]
+            if len(pts) == 1:  # a spring to ground: a short tick
+                pts.append([pts[0][0], pts[0][1] - 0.05 * span])
+            chart = r.get("charts", {}).get(e, {}).get("alpha", [None, None])
+            value = chart[1] if chart[1] is not None else r.get("alpha", {}).get(e)
+            strips.append(pts)
+            colors.append(alpha_color(value))
+            flag = " ALARM" if (e, "alpha") in active or (e, "gamma") in active else ""
+            labels.append(f"{e} α={value:+.3f}{flag}" if value is not None else e)
+            radii.append(0.012 * span if flag else 0.006 * span)
+        self.rec.set_time(TIMELINE, timestamp=_time64(r["time"]))
+        self.rec.log(f"/{s}/map", rr.LineStrips2D(strips, colors=colors, labels=labels,
+                                                 radii=radii, show_labels=True))
+
+    def _alert(self, a: Mapping[str, Any]) -> None:
+        rr = self.rr
+        level = {"raised": "ERROR" if a["severity"] == "critical" else "WARN",
+                 "cleared": "INFO"}.get(a["state"], "INFO")
+        text = (f"{a['element']} {a['parameter']} {a['kind']} alarm {a['state']} "
+                f"({a['severity']}): EWMA {a['value']:+.4g}, limit {a['threshold']:+.4g}, "
+                f"baseline {a['baseline_mean']:+.4g}, sequence {a['sequence']}")
+        self.rec.set_time(TIMELINE, timestamp=_time64(a["time"]))
+        self.rec.log(f"/{a['structure']}/alarms", rr.TextLog(text, level=level))
+
+    def counts(self, structure: str, time: str | None, counters: Mapping[str, int]) -> None:
+        """Cumulative input counts of a structure at measurement time ``time``."""
+        if not self.enabled or time is None or structure not in self.structures:
+            return
+        self.rec.set_time(TIMELINE, timestamp=_time64(time))
+        self.rec.log(f"/{structure}/input/counts",
+                     self.rr.Scalars([float(counters.get(k, 0)) for k in COUNTS]))
+
+    def close(self) -> None:
+        """Flush everything to the sinks and detach them."""
+        try:
+            self.rec.flush()
+        finally:
+            self.rec.disconnect()
+
+
+def rebuild(structures: Mapping[str, Monitored], records: Iterable[Mapping[str, Any]],
+            path: str, rejected: Mapping[str, list[tuple[str, dict]]] | None = None,
+            chunk: int = 2000) -> int:
+    """Write an .rrd of stored records (in time order); returns how many were drawn."""
+    sink = RerunSink(structures, file=path, recording_id="shm-history")
+    n, batch = 0, []
+    try:
+        for r in records:
+            batch.append(r)
+            if len(batch) >= chunk:
+                sink.records(batch)
+                n, batch = n + len(batch), []
+        sink.records(batch)
+        n += len(batch)
+        for s, points in (rejected or {}).items():
+            for time, counters in points:
+                sink.counts(s, time, counters)
+    finally:
+        sink.close()
+    return n
