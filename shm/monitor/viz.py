@@ -31,8 +31,9 @@ SERIES = ["estimate", "EWMA", "control limit", "absolute limit"]
 SERIES_COLORS = {"alpha": [[70, 130, 220], [20, 20, 120], [240, 160, 30], [220, 30, 30]],
                  "gamma": [[60, 170, 110], [10, 90, 40], [240, 160, 30], [220, 30, 30]]}
 COUNTS = ["accepted", "unusable", "rejected", "duplicates", "dropped"]
-COLUMNS_FROM = 8  # batches at least this long are sent as columns
+COLUMNS_FROM = 8  # when rebuilding, series at least this long are sent as columns
 ALPHA_RED = -0.3  # α drawn fully red
+ALPHA_AXIS = (-0.4, 0.1)
 
 
 def blueprint(structures: Mapping[str, Monitored]):
@@ -42,13 +43,18 @@ def blueprint(structures: Mapping[str, Monitored]):
     whole = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
                                  end=rrb.TimeRangeBoundary.infinite())
 
-    def series(origin: str, name: str):
-        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole)
+    axis = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                  end=rrb.TimeRangeBoundary.infinite()))
+
+    def series(origin: str, name: str, y: tuple[float, float] | None = None):
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole, axis_x=axis,
+                                  axis_y=rrb.ScalarAxis(range=y) if y else None,
+                                  plot_legend=rrb.PlotLegend(visible=False))
 
     tabs = []
     for s, m in structures.items():
-        alpha = rrb.Grid(*[series(f"/{s}/elements/{e}/alpha", f"{e} α") for e in m.elements],
-                         name=f"{s}: α (stiffness)")
+        alpha = rrb.Grid(*[series(f"/{s}/elements/{e}/alpha", f"{e} α", ALPHA_AXIS)
+                           for e in m.elements], name=f"{s}: α (stiffness)")
         gamma = rrb.Grid(*[series(f"/{s}/elements/{e}/gamma", f"{e} γ") for e in m.elements],
                          name=f"{s}: γ (damping)")
         fit = rrb.Grid(series(f"/{s}/fit/mac", "MAC (updated model)"),
@@ -56,14 +62,28 @@ def blueprint(structures: Mapping[str, Monitored]):
                        series(f"/{s}/fit/residual", "CMCM relative residual"),
                        series(f"/{s}/fit/modes", "modes paired / unpaired / missing"),
                        series(f"/{s}/input", "input counts"), name=f"{s}: fit & input")
-        top = rrb.Horizontal(rrb.Spatial2DView(origin=f"/{s}/map", name=f"{s}: damage map"),
+        (x0, x1), (y0, y1) = _bounds(m)
+        bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
+        top = rrb.Horizontal(rrb.Spatial2DView(origin=f"/{s}/map", name=f"{s}: damage map",
+                                               visual_bounds=bounds),
                              rrb.TextLogView(origin=f"/{s}/alarms", name=f"{s}: alarms"),
                              column_shares=[3, 2])
         tabs.append(rrb.Vertical(top, rrb.Tabs(alpha, gamma, fit), row_shares=[2, 3],
                                  name=s))
     root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
-    return rrb.Blueprint(root, rrb.TimePanel(timeline=TIMELINE, play_state="paused"),
-                         collapse_panels=True)
+    panel = rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed")
+    return rrb.Blueprint(root, panel, collapse_panels=True)
+
+
+def _bounds(m: Monitored) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A view of the structure with a margin (a flat beam gets some height)."""
+    xy = np.array(list(m.model.nodes.values()), float)
+    lo, hi = xy.min(0), xy.max(0)
+    span = max(float(np.max(hi - lo)), 1e-9)
+    cx, cy = (lo + hi) / 2
+    half_x = max(hi[0] - lo[0], 0.3 * span) / 2 + 0.08 * span
+    half_y = max(hi[1] - lo[1], 0.3 * span) / 2 + 0.08 * span
+    return (cx - half_x, cx + half_x), (cy - half_y, cy + half_y)
 
 
 def _nan(v: Any) -> float:
@@ -87,12 +107,15 @@ class RerunSink:
 
     def __init__(self, structures: Mapping[str, Monitored], file: str | None = None,
                  connect: str | None = None, recording_id: str = "shm-monitor",
-                 application_id: str = "shm-monitor"):
+                 application_id: str = "shm-monitor", columns: bool = False):
         import rerun as rr
 
         self.rr = rr
         self.structures = dict(structures)
-        self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        batching = None if connect else rr.ChunkBatcherConfig(
+            flush_tick=5.0, flush_num_bytes=8_000_000, flush_num_rows=200_000)
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id,
+                                      batcher_config=batching)
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         sinks = []
@@ -104,6 +127,9 @@ class RerunSink:
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.structures))
         self.file = file
+        # live rows go through the batcher (few, large chunks); send_columns makes one chunk
+        # per call, which only pays for long series (a rebuild)
+        self.columns_from = COLUMNS_FROM if columns else 1 << 62
         self._styles()
 
     def _styles(self) -> None:
@@ -136,7 +162,7 @@ class RerunSink:
         rr = self.rr
         if not rows:
             return
-        if len(rows) < COLUMNS_FROM:
+        if len(rows) < self.columns_from:
             for t, row in zip(times, rows, strict=True):
                 self.rec.set_time(TIMELINE, timestamp=t)
                 self.rec.log(entity, rr.Scalars(row))
@@ -163,7 +189,7 @@ class RerunSink:
         self._series(f"/{s}/fit/modes", all_times,
                      [[len(p["modes"]), len(p["unpaired"]), len(p["missing"])]
                       for p in pairing])
-        step = 1 if len(recs) < COLUMNS_FROM else max(1, len(recs) // 200)
+        step = 1 if len(recs) < self.columns_from else max(1, len(recs) // 200)
         for k, r in enumerate(recs):
             if k % step == 0 or k == len(recs) - 1 or r.get("alerts"):
                 self._map(s, m, r)
@@ -202,8 +228,8 @@ class RerunSink:
             strips.append(pts)
             colors.append(alpha_color(value))
             flag = " ALARM" if (e, "alpha") in active or (e, "gamma") in active else ""
-            labels.append(f"{e} α={value:+.3f}{flag}" if value is not None else e)
-            radii.append(0.012 * span if flag else 0.006 * span)
+            labels.append(f"{e} α={value:+.2f}{flag}" if flag and value is not None else e)
+            radii.append(0.014 * span if flag else 0.008 * span)
         self.rec.set_time(TIMELINE, timestamp=_time64(r["time"]))
         self.rec.log(f"/{s}/map", rr.LineStrips2D(strips, colors=colors, labels=labels,
                                                  radii=radii, show_labels=True))
@@ -238,7 +264,7 @@ def rebuild(structures: Mapping[str, Monitored], records: Iterable[Mapping[str, 
             path: str, rejected: Mapping[str, list[tuple[str, dict]]] | None = None,
             chunk: int = 2000) -> int:
     """Write an .rrd of stored records (in time order); returns how many were drawn."""
-    sink = RerunSink(structures, file=path, recording_id="shm-history")
+    sink = RerunSink(structures, file=path, recording_id="shm-history", columns=True)
     n, batch = 0, []
     try:
         for r in records:

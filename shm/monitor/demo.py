@@ -1,0 +1,170 @@
+"""``shm demo``: the service and the simulator in one process on loopback, a damage scenario on
+the paper's beam over simulated months, a summary table and ``demo.rrd``.
+
+Nothing to set up: a free 127.0.0.1 port, multicast scouting off, a fresh store in a temporary
+folder (unless one is given). The beam's element e4 loses 5 %, 10 % and 25 % of its stiffness
+four weeks apart while its damping rises; estimates come every two simulated hours with noise,
+occasional missing and spurious modes, and a malformed message now and then.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+from shm.monitor.config import DetectionConfig, MonitorConfig, RerunConfig, StructureConfig
+from shm.monitor.service import Service
+from shm.monitor.simulate import Scenario, beam_damage, describe, first_index_after, publish
+from shm.monitor.transport import free_port, loopback, open_session
+
+
+def demo_scenario(days: float = 140.0, interval_hours: float = 2.0, seed: int = 1,
+                  bad_every: int = 97, p_missing: float = 0.02, p_spurious: float = 0.05,
+                  dofs: tuple[str, ...] | None = None) -> Scenario:
+    interval = timedelta(hours=interval_hours)
+    return Scenario(count=int(days * 24 / interval_hours), interval=interval,
+                    damage=beam_damage(), seed=seed, bad_every=bad_every, p_missing=p_missing,
+                    p_spurious=p_spurious, dofs=dofs)
+
+
+def demo_config(port: int, store: str, rrd: str | None, expansion: str = "auto"
+                ) -> MonitorConfig:
+    beam = StructureConfig(name="paper-beam", model="paper-beam", expansion=expansion,
+                           detection=DetectionConfig())
+    return MonitorConfig(structures={"paper-beam": beam}, zenoh=loopback(port), store=store,
+                         queue_size=8192, rerun=RerunConfig(file=rrd, history=False))
+
+
+@dataclass
+class DemoResult:
+    scenario: Scenario
+    alerts: list[dict[str, Any]]
+    rejected: int
+    state: dict[str, Any]
+    published: dict[str, int]
+    seconds: float
+    rrd: str | None
+    damage_index: list[int] = field(default_factory=list)
+
+    def delay(self, alert: dict[str, Any]) -> int | None:
+        """Estimates from the onset of the damage step in force to this alert."""
+        starts = [i for i in self.damage_index if i <= alert["sequence"]]
+        return alert["sequence"] - starts[-1] if starts else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "structure": self.scenario.structure,
+            "estimates": self.scenario.count,
+            "simulated_days": self.scenario.count * self.scenario.interval.total_seconds()
+            / 86400,
+            "damage": describe(self.scenario),
+            "published": self.published,
+            "counters": self.state.get("counters", {}),
+            "dropped": self.state.get("dropped", 0),
+            "rejected_published": self.rejected,
+            "alerts": [{"element": a["element"], "parameter": a["parameter"],
+                        "kind": a["kind"], "severity": a["severity"], "state": a["state"],
+                        "time": a["time"], "sequence": a["sequence"],
+                        "value": a["value"], "threshold": a["threshold"],
+                        "estimates_after_onset": self.delay(a)} for a in self.alerts],
+            "seconds": round(self.seconds, 2),
+            "rrd": self.rrd,
+        }
+
+
+def run_demo(rrd: str | None = "demo.rrd", store: str | None = None, rate: float = 400.0,
+             scenario: Scenario | None = None, expansion: str = "auto") -> DemoResult:
+    """Run the whole demo; the store lives in a temporary folder unless ``store`` is given."""
+    scenario = scenario or demo_scenario()
+    tmp = None
+    if store is None:
+        tmp = tempfile.mkdtemp(prefix="shm-demo-")
+        store = str(Path(tmp) / "demo.sqlite")
+    port = free_port()
+    cfg = demo_config(port, store, rrd, expansion)
+    alerts: list[dict[str, Any]] = []
+    rejected = [0]
+    lock = threading.Lock()
+
+    def on_alert(sample) -> None:
+        with lock:
+            alerts.append(json.loads(sample.payload.to_bytes()))
+
+    def on_rejected(_sample) -> None:
+        with lock:
+            rejected[0] += 1
+
+    start = time.perf_counter()
+    service = Service(cfg)
+    client = None
+    try:
+        service.start()
+        client = open_session(loopback(port, listen=False))
+        subs = [client.declare_subscriber(cfg.key("*", "alerts"), on_alert),
+                client.declare_subscriber(cfg.key("*", "rejected"), on_rejected)]
+        _wait_connected(client, cfg.key(scenario.structure, "service"))
+        published = publish(client, scenario, cfg.key_prefix, rate=rate)
+        service.wait_idle(timeout=120)
+        time.sleep(0.1)  # the last alerts on their way
+        state = service.state(scenario.structure)
+        for s in subs:
+            s.undeclare()
+    finally:
+        if client is not None:
+            client.close()
+        service.stop()
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+    days = [d.day for d in sorted(scenario.damage, key=lambda d: d.day)]
+    index = [scenario.first_sequence + first_index_after(scenario, d) for d in days]
+    alerts.sort(key=lambda a: (a["time"], a["sequence"]))
+    return DemoResult(scenario, alerts, rejected[0], state, published,
+                      time.perf_counter() - start, rrd, index)
+
+
+def _wait_connected(session, token_key: str, timeout: float = 5.0) -> None:
+    """Until the service's liveliness token is visible (so nothing published is lost)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(r.ok is not None for r in session.liveliness().get(token_key, timeout=0.5)):
+            return
+        time.sleep(0.05)
+
+
+def summary_table(result: DemoResult) -> str:
+    """The demo's printed summary."""
+    d = result.to_dict()
+    c = d["counters"]
+    lines = [f"shm demo: {d['structure']}, {d['estimates']} estimates over "
+             f"{d['simulated_days']:.0f} simulated days in {d['seconds']:.1f} s",
+             "scripted damage:"]
+    lines += [f"  {line}" for line in d["damage"]]
+    lines.append(f"input: {c.get('accepted', 0)} accepted ({c.get('updated', 0)} updated, "
+                 f"{c.get('unusable', 0)} unusable), {c.get('rejected', 0)} rejected, "
+                 f"{c.get('duplicates', 0)} duplicates, {d['dropped']} dropped")
+    lines.append("")
+    head = ("element", "parameter", "kind", "state", "time", "seq", "EWMA", "limit", "after")
+    rows = [(a["element"], a["parameter"], a["kind"], a["state"], a["time"],
+             str(a["sequence"]), f"{a['value']:+.4f}", f"{a['threshold']:+.4f}",
+             "" if a["estimates_after_onset"] is None else str(a["estimates_after_onset"]))
+            for a in d["alerts"]]
+    if not rows:
+        lines.append("no alarms")
+    else:
+        widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(head)]
+        fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+        lines += [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
+        lines += [fmt.format(*r) for r in rows]
+        lines.append("(after: estimates since the onset of the damage step in force)")
+    flagged = sorted({a["element"] for a in d["alerts"] if a["state"] == "raised"})
+    lines.append(f"elements flagged: {', '.join(flagged) or 'none'}")
+    if d["rrd"]:
+        lines.append(f"recording: {d['rrd']} (open with: rerun {d['rrd']})")
+    return "\n".join(lines)
