@@ -7,6 +7,7 @@ See ``config/monitor.yaml`` for a commented example.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -241,7 +242,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
 
 def _path(value: str, base: Path) -> str:
     p = Path(value)
-    return str(p if p.is_absolute() else base / p)
+    return os.path.normpath(p if p.is_absolute() else base / p)
 
 
 def _zenoh(obj: Any, source: str, base: Path) -> ZenohConfig:
