@@ -262,7 +262,8 @@ class Service:
         last = (-1, -1)
         while time.monotonic() < deadline:
             now = (self.queue.put_count, self.processed)
-            if now == last and not len(self.queue) and self.processed == self.queue.put_count:
+            done = self.processed + self.queue.dropped == self.queue.put_count
+            if now == last and not len(self.queue) and done:
                 return True
             last = now
             time.sleep(quiet)

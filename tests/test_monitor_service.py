@@ -1,0 +1,179 @@
+"""The service end to end over real zenoh sessions on 127.0.0.1 (free ports, no multicast
+scouting): damage found on exactly the damaged element, silence on healthy data, the state
+queryable, rejections, the drop policy, liveliness, and the .rrd files read back."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from monitor_support import (
+    Collector,
+    alive,
+    column,
+    query_state,
+    rrd_entities,
+    running,
+    wait_token,
+)
+
+from shm.monitor.demo import demo_scenario, run_demo
+from shm.monitor.simulate import BAD_KINDS, Scenario, Simulator, first_index_after, publish
+from shm.monitor.store import Store
+from shm.monitor.transport import loopback, open_session
+
+# Stated detection bound: an alarm comes within this many estimates after the truth passes
+# the threshold (measured: 3–6 with the default chart, λ = 0.25, L = 6, persistence 3).
+DETECTION_BOUND = 10
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("demo")
+    result = run_demo(rrd=str(tmp / "demo.rrd"), store=str(tmp / "demo.sqlite"),
+                      scenario=demo_scenario(days=126))
+    return result, tmp
+
+
+def test_damage_raises_alarms_on_exactly_the_damaged_element(demo):
+    result, _ = demo
+    summary = result.to_dict()
+    raised = [a for a in summary["alerts"] if a["state"] == "raised"]
+    assert {a["element"] for a in summary["alerts"]} == {"e4"}
+    assert {(a["parameter"], a["kind"]) for a in raised} == {
+        ("alpha", "statistical"), ("gamma", "statistical"),
+        ("alpha", "absolute"), ("gamma", "absolute")}
+    assert all(a["state"] == "raised" for a in summary["alerts"])  # the damage persists
+    sc = result.scenario
+    onset = [first_index_after(sc, d.day) for d in sorted(sc.damage, key=lambda d: d.day)]
+    by = {(a["parameter"], a["kind"]): a["sequence"] for a in raised}
+    # 5 % stiffness loss (and γ 0.002 → 0.02) passes the statistical limits at step 1
+    assert 0 <= by["alpha", "statistical"] - onset[0] <= DETECTION_BOUND
+    assert 0 <= by["gamma", "statistical"] - onset[0] <= DETECTION_BOUND
+    # the absolute limits (α −0.2, γ 0.1) are passed by the truth at step 3
+    assert 0 <= by["alpha", "absolute"] - onset[2] <= DETECTION_BOUND
+    assert 0 <= by["gamma", "absolute"] - onset[2] <= DETECTION_BOUND
+    bad = sum(n for kind, n in summary["published"].items() if kind != "estimate")
+    unknown = summary["published"].get("unknown-structure", 0)
+    assert summary["rejected_published"] == bad == summary["counters"]["rejected"] + unknown
+    assert summary["dropped"] == 0
+    assert set(summary["alerts"][0]) >= {"element", "parameter", "state", "time"}
+
+
+def test_demo_recording_holds_series_alarms_and_damage_map(demo):
+    result, tmp = demo
+    rows, batches = rrd_entities(tmp / "demo.rrd")
+    updated = result.state["counters"]["updated"]
+    for e in ("e1", "e4", "e10"):
+        for p in ("alpha", "gamma"):
+            values = column(batches[f"/paper-beam/elements/{e}/{p}"], "Scalars:scalars")
+            assert len(values) == updated and all(len(v) == 4 for v in values)
+    e4 = column(batches["/paper-beam/elements/e4/alpha"], "Scalars:scalars")
+    value, ewma, control, absolute = e4[-1]
+    assert ewma < absolute == -0.2 and ewma < control  # the EWMA past both limits
+    texts = [t for row in column(batches["/paper-beam/alarms"], "TextLog:text") for t in row]
+    assert any(t.startswith("e4 alpha statistical alarm raised") for t in texts)
+    assert any(t.startswith("e4 gamma absolute alarm raised") for t in texts)
+    colors = column(batches["/paper-beam/map"], "LineStrips2D:colors")
+    labels = column(batches["/paper-beam/map"], "LineStrips2D:labels")
+    last, names = colors[-1], labels[-1]
+    assert len(last) == 10 and names[3].startswith("e4") and "ALARM" in names[3]
+    rgba = [((c >> 24) & 255, (c >> 16) & 255) for c in last]  # (red, green)
+    assert rgba[3][0] > 200 and rgba[3][1] < 100  # e4 red
+    assert all(g > 150 for k, (_r, g) in enumerate(rgba) if k != 3)  # the others green
+    for entity in ("/paper-beam/fit/residual", "/paper-beam/fit/mac/mode1",
+                   "/paper-beam/fit/frequency_error/mode4", "/paper-beam/fit/modes",
+                   "/paper-beam/input/counts"):
+        assert rows[entity] > 0, entity
+
+
+def test_history_rebuilds_the_same_series(demo, tmp_path):
+    from shm.monitor.history import export_csv, rebuild_rrd
+
+    _, tmp = demo
+    store = Store(tmp / "demo.sqlite", readonly=True)
+    n = rebuild_rrd(store, str(tmp_path / "history.rrd"))
+    csv = export_csv(store).splitlines()
+    assert n == store.count() == len(csv) - 1
+    rows, batches = rrd_entities(tmp_path / "history.rrd")
+    texts = [t for row in column(batches["/paper-beam/alarms"], "TextLog:text") for t in row]
+    assert sum("raised" in t for t in texts) == 4
+    series = column(batches["/paper-beam/elements/e4/alpha"], "Scalars:scalars")
+    assert len(series) == rows["/paper-beam/fit/residual"] > 1000
+
+
+def test_healthy_estimates_raise_no_alarm_and_state_answers(tmp_path):
+    with running(tmp_path) as (service, client, cfg):
+        alerts = Collector(client, cfg.key("*", "alerts"))
+        scenario = Scenario(count=720, seed=11, p_missing=0.02, p_spurious=0.05)
+        publish(client, scenario, rate=500)
+        assert service.wait_idle(60)
+        state = query_state(client, cfg.key("paper-beam", "state"))
+    assert alerts.items == []
+    assert state["counters"]["accepted"] == 720
+    charted = state["estimates_charted"]
+    assert charted - service.cfg.structures["paper-beam"].detection.baseline_estimates >= 500
+    assert set(state["elements"]) == {f"e{k}" for k in range(1, 11)}
+    for e in state["elements"].values():
+        for p in ("alpha", "gamma"):
+            assert e[p]["control_limit"] is not None and not e[p]["alarms"]["statistical"][
+                "active"]
+    assert state["active_alarms"] == []
+
+
+def test_every_bad_message_kind_is_rejected_counted_and_published(tmp_path):
+    with running(tmp_path, max_message_bytes=200_000) as (service, client, cfg):
+        rejected = Collector(client, cfg.key("*", "rejected"))
+        updates = Collector(client, cfg.key("paper-beam", "updates"))
+        sim = Simulator(Scenario(oversized_bytes=300_000))
+        pubs = {}
+        for kind in BAD_KINDS * 2:
+            name, payload = sim.malformed(kind)
+            key = cfg.key(name, "modal")
+            pubs.setdefault(key, client.declare_publisher(key))
+            pubs[key].put(payload)
+        client.put(cfg.key("paper-beam", "modal"), sim.estimate(0).to_json())
+        assert rejected.wait(2 * len(BAD_KINDS)) and updates.wait(1)
+        state = query_state(client, cfg.key("paper-beam", "state"))
+    reasons = [r["reason"] for r in rejected.items]
+    assert len(reasons) == 2 * len(BAD_KINDS)
+    assert state["counters"]["rejected"] == 2 * (len(BAD_KINDS) - 1)  # one names no structure
+    assert state["counters"]["accepted"] == 1 and updates.items[0]["status"] == "updated"
+    for needle in ("not valid JSON", "not UTF-8", "schema", "modes: missing", "NaN",
+                   "oversized", "unknown structure", "unknown DOF", "has 29 entries",
+                   "was published on the key", "imaginary part", "RFC 3339"):
+        assert any(needle in r for r in reasons), needle
+    assert "cfg" not in reasons[0] and "Traceback" not in "".join(reasons)
+
+
+def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path):
+    with running(tmp_path, queue={"size": 8}) as (service, client, cfg):
+        sim = Simulator(Scenario(count=300, seed=4))
+        payloads = [sim.estimate(k).to_json().encode() for k in range(300)]
+        pub = client.declare_publisher(cfg.key("paper-beam", "modal"))
+        for p in payloads:
+            pub.put(p)
+        assert service.wait_idle(60)
+        state = query_state(client, cfg.key("paper-beam", "state"))
+    assert state["queue"]["policy"] == "drop-oldest"
+    assert state["dropped"] > 0
+    assert state["counters"]["accepted"] + state["dropped"] == 300
+
+
+def test_liveliness_token_lives_while_running(tmp_path):
+    port_holder = {}
+    with running(tmp_path) as (service, client, cfg):
+        key = cfg.key("paper-beam", "service")
+        assert alive(client, key)
+        port_holder["port"] = int(cfg.zenoh.listen[0].rsplit(":", 1)[1])
+        watcher = open_session(loopback(port_holder["port"], listen=False))
+        try:
+            wait_token(watcher, key)
+        finally:
+            watcher.close()
+    other = open_session(loopback(port_holder["port"], listen=True))  # the port is free again
+    try:
+        time.sleep(0.1)
+        assert not alive(other, key)
+    finally:
+        other.close()
