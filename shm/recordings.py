@@ -116,8 +116,7 @@ class AmbientModel:
 
     def state_covariance(self) -> np.ndarray:
         """Stationary state covariance Σ = A Σ Aᵀ + B Bᵀ."""
-        sigma = sla.solve_discrete_lyapunov(self.A, self.B @ self.B.T)
-        return (sigma + sigma.T) / 2
+        return stationary_covariance(self.A, self.B @ self.B.T)
 
     def output_covariances(self, max_lag: int) -> np.ndarray:
         """Exact R_i = E[y_{k+i} y_kᵀ] for i = 0..max_lag: (max_lag+1, channels, channels)."""
@@ -139,6 +138,27 @@ class AmbientModel:
         """Continuous-time eigenvalues of the structure, λ = ln(μ)·fs (all of them)."""
         mu = sla.eigvals(self.A[: self.n_structural, : self.n_structural])
         return np.log(mu.astype(complex)) * self.sample_rate
+
+
+def stationary_covariance(a: np.ndarray, q: np.ndarray, max_doublings: int = 80) -> np.ndarray:
+    """Solution of the discrete Lyapunov equation Σ = A Σ Aᵀ + Q by doubling (Smith's method).
+
+    Σ = Σ_k A^k Q (A^k)ᵀ summed 2^j terms at a time. Accurate also for the lightly damped modes
+    of structures (|μ| → 1), where the bilinear transformation behind
+    ``scipy.linalg.solve_discrete_lyapunov`` perturbs the problem and can be far off.
+    """
+    rho = float(np.max(np.abs(sla.eigvals(a)))) if a.size else 0.0
+    if rho >= 1 - 1e-13:
+        raise ShmError("the model has an undamped or unstable mode, so its response to random "
+                       "forces has no stationary state: add damping")
+    sigma, power = np.array(q, dtype=float), np.array(a, dtype=float)
+    for _ in range(max_doublings):
+        step = power @ sigma @ power.T
+        sigma += step
+        if np.abs(step).max() <= 1e-17 * np.abs(sigma).max():
+            break
+        power = power @ power
+    return (sigma + sigma.T) / 2
 
 
 def _dense(matrix, name: str) -> np.ndarray:
@@ -219,6 +239,9 @@ def ambient_model(K, C, M, dofs: Sequence[str], sample_rate: float,
         raise ShmError("force standard deviation must be finite and ≥ 0")
     a, b, c_out, d = continuous_model(K, C, M, i_in, i_out)
     ad, bd = zoh(a, b, 1.0 / sample_rate)
+    if np.max(np.abs(sla.eigvals(ad))) >= 1 - 1e-13:
+        raise ShmError("the model has an undamped mode (no stationary response to random "
+                       "forces): add damping, e.g. a damping correction")
     bd, d = bd * std, d * std
     if lowpass_hz is not None:
         ad, bd, c_out, d = _with_filter(ad, bd, c_out, d, lowpass_filter(

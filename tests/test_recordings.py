@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 import scipy.sparse as sp
 from chain_model import DOFS, chain, exact_modes
 from hypothesis import given, settings
@@ -24,6 +25,7 @@ from shm.recordings import (
     read_recording,
     simulate,
     simulate_to_file,
+    stationary_covariance,
     write_recording,
     zoh,
 )
@@ -139,6 +141,20 @@ def test_sensor_noise_is_the_requested_percentage_of_rms():
     np.testing.assert_allclose(ratio, 0.10, rtol=0.03)
 
 
+def test_stationary_covariance_solves_the_discrete_lyapunov_equation():
+    model = chain_model()
+    q = model.B @ model.B.T
+    sigma = stationary_covariance(model.A, q)
+    np.testing.assert_allclose(sigma, sla.solve_discrete_lyapunov(model.A, q), rtol=1e-8,
+                               atol=1e-12 * np.abs(sigma).max())
+    # lightly damped (ζ = 1e-4 at 1 Hz, 1 kHz sampling: |μ| = 0.9999994)
+    K, M = np.array([[4 * np.pi**2]]), np.array([[1.0]])
+    light = ambient_model(K, 2e-4 * 2 * np.pi * M, M, ["a.ux"], 1000.0)
+    s = stationary_covariance(light.A, light.B @ light.B.T)
+    resid = light.A @ s @ light.A.T - s + light.B @ light.B.T
+    assert np.abs(resid).max() < 1e-9 * np.abs(s).max()
+
+
 def test_bad_model_inputs_are_shm_errors():
     K, C, M = chain()
     with pytest.raises(ShmError, match="positive definite"):
@@ -149,6 +165,8 @@ def test_bad_model_inputs_are_shm_errors():
         ambient_model(K, C, M, DOFS, 50.0, lowpass_hz=30.0)
     with pytest.raises(ShmError, match="DOF names"):
         ambient_model(K, C, M, DOFS[:3], 50.0)
+    with pytest.raises(ShmError, match="undamped"):
+        ambient_model(K, np.zeros((5, 5)), M, DOFS, 50.0)
 
 
 # ------------------------------------------------------------------ files

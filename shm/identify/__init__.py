@@ -1,0 +1,24 @@
+"""Operational modal analysis: accelerations in, complex modes (``shm.modal/1``) out.
+
+- :func:`identify` — SSI-COV with automatic interpretation and bootstrap uncertainty;
+- :func:`merge_setups` — one set of shapes from several setups sharing reference channels.
+"""
+
+from shm.identify.core import IdentificationResult, IdentifiedMode, identify, identify_covariances
+from shm.identify.multisetup import MergeResult, merge_setups, spectral_similarity
+from shm.identify.shapes import mac, mpc, normalise
+from shm.identify.stabilization import Criteria
+
+__all__ = [
+    "Criteria",
+    "IdentificationResult",
+    "IdentifiedMode",
+    "MergeResult",
+    "identify",
+    "identify_covariances",
+    "mac",
+    "merge_setups",
+    "mpc",
+    "normalise",
+    "spectral_similarity",
+]

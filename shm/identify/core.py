@@ -1,0 +1,211 @@
+"""From a recording to modal estimates: SSI-COV, automatic interpretation, uncertainty.
+
+:func:`identify` computes the output covariances of ``n_segments`` consecutive segments of the
+record, runs SSI-COV on their average, interprets the stabilization diagram automatically and
+estimates the uncertainty of every mode by a bootstrap over the segments: resampled averages of
+the segment covariances are identified again at the mode's model order, and the standard
+deviation of the matched poles is reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+
+from shm.errors import ShmError
+from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
+from shm.identify.shapes import mac, mpc, normalise
+from shm.identify.ssi import SsiResult, default_block_rows, poles_at, segment_covariances, ssi_cov
+from shm.identify.stabilization import Criteria, StabilizationResult, interpret
+from shm.recordings import Recording, channel_indices
+
+DEFAULT_MAX_ORDER = 80
+
+
+@dataclass(frozen=True)
+class IdentifiedMode:
+    """One physical mode: λ = −ζω + iω√(1−ζ²), shape normalised to its largest entry (1+0j)."""
+
+    frequency_hz: float
+    damping_ratio: float
+    eigenvalue: complex
+    shape: np.ndarray
+    mpc: float
+    std_frequency_hz: float | None = None
+    std_damping_ratio: float | None = None
+    order: int = 0  # model order the shape comes from
+    n_orders: int = 0  # model orders at which the mode was stable
+    orders: tuple[int, ...] = field(default=(), repr=False)  # those orders
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    """Modes identified from one recording, with the diagnostics that produced them."""
+
+    channels: tuple[str, ...]
+    references: tuple[str, ...]
+    sample_rate: float
+    duration: float
+    modes: tuple[IdentifiedMode, ...]
+    ssi: SsiResult | None = field(default=None, repr=False)
+    stabilization: StabilizationResult | None = field(default=None, repr=False)
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        return np.array([m.frequency_hz for m in self.modes])
+
+    @property
+    def damping_ratios(self) -> np.ndarray:
+        return np.array([m.damping_ratio for m in self.modes])
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        return np.array([m.eigenvalue for m in self.modes], dtype=complex)
+
+    @property
+    def shapes(self) -> np.ndarray:
+        """(channels, modes), each column normalised to its largest entry."""
+        if not self.modes:
+            return np.empty((len(self.channels), 0), complex)
+        return np.column_stack([m.shape for m in self.modes])
+
+    def to_estimate(self, structure: str, time: datetime | None = None,
+                    sequence: int | None = None) -> ModalEstimate:
+        """The ``shm.modal/1`` estimate (validated: channel names must be ``<node>.<dof>``)."""
+        if not self.modes:
+            raise ShmError("no mode was identified, so there is no estimate to write")
+        estimate = make_estimate(
+            structure, self.channels, self.eigenvalues, self.shapes, time=time,
+            sequence=sequence, std_frequency_hz=[m.std_frequency_hz for m in self.modes],
+            std_damping_ratio=[m.std_damping_ratio for m in self.modes],
+            mpc=[min(1.0, m.mpc) for m in self.modes])
+        return estimate_from_dict(estimate.to_dict(), "identified estimate")
+
+    def table(self) -> str:
+        """A plain-text table of the modes."""
+        lines = [f"{len(self.modes)} modes from {len(self.channels)} channels, "
+                 f"{self.duration:.1f} s at {self.sample_rate:g} Hz",
+                 " mode  f (Hz)     ±std      zeta (%)  ±std     MPC    orders"]
+        for k, m in enumerate(self.modes, 1):
+            sf = "" if m.std_frequency_hz is None else f"{m.std_frequency_hz:.4f}"
+            sz = "" if m.std_damping_ratio is None else f"{100 * m.std_damping_ratio:.3f}"
+            lines.append(f" {k:4d}  {m.frequency_hz:9.4f}  {sf:>8s}  {100 * m.damping_ratio:8.3f}"
+                         f"  {sz:>7s}  {m.mpc:5.3f}  {m.n_orders:6d}")
+        return "\n".join(lines)
+
+
+def identify_covariances(covariances: np.ndarray, sample_rate: float, channels: Sequence[str],
+                         references: Sequence[str] | None = None, max_order: int | None = None,
+                         block_rows: int | None = None, criteria: Criteria | None = None,
+                         duration: float = math.nan) -> IdentificationResult:
+    """Identify modes from output covariances R_0..R_L (lags, channels, references)."""
+    channels = tuple(channels)
+    references = channels if references is None else tuple(references)
+    max_order = max_order or DEFAULT_MAX_ORDER
+    ssi = ssi_cov(covariances, sample_rate, max_order, block_rows)
+    stab = interpret(ssi, criteria)
+    modes = tuple(IdentifiedMode(
+        frequency_hz=c.frequency_hz, damping_ratio=c.damping_ratio, eigenvalue=c.eigenvalue,
+        shape=normalise(c.shape), mpc=c.mpc, order=c.order, n_orders=c.n_orders,
+        orders=c.orders)
+        for c in stab.modes)
+    settings = {"max_order": max_order, "block_rows": ssi.block_rows,
+                "criteria": criteria or Criteria()}
+    return IdentificationResult(channels, references, float(sample_rate), duration, modes, ssi,
+                                stab, settings)
+
+
+def identify(recording: Recording, dofs: Sequence[str] | None = None,
+             references: Sequence[str] | None = None, max_order: int | None = None,
+             block_rows: int | None = None, criteria: Criteria | None = None,
+             n_segments: int = 10, n_bootstrap: int = 40,
+             seed: int | None = 0) -> IdentificationResult:
+    """Identify the physical modes of a recording (channels ``dofs``, default all).
+
+    ``references``: channels on the right of the covariances (default all). ``n_segments``
+    consecutive segments give the bootstrap uncertainty (``n_bootstrap`` replicates; 0 for none).
+    """
+    if dofs is not None:
+        recording = recording.select(dofs)
+    source = recording.source or "recording"
+    ref_names = recording.channels if references is None else tuple(references)
+    ref_index = channel_indices(recording.channels, ref_names, source)
+    max_order = max_order or DEFAULT_MAX_ORDER
+    p = block_rows or default_block_rows(max_order, len(ref_index))
+    max_lag = 2 * p
+    n_segments = max(1, n_segments)
+    while n_segments > 1 and recording.n_samples // n_segments <= 4 * max_lag:
+        n_segments //= 2
+    try:
+        segments = segment_covariances(recording.data, max_lag, n_segments, ref_index)
+    except ShmError as exc:
+        raise exc.within(source) from None
+    result = identify_covariances(segments.mean(axis=0), recording.sample_rate,
+                                  recording.channels, ref_names, max_order, p, criteria,
+                                  recording.duration)
+    if n_bootstrap and n_segments >= 4 and result.modes:
+        result = with_bootstrap_std(result, segments, n_bootstrap, seed)
+    result.settings.update(n_segments=n_segments, n_bootstrap=n_bootstrap, source=source)
+    return result
+
+
+def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_bootstrap: int,
+                       seed: int | None = 0, orders_per_mode: int = 8) -> IdentificationResult:
+    """Standard deviations of frequency and damping from segment-bootstrap replicates.
+
+    Each replicate averages a resample (with replacement) of the segment covariances and repeats
+    the estimator: the median of the poles matching the mode at its stable orders among
+    ``orders_per_mode`` orders spread over the diagram.
+    """
+    rng = np.random.default_rng(seed)
+    ssi = result.ssi
+    grid = set(_spread(sorted(set().union(*(m.orders for m in result.modes))), orders_per_mode))
+    chosen = [tuple(o for o in m.orders if o in grid) or (m.order,) for m in result.modes]
+    all_orders = sorted(set().union(*chosen))
+    n_seg = segments.shape[0]
+    samples: list[list[tuple[float, float]]] = [[] for _ in result.modes]
+    for _ in range(n_bootstrap):
+        cov = segments[rng.integers(0, n_seg, n_seg)].mean(axis=0)
+        poles = poles_at(cov, result.sample_rate, all_orders, ssi.block_rows, ssi.block_cols)
+        for k, mode in enumerate(result.modes):
+            found = [m for m in (_match(poles[o], mode) for o in chosen[k]) if m is not None]
+            if len(found) > len(chosen[k]) // 2:
+                samples[k].append(tuple(np.median(np.array(found), axis=0)))
+    modes = []
+    for mode, values in zip(result.modes, samples, strict=True):
+        if len(values) >= max(3, n_bootstrap // 2):
+            f, z = np.array(values).T
+            mode = replace(mode, std_frequency_hz=float(np.std(f, ddof=1)),
+                           std_damping_ratio=float(np.std(z, ddof=1)))
+        modes.append(mode)
+    return replace(result, modes=tuple(modes))
+
+
+def _spread(orders: Sequence[int], count: int) -> tuple[int, ...]:
+    """Up to ``count`` orders evenly spread over ``orders``."""
+    index = np.unique(np.linspace(0, len(orders) - 1, min(count, len(orders))).round().astype(int))
+    return tuple(orders[i] for i in index)
+
+
+def _match(poles, mode: IdentifiedMode, tolerance: float = 0.05) -> tuple[float, float] | None:
+    """Frequency and damping of the pole nearest to ``mode`` (|Δλ|/|λ| + 1 − MAC)."""
+    if poles.eigenvalues.size == 0:
+        return None
+    lam = poles.eigenvalues
+    d = np.abs(lam - mode.eigenvalue) / abs(mode.eigenvalue)
+    d = d + 1 - np.atleast_1d(mac(poles.shapes, mode.shape[:, None]).ravel())
+    k = int(np.argmin(d))
+    if d[k] > tolerance:
+        return None
+    return float(abs(lam[k]) / (2 * math.pi)), float(-lam[k].real / abs(lam[k]))
+
+
+def mode_mpc(shape: np.ndarray) -> float:
+    """MPC of one shape (re-exported for merged shapes)."""
+    return float(mpc(shape))
