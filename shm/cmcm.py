@@ -20,13 +20,12 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sl
-import scipy.optimize as so
 
 from shm import expansion as ex
 from shm.basis import Projector
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
+from shm.joint import JointProblem, solve_joint
 from shm.modal import Modes, model_modes, pair_modes, real_modes, with_families
 from shm.model import COEFFICIENT, FAMILIES, Model
 from shm.solve import LstsqResult, constrained_lstsq, describe_direction
@@ -386,8 +385,16 @@ def update(model: Model | Baseline, measured: ModalEstimate | Measurement, *,
                            max_iterations=max_iterations, tol=tol)
             start = np.array([first.x[first.labels.index(lab)] if lab in first.labels else 0.0
                               for lab in params.labels])
-        result, shapes, iterations = _iterate_dynamic(baseline, measured, params, system,
-                                                      solve, A, b, start, max_iterations, tol)
+        def weights(shapes: np.ndarray) -> np.ndarray:
+            if weighting == "none":
+                return np.ones(baseline.n_test * measured.n)
+            return equation_weights(baseline, measured.eigenvalues, shapes,
+                                    measured.std_eigenvalue, shape_noise)
+
+        problem = JointProblem(baseline, measured, params, weights)
+        x, iterations = solve_joint(problem, A, b, start, max_iterations, tol)
+        shapes = problem.shapes(x)
+        result = solve(baseline, shapes)
     coeffs = params.split(result.x)
     ok = result.full_rank
     message = ("full rank" if ok else
@@ -399,39 +406,3 @@ def update(model: Model | Baseline, measured: ModalEstimate | Measurement, *,
         iterations=iterations, n_equations=2 * baseline.n_test * measured.n, baseline=baseline,
         measurement=measured, expanded_shapes=shapes, dofs=mdl.dofs,
     )
-
-
-def _iterate_dynamic(baseline: Baseline, measured: Measurement, params: Parameters, system,
-                     solve, A: np.ndarray, b: np.ndarray, start: np.ndarray | None,
-                     max_iterations: int, tol: float):
-    """Expansion with the updated model itself: x minimizes the weighted cross-equation
-    residual W(G(x)x − f(x)) where the unmeasured shape entries are re-expanded from the
-    model at x (modal dynamic residual, NOTES.md).
-
-    Solved by Levenberg–Marquardt in the null space of the constraints, from the baseline (or
-    ``start``); at a noise-free truth the residual is zero, and convergence takes tens of steps
-    where alternating expansion and update with relaxation needs hundreds — or diverges.
-    """
-    mdl = baseline.model
-    calls = {"n": 0}
-    null = sl.null_space(A) if len(A) else np.eye(len(params.entries))
-    x0 = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(len(params.entries))
-
-    def expand(x: np.ndarray) -> np.ndarray:
-        c = params.split(x)
-        K, C, M = mdl.matrices(c["alpha"], c["beta"], c["gamma"])
-        return ex.dynamic_expand(K, C, M, measured.dof_index, measured.eigenvalues,
-                                 measured.shapes)
-
-    def residual(z: np.ndarray) -> np.ndarray:
-        calls["n"] += 1
-        x = x0 + null @ z
-        G, f = system(baseline, expand(x))
-        return G @ x - f
-
-    z_start = np.zeros(null.shape[1]) if start is None else null.T @ (start - x0)
-    sol = so.least_squares(residual, z_start, method="lm", x_scale="jac", xtol=tol, ftol=tol,
-                           gtol=tol, max_nfev=max_iterations)
-    x = x0 + null @ sol.x
-    shapes = expand(x)
-    return solve(baseline, shapes), shapes, calls["n"]

@@ -1,0 +1,154 @@
+"""``shm paper``, ``shm update`` and ``shm modes``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from shm.errors import ShmError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("paper", help="reproduce every numerical study of the CMCM paper")
+    p.add_argument("--draws", type=int, default=200, help="noise draws for Fig. 8 (default 200)")
+    p.add_argument("--only", nargs="*", choices=["fig2", "table1", "fig5", "fig6", "fig7",
+                                                  "fig8"], help="run only these studies")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_paper)
+
+    p = sub.add_parser("update", help="one CMCM update of a model from a modal estimate")
+    p.add_argument("--model", required=True, help="model YAML file or built-in name")
+    p.add_argument("--modes", required=True, help="modal estimate JSON (shm.modal/1)")
+    p.add_argument("--update", default="stiffness,damping",
+                   help="families to update: stiffness,damping,mass (default stiffness,damping)")
+    p.add_argument("--fix", action="append", default=[], metavar="ID.COEF=VALUE",
+                   help="fix a coefficient exactly, e.g. e1.alpha=0 (repeatable)")
+    p.add_argument("--total-mass-change", type=float, help="known Σβₙmₙ (kg), exact")
+    p.add_argument("--expansion", default="auto",
+                   choices=["auto", "complete", "guyan", "serep", "dynamic"])
+    p.add_argument("--weighting", default="auto", choices=["auto", "sensitivity", "none"])
+    p.add_argument("--test-modes", type=int, help="analytical modes used (default: all ≤ 40)")
+    p.add_argument("--family", help="use only analytical modes of this family (bending|axial)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_update)
+
+    p = sub.add_parser("modes", help="print a model's complex modes")
+    p.add_argument("--model", required=True, help="model YAML file or built-in name")
+    p.add_argument("-n", type=int, help="number of modes (default all ≤ 20)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_modes)
+
+
+def cmd_paper(args) -> int:
+    from shm import paper
+
+    wanted = args.only or ["fig2", "table1", "fig5", "fig6", "fig7", "fig8"]
+    studies = []
+    for name in wanted:
+        if name == "fig2":
+            studies.append(paper.fig2())
+        elif name == "table1":
+            studies.append(paper.table1())
+        elif name == "fig8":
+            studies.append(paper.fig8(args.draws))
+        else:
+            studies.append(paper.incomplete(name))
+    if args.json:
+        print(json.dumps({s.name: s.to_dict() for s in studies}, default=_json_default))
+    else:
+        print("\n\n".join(s.text() for s in studies))
+    return 0
+
+
+def _json_default(o):
+    if isinstance(o, complex):
+        return [o.real, o.imag]
+    if hasattr(o, "item"):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+def parse_fix(items: list[str]) -> dict[str, float]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise ShmError(f"{item!r} is not ID.COEF=VALUE (e.g. e1.alpha=0)", "--fix") from None
+    return out
+
+
+def cmd_update(args) -> int:
+    from shm.cmcm import Measurement, prepare, update
+    from shm.estimates import read_estimate
+    from shm.model import load_model
+
+    model = load_model(args.model)
+    estimate = read_estimate(args.modes)
+    measured = Measurement.from_estimate(model, estimate, args.modes)
+    families = tuple(f.strip() for f in args.update.split(",") if f.strip())
+    weighting = args.weighting
+    if weighting == "auto":
+        weighting = "sensitivity" if measured.complete(model.ndof) else "none"
+    baseline = prepare(model, n_modes=args.test_modes, family=args.family)
+    result = update(baseline, measured, families=families, fix=parse_fix(args.fix),
+                    total_mass_change=args.total_mass_change, expansion=args.expansion,
+                    weighting=weighting)
+    if args.json:
+        print(json.dumps(result.to_dict(), default=_json_default))
+        return 0
+    print(f"model {model.name}: {len(estimate.modes)} measured modes on {len(estimate.dofs)} "
+          f"of {model.ndof} DOFs, {baseline.n_test} analytical modes, expansion "
+          f"{result.expansion}")
+    ids = list(dict.fromkeys([*result.alpha, *result.gamma, *result.beta]))
+    print(f"{'parameter':>10} {'alpha':>12} {'gamma':>12} {'beta':>12}")
+    for k in ids:
+        cells = [result.alpha.get(k), result.gamma.get(k), result.beta.get(k)]
+        print(f"{k:>10} " + " ".join(f"{'':>12}" if v is None else f"{v:>+12.5g}"
+                                     for v in cells))
+    print("fit of the updated model:")
+    for f in result.fit:
+        print(f"  mode {f.measured + 1}: f {f.frequency_hz:.5g} Hz (model "
+              f"{f.predicted_frequency_hz:.5g}, {f.frequency_error:+.2e}), "
+              f"ζ {f.damping_ratio:.4g} (model {f.predicted_damping_ratio:.4g}), "
+              f"MAC {f.mac:.6f}")
+    d = result.diagnostics()
+    print(f"rank {d['rank']}/{d['free_unknowns']}, {d['equations']} equations, condition "
+          f"{d['condition']:.3g}, relative residual {d['relative_residual']:.3g}")
+    if not result.success:
+        print(f"WARNING: {result.message}")
+    return 0
+
+
+def cmd_modes(args) -> int:
+    from shm.modal import model_modes
+    from shm.model import load_model
+
+    model = load_model(args.model)
+    n = args.n or min(model.ndof, 20)
+    modes = model_modes(model, n)
+    if args.json:
+        print(json.dumps({
+            "model": model.name, "dofs": list(model.dofs),
+            "modes": [{"eigenvalue": [lam.real, lam.imag], "frequency_hz": f,
+                       "damping_ratio": z, "family": fam,
+                       "shape": [[c.real, c.imag] for c in modes.shapes[:, k]],
+                       "residual": r}
+                      for k, (lam, f, z, fam, r) in enumerate(zip(
+                          modes.eigenvalues, modes.frequency_hz, modes.damping_ratio,
+                          modes.families or [None] * len(modes), modes.residuals,
+                          strict=True))]}))
+        return 0
+    print(f"model {model.name}: {model.ndof} DOFs, {len(modes)} modes")
+    print(f"{'#':>3} {'Re λ':>13} {'Im λ':>13} {'f (Hz)':>11} {'ζ':>9} {'family':>8} "
+          f"{'residual':>9}")
+    for k, lam in enumerate(modes.eigenvalues):
+        fam = modes.families[k] if modes.families else ""
+        print(f"{k + 1:>3} {lam.real:>13.6g} {lam.imag:>13.6g} {modes.frequency_hz[k]:>11.6g} "
+              f"{modes.damping_ratio[k]:>9.4g} {fam:>8} {modes.residuals[k]:>9.1e}")
+    if modes.n_nonoscillatory:
+        print(f"({modes.n_nonoscillatory} non-oscillatory roots not shown)")
+    return 0

@@ -1,0 +1,114 @@
+"""The shm.modal/1 format: round trip and one clear error per kind of bad input."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from shm.errors import ShmError
+from shm.estimates import (
+    MAX_BYTES,
+    eigenvalue_from,
+    make_estimate,
+    parse_estimate,
+    read_estimate,
+    write_estimate,
+)
+
+
+def valid() -> dict:
+    return {"schema": "shm.modal/1", "structure": "paper-beam", "time": "2026-12-12T13:00:00Z",
+            "sequence": 17, "dofs": ["n1.uy", "n2.uy"],
+            "modes": [{"eigenvalue": [-19.95, 268.5], "shape": [[0.1, 0.0], [0.4, -0.01]],
+                       "std_frequency_hz": 0.01, "mpc": 0.98},
+                      {"frequency_hz": 274.0, "damping_ratio": 0.27,
+                       "shape": [[1, 0], [-0.5, 0.02]]}],
+            "environment": {"temperature_c": 7.5}, "source": "ssi"}
+
+
+def test_round_trip_keeps_every_field():
+    est = parse_estimate(json.dumps(valid()).encode())
+    assert est.structure == "paper-beam" and est.sequence == 17
+    assert est.eigenvalues[0] == complex(-19.95, 268.5)
+    assert est.modes[1].frequency_hz == pytest.approx(274.0)
+    assert est.modes[1].damping_ratio == pytest.approx(0.27)
+    assert est.environment == {"temperature_c": 7.5} and est.extra == {"source": "ssi"}
+    again = parse_estimate(est.to_json())
+    np.testing.assert_allclose(again.shapes, est.shapes)
+    assert again.time == est.time and again.extra == est.extra
+
+
+def test_files_and_builder(tmp_path):
+    est = make_estimate("paper-4dof", ["m1.ux", "m2.ux"], [eigenvalue_from(0.02, 0.01)],
+                        np.array([[1.0], [0.5 + 0.1j]]), sequence=3, mpc=[0.9])
+    path = tmp_path / "e.json"
+    write_estimate(est, path)
+    back = read_estimate(path)
+    assert back.modes[0].mpc == 0.9 and back.sequence == 3
+    assert back.modes[0].frequency_hz == pytest.approx(0.02)
+
+
+def mutate(path: str, value):
+    doc = valid()
+    keys = path.split(".")
+    target = doc
+    for k in keys[:-1]:
+        target = target[int(k)] if k.isdigit() else target[k]
+    last = keys[-1]
+    if value is KeyError:
+        del target[int(last) if last.isdigit() else last]
+    elif last.isdigit():
+        target[int(last)] = value
+    else:
+        target[last] = value
+    return json.dumps(doc)
+
+
+@pytest.mark.parametrize("path, value, field", [
+    ("schema", "shm.modal/2", "schema"),
+    ("structure", KeyError, "structure"),
+    ("time", "yesterday", "time"),
+    ("time", "2026-12-12T13:00:00", "time"),
+    ("sequence", -1, "sequence"),
+    ("dofs", [], "dofs"),
+    ("dofs", ["n1.uy", "n1.uy"], "dofs"),
+    ("dofs.0", "n1-uy", "dofs[0]"),
+    ("modes", [], "modes"),
+    ("modes.0.eigenvalue", [-1.0, -3.0], "modes[0].eigenvalue"),
+    ("modes.0.eigenvalue", [1.0], "modes[0].eigenvalue"),
+    ("modes.0.shape", [[1, 0]], "modes[0].shape"),
+    ("modes.0.shape", [[0, 0], [0, 0]], "modes[0].shape"),
+    ("modes.0.shape.1", ["a", 0], "modes[0].shape[1]"),
+    ("modes.1.damping_ratio", 1.5, "modes[1].damping_ratio"),
+    ("modes.1.frequency_hz", KeyError, "modes[1]"),
+    ("modes.0.mpc", 2.0, "modes[0].mpc"),
+    ("modes.0.std_frequency_hz", -0.1, "modes[0].std_frequency_hz"),
+    ("environment", {"temperature_c": "warm"}, "environment.temperature_c"),
+])
+def test_each_bad_field_is_named(path, value, field):
+    with pytest.raises(ShmError) as err:
+        parse_estimate(mutate(path, value), "msg")
+    assert field in str(err.value) and str(err.value).startswith("msg")
+
+
+@pytest.mark.parametrize("data, words", [
+    (b"\xff\xfe", "UTF-8"),
+    (b"{not json", "not valid JSON"),
+    (b"[1, 2]", "JSON object"),
+    (json.dumps(valid()).replace("-19.95", "NaN").encode(), "NaN"),
+    (json.dumps(valid()).replace("-19.95", "Infinity").encode(), "Infinity"),
+    (b"[" * 100000 + b"]" * 100000, "deep"),
+    (b" " * (MAX_BYTES + 1), "limit"),
+])
+def test_undecodable_messages(data, words):
+    with pytest.raises(ShmError, match=words):
+        parse_estimate(data)
+
+
+def test_non_finite_from_python_objects():
+    doc = valid()
+    doc["modes"][0]["eigenvalue"] = [math.inf, 1.0]
+    from shm.estimates import estimate_from_dict
+    with pytest.raises(ShmError, match="finite"):
+        estimate_from_dict(doc)
