@@ -130,6 +130,6 @@ class Projector:
         n_left = self.parts[0][1].shape[2] if self.parts else 0
         out = np.zeros((self.n_params, n_left * right.shape[1]), np.result_type(right, float))
         for dofs, xl, indicator in self.parts:
-            per_element = np.einsum("nbi,nbj->nij", xl, _gather(right, dofs))
+            per_element = np.matmul(xl.transpose(0, 2, 1), _gather(right, dofs))
             out += indicator @ per_element.reshape(len(dofs), -1)
         return out.reshape(self.n_params, n_left, right.shape[1])

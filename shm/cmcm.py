@@ -178,10 +178,16 @@ def cmcm_equations(baseline: Baseline, families: Sequence[str], eigenvalues: np.
             cross = baseline.projectors[f].cross(shapes)  # (p_f, Nᵢ, Nⱼ)
             cols.append((cross * lam[None, None, :] ** power[f]).reshape(len(cross), -1).T)
     kp, cp, mp = baseline.base_products
-    f_rhs = -(kp.T @ shapes + lam * (cp.T @ shapes) + lam**2 * (mp.T @ shapes))
+    f_rhs = -(_real_times(kp.T, shapes) + lam * _real_times(cp.T, shapes)
+              + lam**2 * _real_times(mp.T, shapes))
     n_eq = baseline.n_test * len(lam)
     G = np.hstack(cols) if cols else np.zeros((n_eq, 0), complex)
     return G, f_rhs.reshape(-1)
+
+
+def _real_times(a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Real matrix times complex matrix without promoting the real one to complex."""
+    return a @ z.real + 1j * (a @ z.imag)
 
 
 def equation_weights(baseline: Baseline, eigenvalues: np.ndarray, shapes: np.ndarray,
@@ -194,7 +200,7 @@ def equation_weights(baseline: Baseline, eigenvalues: np.ndarray, shapes: np.nda
     sens = np.abs(baseline.omega2[:, None] + lam[None, :] ** 2) * shape_noise
     if std_eigenvalue is not None:
         _, cp, mp = baseline.base_products
-        d = np.abs(cp.T @ shapes + 2 * lam * (mp.T @ shapes))
+        d = np.abs(_real_times(cp.T, shapes) + 2 * lam * _real_times(mp.T, shapes))
         sens = np.hypot(sens, d * std_eigenvalue[None, :])
     sens = sens + 1e-9 * sens.max()
     return (1.0 / sens).reshape(-1)

@@ -1,0 +1,146 @@
+"""CMCM engine benchmark: update time on the paper beam and a ≥10,000-DOF frame, and CMCM
+against sensitivity-based iterative updating (scipy.optimize.least_squares) on the beam.
+
+Run: ``python benchmarks/bench_engine.py [--quick]``. Prints its figures; compares ratios
+measured within this one run (shared machines are noisy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import scipy.optimize as so
+
+import shm  # noqa: F401  (single-threaded BLAS before numpy loads)
+from shm import generate
+from shm.cmcm import Measurement, prepare, update
+from shm.modal import complex_modes, model_modes
+from shm.model import model_from_dict
+from shm.paper import beam, beam_baseline
+
+
+def median_time(fn, repeat: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def max_error(result, truth: dict[str, dict[str, float]]) -> float:
+    return max(abs(getattr(result, s)[k] - v) for s in ("alpha", "gamma")
+               for k, v in truth[s].items())
+
+
+def beam_updates(repeat: int) -> None:
+    model, modes, truth = beam()
+    truth = {"alpha": truth["alpha"], "gamma": truth["gamma"]}
+    sk = model_modes(model, 4, family="bending", **truth)  # masses exact: a fair comparison
+    base = beam_baseline()
+    print("== paper beam (30 DOFs), stiffness+damping (20 unknowns), masses fixed")
+    for label, dofs, n in (("4 complete modes", None, 4), ("2 complete modes", None, 2),
+                           ("1 mode, 10 transverse DOFs", [f"n{k}.uy" for k in range(1, 11)],
+                            1)):
+        index = np.arange(model.ndof) if dofs is None else model.dof_indices(dofs)
+        meas = Measurement.of(sk.eigenvalues[:n], sk.shapes[index][:, :n], index)
+        t, r = median_time(lambda m=meas: update(base, m, weighting="none"), repeat)
+        print(f"  {label:<28} median {t * 1e3:8.3f} ms   max |error| {max_error(r, truth):.2e}")
+    t, _ = median_time(lambda: prepare(model, n_modes=10, family="bending"), repeat)
+    print(f"  baseline precompute (10 bending modes): median {t * 1e3:.3f} ms")
+
+
+def sensitivity_comparison(repeat: int) -> None:
+    """Iterative updating that re-solves the eigenproblem at every evaluation (the usual way)."""
+    model, _, truth = beam()
+    truth = {"alpha": truth["alpha"], "gamma": truth["gamma"]}
+    measured = model_modes(model, 2, family="bending", **truth)
+    n_a, n_g = model.stiffness.n, model.damping.n
+    base = beam_baseline()
+    meas = Measurement.of(measured.eigenvalues, measured.shapes, np.arange(model.ndof))
+
+    def residual(x):
+        K, C, M = model.matrices(dict(zip(model.stiffness.names, x[:n_a], strict=True)), None,
+                                 dict(zip(model.damping.names, x[n_a:], strict=True)))
+        modes = complex_modes(K.toarray(), C.toarray(), M.toarray(), model.dofs, 6)
+        out = []
+        for lam_m, phi_m in zip(measured.eigenvalues, measured.shapes.T, strict=True):
+            k = int(np.argmin(np.abs(modes.eigenvalues - lam_m)))
+            lam, phi = modes.eigenvalues[k], modes.shapes[:, k]
+            phi = phi * (np.vdot(phi, phi_m) / np.vdot(phi, phi))  # best complex scale
+            out += [(lam.real - lam_m.real) / abs(lam_m), (lam.imag - lam_m.imag) / abs(lam_m)]
+            out += list((phi - phi_m).real) + list((phi - phi_m).imag)
+        return np.array(out)
+
+    def sensitivity():
+        return so.least_squares(residual, np.zeros(n_a + n_g), x_scale=1.0, xtol=1e-14,
+                                ftol=1e-14, gtol=1e-14)
+
+    t_s, sol = median_time(sensitivity, max(1, repeat // 10))
+    est = {"alpha": dict(zip(model.stiffness.names, sol.x[:n_a], strict=True)),
+           "gamma": dict(zip(model.damping.names, sol.x[n_a:], strict=True))}
+    err_s = max(abs(est[s][k] - v) for s in truth for k, v in truth[s].items())
+    t_c, r = median_time(lambda: update(base, meas, weighting="none"), repeat)
+    err_c = max_error(r, truth)
+    print("== beam, 2 complete modes, stiffness+damping: CMCM vs sensitivity-based updating")
+    print(f"  sensitivity (least_squares, {sol.nfev} evaluations + Jacobians, eigen-solve each):"
+          f" {t_s * 1e3:9.1f} ms   max |error| {err_s:.2e}")
+    print(f"  CMCM (baseline precomputed):{'':>38} {t_c * 1e3:9.3f} ms   max |error| "
+          f"{err_c:.2e}")
+    print(f"  CMCM is {t_s / t_c:,.0f}x faster, error ratio sensitivity/CMCM "
+          f"{err_s / max(err_c, 1e-300):.3g}")
+
+
+def large_frame(repeat: int, quick: bool) -> None:
+    storeys = 8 if quick else 30
+    doc = generate.plane_frame(10, storeys, divisions=8,
+                               damping={"type": "element-proportional", "factor": 2e-4})
+    members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
+    n_groups = 120 if not quick else 40
+    chunk = -(-len(members) // n_groups)
+    groups = {f"g{k + 1}": [e for m in members[k * chunk:(k + 1) * chunk]
+                            for e in doc["elements"] if e.rsplit("_", 1)[0] == m]
+              for k in range(n_groups)}
+    groups = {g: v for g, v in groups.items() if v}
+    doc["parameters"] = {"stiffness": groups, "damping": groups, "mass": "none"}
+    t0 = time.perf_counter()
+    model = model_from_dict(doc)
+    t_build = time.perf_counter() - t0
+    rng = np.random.default_rng(3)
+    truth = {"alpha": {g: float(rng.normal(0, 0.02)) for g in groups},
+             "gamma": {g: float(abs(rng.normal(0, 0.5))) for g in groups}}
+    truth["alpha"]["g7"] = -0.3
+    t0 = time.perf_counter()
+    measured = model_modes(model, 4, **truth)
+    t_truth = time.perf_counter() - t0
+    meas = Measurement.of(measured.eigenvalues, measured.shapes, np.arange(model.ndof))
+    t0 = time.perf_counter()
+    base = prepare(model, n_modes=40)
+    t_base = time.perf_counter() - t0
+    t_upd, r = median_time(lambda: update(base, meas), repeat)
+    print(f"== plane frame: {model.ndof} DOFs, {len(model.elements)} elements, "
+          f"{len(groups)} parameter groups × (stiffness, damping) = {len(r.labels)} unknowns")
+    print(f"  40 analytical × 4 measured modes = {r.n_equations} real equations; rank "
+          f"{r.solve.rank}/{r.solve.n_free}, condition {r.solve.condition:.3g}")
+    print(f"  model build {t_build:.2f} s; truth modes {t_truth:.2f} s (residual "
+          f"{measured.residuals.max():.1e})")
+    print(f"  one-time baseline cost (40 modes by shift-invert + projections): {t_base:.2f} s")
+    print(f"  one stiffness+damping update: median {t_upd * 1e3:.2f} ms   max |error| "
+          f"{max_error(r, truth):.2e}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="smaller frame, fewer repeats")
+    args = parser.parse_args()
+    repeat = 5 if args.quick else 50
+    beam_updates(repeat)
+    sensitivity_comparison(repeat)
+    large_frame(max(3, repeat // 5), args.quick)
+
+
+if __name__ == "__main__":
+    main()
