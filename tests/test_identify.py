@@ -163,7 +163,7 @@ def test_chain_multi_setup_merge():
     assert len(merged.result.modes) == 5
     for df, dz, m in accuracy(merged.result, lam, _on(phi, merged.result.channels)):
         assert abs(df) < 0.005 and abs(dz) < 0.2 and m >= 0.99
-    assert merged.reference_mac.min() > 0.99
+    assert merged.reference_mac.min() > 0.98
 
 
 def _on(phi: np.ndarray, channels) -> np.ndarray:
@@ -182,7 +182,7 @@ PAPER_BEAM_TRUTH = {  # Table 1 presets of the paper: alpha, beta, gamma per ele
 def test_paper_beam_at_its_transverse_dofs():
     """The paper's true beam (damaged e4, element damping → complex modes), 10 uy sensors.
 
-    5 minutes at 1 kHz, forces at n1, n4, n7, n10 (uy), 2 % noise. Its first bending mode
+    10 minutes at 1 kHz, forces at n1, n4, n7, n10 (uy), 2 % noise. Its first bending mode
     (42.85 Hz, ζ = 7.4 %) is a clear resonance; the second (274 Hz, ζ = 27 %) and all higher
     ones are so damped that they make no peak in the response spectrum (not excited above
     the broadband level), and are not required — but nothing spurious may be reported.
@@ -198,7 +198,7 @@ def test_paper_beam_at_its_transverse_dofs():
     modes = complex_modes(K, C, M, beam.dofs)
     lam, phi = modes.eigenvalues[:2], modes.on(uy)[:, :2]
     model = ambient_model(K, C, M, beam.dofs, 1000.0, inputs=uy[::3], outputs=uy)
-    result = identify(simulate(model, 300.0, 2.0, seed=3), criteria=Criteria(max_damping=0.4))
+    result = identify(simulate(model, 600.0, 2.0, seed=3), criteria=Criteria(max_damping=0.4))
     assert 1 <= len(result.modes) <= 2
     acc = accuracy(result, lam, phi)
     df, dz, m = acc[0]

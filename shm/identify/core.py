@@ -25,6 +25,7 @@ from shm.identify.stabilization import Criteria, StabilizationResult, interpret
 from shm.recordings import Recording, channel_indices
 
 DEFAULT_MAX_ORDER = 80
+MAX_AUTO_BLOCK_ROWS = 150
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
 
     ``references``: channels on the right of the covariances (default all). ``n_segments``
     consecutive segments give the bootstrap uncertainty (``n_bootstrap`` replicates; 0 for none).
+    Without ``block_rows``, the time lags are lengthened once if they cover less than half a
+    period of the lowest mode found (block rows ≥ fs / 2f_min, at most ``MAX_AUTO_BLOCK_ROWS``).
     """
     if dofs is not None:
         recording = recording.select(dofs)
@@ -138,21 +141,39 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     ref_index = channel_indices(recording.channels, ref_names, source)
     max_order = max_order or DEFAULT_MAX_ORDER
     p = block_rows or default_block_rows(max_order, len(ref_index))
+    result, segments = _identify_with(recording, ref_names, ref_index, max_order, p, criteria,
+                                      n_segments)
+    if block_rows is None and result.modes:
+        wanted = min(MAX_AUTO_BLOCK_ROWS,
+                     math.ceil(recording.sample_rate / (2 * result.frequencies.min())),
+                     recording.n_samples // 16)
+        if wanted > p:
+            p = wanted
+            result, segments = _identify_with(recording, ref_names, ref_index, max_order, p,
+                                              criteria, n_segments)
+    n_used = segments.shape[0]
+    if n_bootstrap and n_used >= 4 and result.modes:
+        result = with_bootstrap_std(result, segments, n_bootstrap, seed)
+    result.settings.update(n_segments=n_used, n_bootstrap=n_bootstrap, source=source)
+    return result
+
+
+def _identify_with(recording: Recording, ref_names, ref_index, max_order: int, p: int,
+                   criteria: Criteria | None, n_segments: int) \
+        -> tuple[IdentificationResult, np.ndarray]:
+    """One identification with ``p`` block rows; also returns the segment covariances."""
     max_lag = 2 * p
     n_segments = max(1, n_segments)
     while n_segments > 1 and recording.n_samples // n_segments <= 4 * max_lag:
         n_segments //= 2
     try:
         segments = segment_covariances(recording.data, max_lag, n_segments, ref_index)
+        result = identify_covariances(segments.mean(axis=0), recording.sample_rate,
+                                      recording.channels, ref_names, max_order, p, criteria,
+                                      recording.duration)
     except ShmError as exc:
-        raise exc.within(source) from None
-    result = identify_covariances(segments.mean(axis=0), recording.sample_rate,
-                                  recording.channels, ref_names, max_order, p, criteria,
-                                  recording.duration)
-    if n_bootstrap and n_segments >= 4 and result.modes:
-        result = with_bootstrap_std(result, segments, n_bootstrap, seed)
-    result.settings.update(n_segments=n_segments, n_bootstrap=n_bootstrap, source=source)
-    return result
+        raise exc.within(recording.source or "recording") from None
+    return result, segments
 
 
 def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_bootstrap: int,

@@ -1,0 +1,93 @@
+"""Timing of the recording simulator and of the identification, per hour of data.
+
+A 10-storey shear frame (10 DOFs, non-proportional damping) is recorded at all 10 DOFs at 100 Hz
+under random forces at 3 DOFs with 2 % sensor noise. Prints seconds per hour of data for the
+simulation and for ``shm.identify.identify`` (with and without the bootstrap uncertainty), and
+how well the identified modes match the exact ones. Run: ``python benchmarks/bench_identify.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import shm  # noqa: F401  (single-threaded BLAS before numpy is imported)
+
+# isort: split
+import numpy as np
+import scipy.linalg as sla
+
+from shm.identify import identify, mac
+from shm.recordings import ambient_model, simulate
+
+
+def shear_frame(n: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K, C, M) of an n-storey shear frame: Rayleigh damping plus two storey dashpots."""
+    k = np.linspace(2.0e6, 1.0e6, n)
+    m = np.full(n, 1.0e3)
+    K = np.zeros((n, n))
+    for e in range(n):
+        K[e, e] += k[e]
+        if e:
+            K[e - 1, e - 1] += k[e]
+            K[e - 1, e] -= k[e]
+            K[e, e - 1] -= k[e]
+    M = np.diag(m)
+    C = 0.05 * M + 2e-4 * K
+    C[0, 0] += 2e3  # base dashpot
+    C[[6, 7], [6, 7]] += 1.5e3
+    C[6, 7] -= 1.5e3
+    C[7, 6] -= 1.5e3
+    return K, C, M
+
+
+def exact_modes(K, C, M):
+    n = len(K)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+    lam, vec = sla.eig(a)
+    keep = lam.imag > 0
+    order = np.argsort(np.abs(lam[keep]))
+    return lam[keep][order], vec[:n, keep][:, order]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hours", type=float, default=1.0, help="record length (default 1 h)")
+    args = parser.parse_args()
+    K, C, M = shear_frame()
+    dofs = [f"f{i + 1}.ux" for i in range(10)]
+    model = ambient_model(K, C, M, dofs, 100.0, inputs=[dofs[0], dofs[4], dofs[9]])
+    duration = 3600.0 * args.hours
+
+    t0 = time.perf_counter()
+    rec = simulate(model, duration, 2.0, seed=1)
+    t_sim = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = identify(rec, n_bootstrap=0)
+    t_id = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = identify(rec)
+    t_boot = time.perf_counter() - t0
+
+    per_hour = 3600.0 / duration
+    print(f"record: {rec.n_samples} samples x {len(rec.channels)} channels at "
+          f"{rec.sample_rate:g} Hz ({duration / 3600:g} h)")
+    print(f"simulation:                       {t_sim * per_hour:7.2f} s per hour of data")
+    print(f"identification (no uncertainty):  {t_id * per_hour:7.2f} s per hour of data")
+    print(f"identification (40 bootstraps):   {t_boot * per_hour:7.2f} s per hour of data")
+    lam, phi = exact_modes(K, C, M)
+    f0, z0 = np.abs(lam) / (2 * math.pi), -lam.real / np.abs(lam)
+    print(f"{len(result.modes)} modes identified, {len(lam)} exist "
+          f"({int(np.sum(f0 < 45))} below 0.9 x Nyquist)")
+    print("  f exact   f ident  err %   zeta exact  zeta ident  err %    MAC      MPC")
+    for m in result.modes:
+        k = int(np.argmin(np.abs(f0 - m.frequency_hz)))
+        ef, ez = m.frequency_hz / f0[k] - 1, m.damping_ratio / z0[k] - 1
+        print(f"  {f0[k]:7.3f}  {m.frequency_hz:7.3f}  {100 * ef:+6.3f}   {z0[k]:9.4f}"
+              f"   {m.damping_ratio:9.4f}  {100 * ez:+6.1f}  {mac(m.shape, phi[:, k]):.5f}"
+              f"  {m.mpc:.3f}")
+
+
+if __name__ == "__main__":
+    main()
