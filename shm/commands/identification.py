@@ -151,7 +151,14 @@ def cmd_identify(args) -> int:
         results.append(identify(recording, dofs, refs or None, max_order=args.max_order,
                                 block_rows=args.block_rows, criteria=criteria,
                                 n_segments=args.segments, n_bootstrap=args.bootstrap))
-    result = results[0] if len(results) == 1 else merge_setups(results).result
+    notes = []
+    if len(results) == 1:
+        result = results[0]
+    else:
+        merged = merge_setups(results)
+        result = merged.result
+        notes = [f"not in every setup (no merged shape): {f:.4f} Hz, seen in setups "
+                 f"{', '.join(str(k + 1) for k in have)}" for f, have in merged.partial]
     structure = args.structure or Path(args.recordings[0]).stem
     if args.json or args.output:
         try:
@@ -164,7 +171,7 @@ def cmd_identify(args) -> int:
         if args.json:
             print(estimate.to_json())
     if not args.json:
-        print(result.table())
+        print("\n".join([result.table(), *notes]))
     return 0
 
 

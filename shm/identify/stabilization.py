@@ -101,8 +101,9 @@ def stable_mask(poles: Poles, previous: Poles, criteria: Criteria) -> np.ndarray
         return np.zeros(poles.eigenvalues.size, dtype=bool)
     f, fp = poles.frequency_hz, previous.frequency_hz
     z, zp = poles.damping_ratio, previous.damping_ratio
-    df = np.abs(f[:, None] - fp[None, :]) / f[:, None]
-    dz = np.abs(z[:, None] - zp[None, :]) / np.abs(z[:, None])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        df = np.abs(f[:, None] - fp[None, :]) / f[:, None]
+        dz = np.abs(z[:, None] - zp[None, :]) / np.abs(z[:, None])
     ok = (df <= criteria.frequency_tol) & (dz <= criteria.damping_tol)
     ok &= mac(poles.shapes, previous.shapes) >= criteria.mac_min
     return ok.any(axis=1)
