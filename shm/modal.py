@@ -98,12 +98,17 @@ def quadratic_residual(K, C, M, lam: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return np.linalg.norm(r, axis=0) / np.linalg.norm(kp, axis=0)
 
 
-def _newton_refine(K, C, M, lam: complex, phi: np.ndarray, steps: int = 3
-                   ) -> tuple[complex, np.ndarray]:
-    """Newton on the bordered quadratic eigenproblem, normalization v·φ = 1 with v = φ₀*."""
+def _newton_refine(K, C, M, lam: complex, phi: np.ndarray, max_steps: int = 8,
+                   tol: float = 1e-14) -> tuple[complex, np.ndarray]:
+    """Newton on the bordered quadratic eigenproblem, normalization v·φ = 1 with v = φ₀*.
+
+    Stops when the relative residual ‖Q(λ)φ‖/‖Kφ‖ no longer drops below ``tol`` or after
+    ``max_steps`` (quadratic convergence: two or three steps from a scaled dense solve).
+    """
     v = phi.conj() / np.vdot(phi, phi)
     sparse = sp.issparse(K)
-    for _ in range(steps):
+    best = (quadratic_residual(K, C, M, lam, phi[:, None])[0], lam, phi)
+    for _ in range(max_steps):
         Q = K + lam * C + lam**2 * M
         dq = (C + 2 * lam * M) @ phi
         r = -(Q @ phi)
@@ -115,7 +120,13 @@ def _newton_refine(K, C, M, lam: complex, phi: np.ndarray, steps: int = 3
             bordered = np.block([[Q, dq[:, None]], [np.append(v, 0.0)[None, :]]])
             step = np.linalg.solve(bordered, np.append(r, 1.0 - v @ phi))
         phi, lam = phi + step[:-1], lam + step[-1]
-    return lam, phi
+        res = quadratic_residual(K, C, M, lam, phi[:, None])[0]
+        if res >= best[0]:
+            break
+        best = (res, lam, phi)
+        if res < tol:
+            break
+    return best[1], best[2]
 
 
 def _normalize_largest(shapes: np.ndarray) -> np.ndarray:
