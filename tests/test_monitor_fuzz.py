@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from monitor_support import Collector, query_state, running
@@ -50,7 +51,8 @@ def _mutate(path, value, delete) -> bytes:
 def service(tmp_path_factory):
     with running(tmp_path_factory.mktemp("fuzz")) as ctx:
         service, client, cfg = ctx
-        pub = client.declare_publisher(cfg.key("paper-beam", "modal"))
+        pub = client.declare_publisher(cfg.key("paper-beam", "modal"),
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
         service.rejected_seen = Collector(client, cfg.key("*", "rejected"))
         yield service, client, cfg, pub
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 
 import pytest
+import zenoh
 from monitor_support import (
     Collector,
     alive,
@@ -81,8 +82,10 @@ def test_demo_recording_holds_series_alarms_and_damage_map(demo):
     rgba = [((c >> 24) & 255, (c >> 16) & 255) for c in last]  # (red, green)
     assert rgba[3][0] > 200 and rgba[3][1] < 100  # e4 red
     assert all(g > 150 for k, (_r, g) in enumerate(rgba) if k != 3)  # the others green
-    for entity in ("/paper-beam/fit/residual", "/paper-beam/fit/mac/mode1",
-                   "/paper-beam/fit/frequency_error/mode4", "/paper-beam/fit/modes",
+    macs = column(batches["/paper-beam/fit/mac"], "Scalars:scalars")
+    assert len(macs) == updated and min(min(v) for v in macs if all(x == x for x in v)) > 0.9
+    for entity in ("/paper-beam/fit/residual", "/paper-beam/fit/frequency_error",
+                   "/paper-beam/fit/modes",
                    "/paper-beam/input/counts"):
         assert rows[entity] > 0, entity
 
@@ -130,7 +133,8 @@ def test_every_bad_message_kind_is_rejected_counted_and_published(tmp_path):
         for kind in BAD_KINDS * 2:
             name, payload = sim.malformed(kind)
             key = cfg.key(name, "modal")
-            pubs.setdefault(key, client.declare_publisher(key))
+            pubs.setdefault(key, client.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK))
             pubs[key].put(payload)
         client.put(cfg.key("paper-beam", "modal"), sim.estimate(0).to_json())
         assert rejected.wait(2 * len(BAD_KINDS)) and updates.wait(1)
@@ -150,7 +154,8 @@ def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path):
     with running(tmp_path, queue={"size": 8}) as (service, client, cfg):
         sim = Simulator(Scenario(count=300, seed=4))
         payloads = [sim.estimate(k).to_json().encode() for k in range(300)]
-        pub = client.declare_publisher(cfg.key("paper-beam", "modal"))
+        pub = client.declare_publisher(cfg.key("paper-beam", "modal"),
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
         for p in payloads:
             pub.put(p)
         assert service.wait_idle(60)

@@ -158,9 +158,11 @@ class Chart:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["alarms"] = {k: asdict(a) for k, a in self.alarms.items()}
-        return d
+        return {"element": self.element, "parameter": self.parameter,
+                "learning": list(self.learning), "mean": self.mean, "sigma": self.sigma,
+                "ewma": self.ewma, "last": self.last, "n": self.n,
+                "alarms": {k: {"active": a.active, "beyond": a.beyond, "inside": a.inside,
+                               "since": a.since} for k, a in self.alarms.items()}}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Chart:

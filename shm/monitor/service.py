@@ -34,6 +34,8 @@ from shm.monitor.viz import RerunSink
 
 log = logging.getLogger(__name__)
 BATCH = 64
+DRAW_EVERY = 0.5  # s: accepted records are drawn in Rerun in batches at most this old
+DRAW_MOST = 512
 
 
 def run_name(now: datetime | None = None) -> str:
@@ -59,6 +61,7 @@ class Service:
         self._last_time: dict[str, str] = {}
         self._entities: list[Any] = []
         self.session = self.store = self.viz = self.pipeline = self._worker = None
+        self.drawer: Drawer | None = None
         self._subscriber = None
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -72,6 +75,7 @@ class Service:
                                  recording_id=f"shm-monitor-{run_name()}")
             if self.cfg.rerun.history:
                 self._replay_history()
+            self.drawer = Drawer(self.viz)
             for s in self.structures:
                 self._refresh_state(s)
             self.session = open_session(self.cfg.zenoh)
@@ -141,6 +145,9 @@ class Service:
                 if self._worker.is_alive():
                     log.error("worker still busy after %.0f s; %d messages not processed",
                               drain_timeout, len(self.queue))
+            if self.drawer is not None:
+                self.drawer.close()
+                self.drawer = None
             if self.viz is not None:
                 self.viz.close()
                 self.viz = None
@@ -164,6 +171,7 @@ class Service:
                     self._round(items)
                 except Exception:  # never let the worker die
                     log.exception("worker round failed")
+            if items:
                 with self._idle:
                     self.processed += len(items)
                     self._idle.notify_all()
@@ -190,12 +198,8 @@ class Service:
         self._publish(accepted, refused)
         for a in accepted:
             self._last_time[a.structure] = a.time
-        try:
-            self.viz.records([a.record for a in accepted])
-            for s in touched:
-                self.viz.counts(s, self._last_time.get(s), self.counters(s))
-        except Exception:
-            log.exception("Rerun logging failed")
+        self.drawer.add([a.record for a in accepted],
+                        {s: (self._last_time.get(s), self.counters(s)) for s in touched})
         for s in touched:
             self._refresh_state(s)
 
@@ -268,6 +272,52 @@ class Service:
             last = now
             time.sleep(quiet)
         return False
+
+
+class Drawer:
+    """Draws accepted records in Rerun on its own thread, in batches (one call per series
+    per batch), so drawing never delays an alarm."""
+
+    def __init__(self, viz: RerunSink):
+        self.viz = viz
+        self._records: list[dict[str, Any]] = []
+        self._counts: dict[str, tuple[str | None, dict[str, int]]] = {}
+        self._cv = threading.Condition()
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="shm-rerun", daemon=True)
+        self._thread.start()
+
+    def add(self, records: list[dict[str, Any]],
+            counts: dict[str, tuple[str | None, dict[str, int]]]) -> None:
+        with self._cv:
+            self._records.extend(records)
+            self._counts.update(counts)
+            if len(self._records) >= DRAW_MOST:
+                self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                if not self._closing:
+                    self._cv.wait(DRAW_EVERY)
+                records, counts = self._records, self._counts
+                self._records, self._counts = [], {}
+                closing = self._closing
+            try:
+                self.viz.records(records)
+                for s, (t, c) in counts.items():
+                    self.viz.counts(s, t, c)
+            except Exception:
+                log.exception("Rerun logging failed")
+            if closing:
+                return
+
+    def close(self) -> None:
+        """Draw what is waiting, then stop."""
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+        self._thread.join()
 
 
 def run_forever(cfg: MonitorConfig, stop: threading.Event | None = None,

@@ -7,7 +7,8 @@ Entity paths (``s`` the structure, ``e`` an element)::
 
     /s/elements/e/alpha, /s/elements/e/gamma   Scalars [estimate, EWMA, control, absolute limit]
     /s/alarms                                   TextLog: one entry per raised/cleared alarm
-    /s/fit/mac/mode<k>, /s/fit/frequency_error/mode<k>, /s/fit/residual, /s/fit/modes
+    /s/fit/mac, /s/fit/frequency_error      Scalars, one per configured mode (NaN: unpaired)
+    /s/fit/residual, /s/fit/modes           CMCM relative residual; [paired, unpaired, missing]
     /s/input/counts                  Scalars [accepted, unusable, rejected, duplicates, dropped]
     /s/map                                      LineStrips2D coloured by α (red: stiffness lost)
 
@@ -31,7 +32,7 @@ SERIES = ["estimate", "EWMA", "control limit", "absolute limit"]
 SERIES_COLORS = {"alpha": [[70, 130, 220], [20, 20, 120], [240, 160, 30], [220, 30, 30]],
                  "gamma": [[60, 170, 110], [10, 90, 40], [240, 160, 30], [220, 30, 30]]}
 COUNTS = ["accepted", "unusable", "rejected", "duplicates", "dropped"]
-COLUMNS_FROM = 8  # when rebuilding, series at least this long are sent as columns
+COLUMNS_FROM = 16  # series at least this long are sent as columns
 ALPHA_RED = -0.3  # α drawn fully red
 ALPHA_AXIS = (-0.4, 0.1)
 
@@ -107,7 +108,7 @@ class RerunSink:
 
     def __init__(self, structures: Mapping[str, Monitored], file: str | None = None,
                  connect: str | None = None, recording_id: str = "shm-monitor",
-                 application_id: str = "shm-monitor", columns: bool = False):
+                 application_id: str = "shm-monitor"):
         import rerun as rr
 
         self.rr = rr
@@ -127,9 +128,9 @@ class RerunSink:
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.structures))
         self.file = file
-        # live rows go through the batcher (few, large chunks); send_columns makes one chunk
-        # per call, which only pays for long series (a rebuild)
-        self.columns_from = COLUMNS_FROM if columns else 1 << 62
+        # short series go through the batcher (which merges them into few chunks);
+        # send_columns makes one chunk per call, which pays for long series only
+        self.columns_from = COLUMNS_FROM
         self._styles()
 
     def _styles(self) -> None:
@@ -140,6 +141,9 @@ class RerunSink:
                     self.rec.log(f"/{s}/elements/{e}/{p}", rr.SeriesLines(
                         names=[f"{e} {p} {n}" for n in SERIES], colors=SERIES_COLORS[p],
                         widths=[1.0, 2.5, 1.5, 1.5]), static=True)
+            modes = [f"mode {n}" for n in m.cfg.modes]
+            self.rec.log(f"/{s}/fit/mac", rr.SeriesLines(names=modes), static=True)
+            self.rec.log(f"/{s}/fit/frequency_error", rr.SeriesLines(names=modes), static=True)
             self.rec.log(f"/{s}/fit/modes", rr.SeriesLines(
                 names=["paired", "unpaired", "missing"]), static=True)
             self.rec.log(f"/{s}/input/counts", rr.SeriesLines(names=COUNTS), static=True)
@@ -189,7 +193,7 @@ class RerunSink:
         self._series(f"/{s}/fit/modes", all_times,
                      [[len(p["modes"]), len(p["unpaired"]), len(p["missing"])]
                       for p in pairing])
-        step = 1 if len(recs) < self.columns_from else max(1, len(recs) // 200)
+        step = 1 if len(recs) < self.columns_from else max(1, len(recs) // 20)
         for k, r in enumerate(recs):
             if k % step == 0 or k == len(recs) - 1 or r.get("alerts"):
                 self._map(s, m, r)
@@ -199,17 +203,15 @@ class RerunSink:
     def _fit(self, s: str, m: Monitored, updated: Sequence[Mapping[str, Any]],
              times: list[np.datetime64]) -> None:
         self._series(f"/{s}/fit/residual", times, [[_nan(r["residual"])] for r in updated])
-        for n in m.cfg.modes:
-            mac_rows, err_rows, mode_times = [], [], []
-            for t, r in zip(times, updated, strict=True):
-                modes = r["pairing"]["modes"]
-                if n in modes and r.get("fit"):
-                    f = r["fit"][modes.index(n)]
-                    mac_rows.append([f["mac"]])
-                    err_rows.append([f["frequency_error"]])
-                    mode_times.append(t)
-            self._series(f"/{s}/fit/mac/mode{n}", mode_times, mac_rows)
-            self._series(f"/{s}/fit/frequency_error/mode{n}", mode_times, err_rows)
+        macs, errors = [], []
+        for r in updated:
+            by_mode = dict(zip(r["pairing"]["modes"], r.get("fit") or [], strict=False))
+            macs.append([_nan(by_mode[n]["mac"]) if n in by_mode else math.nan
+                         for n in m.cfg.modes])
+            errors.append([_nan(by_mode[n]["frequency_error"]) if n in by_mode else math.nan
+                           for n in m.cfg.modes])
+        self._series(f"/{s}/fit/mac", times, macs)
+        self._series(f"/{s}/fit/frequency_error", times, errors)
 
     def _map(self, s: str, m: Monitored, r: Mapping[str, Any]) -> None:
         rr = self.rr
@@ -264,7 +266,7 @@ def rebuild(structures: Mapping[str, Monitored], records: Iterable[Mapping[str, 
             path: str, rejected: Mapping[str, list[tuple[str, dict]]] | None = None,
             chunk: int = 2000) -> int:
     """Write an .rrd of stored records (in time order); returns how many were drawn."""
-    sink = RerunSink(structures, file=path, recording_id="shm-history", columns=True)
+    sink = RerunSink(structures, file=path, recording_id="shm-history")
     n, batch = 0, []
     try:
         for r in records:
