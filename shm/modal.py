@@ -129,12 +129,6 @@ def _newton_refine(K, C, M, lam: complex, phi: np.ndarray, max_steps: int = 8,
     return best[1], best[2]
 
 
-def _normalize_largest(shapes: np.ndarray) -> np.ndarray:
-    """Each column divided by its entry of largest modulus (that entry becomes 1 + 0j)."""
-    k = np.argmax(np.abs(shapes), axis=0)
-    return shapes / shapes[k, np.arange(shapes.shape[1])]
-
-
 def complex_modes(K, C, M, dofs: Sequence[str] | None = None, n: int | None = None,
                   refine: bool = True) -> Modes:
     """Oscillatory eigenpairs of (λ²M + λC + K)φ = 0, lowest ``n`` by |λ| (all when None).
@@ -165,7 +159,7 @@ def complex_modes(K, C, M, dofs: Sequence[str] | None = None, n: int | None = No
     if refine:
         for k in range(len(lam)):
             lam[k], phi[:, k] = _newton_refine(K, C, M, lam[k], phi[:, k])
-    phi = _normalize_largest(phi)
+    phi = normalize_largest(phi)
     return Modes(lam, phi, dofs, quadratic_residual(K, C, M, lam, phi),
                  n_nonoscillatory=n_nonosc)
 
@@ -223,19 +217,40 @@ def with_families(model, modes: Modes) -> Modes:
 # ----------------------------------------------------------------------------- correlation
 
 def mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Modal assurance criterion |aᴴb|² / (aᴴa · bᴴb) between the columns of a and b."""
-    a = np.asarray(a).reshape(a.shape[0], -1)
-    b = np.asarray(b).reshape(b.shape[0], -1)
-    num = np.abs(a.conj().T @ b) ** 2
-    return num / np.outer(np.sum(np.abs(a) ** 2, 0), np.sum(np.abs(b) ** 2, 0))
+    """Modal assurance criterion |aᴴb|² / (aᴴa · bᴴb) between the columns of ``a`` and ``b``.
+
+    Vectors give a scalar; (n, p) and (n, q) arrays give a (p, q) matrix (0 for a zero column).
+    """
+    a, b = np.asarray(a), np.asarray(b)
+    a2, b2 = np.atleast_2d(a.T).T, np.atleast_2d(b.T).T
+    cross = np.abs(a2.conj().T @ b2) ** 2
+    norms = np.outer(np.sum(np.abs(a2) ** 2, axis=0), np.sum(np.abs(b2) ** 2, axis=0))
+    out = np.divide(cross, norms, out=np.zeros_like(cross), where=norms > 0)
+    return out[0, 0] if a.ndim == 1 and b.ndim == 1 else out
 
 
-def mpc(shape: np.ndarray) -> float:
-    """Modal phase collinearity: 1 for a real (mono-phase) shape, 0 for a circular one."""
-    x = np.column_stack([shape.real, shape.imag])
-    x = x - x.mean(0)
-    s = np.linalg.svd(x, compute_uv=False)
-    return float(((s[0] ** 2 - s[1] ** 2) / (s[0] ** 2 + s[1] ** 2)) ** 2) if s[0] else 0.0
+def mpc(shape: np.ndarray) -> np.ndarray:
+    """Modal phase collinearity |Σφ²|² / (Σ|φ|²)² ∈ [0, 1] (1: every entry in phase).
+
+    Equal to ((s₁ − s₂)/(s₁ + s₂))² with s₁, s₂ the eigenvalues of the scatter of the real and
+    imaginary parts; invariant to complex scaling. Columns of a 2-D array are shapes.
+    """
+    shape = np.asarray(shape)
+    num = np.abs(np.sum(shape**2, axis=0)) ** 2
+    den = np.sum(np.abs(shape) ** 2, axis=0) ** 2
+    return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+
+
+def normalize_largest(shapes: np.ndarray) -> np.ndarray:
+    """Each column (or a vector) divided by its entry of largest modulus, which becomes 1 + 0j."""
+    shapes = np.asarray(shapes)
+    flat = shapes.ndim == 1
+    s2 = shapes[:, None] if flat else shapes
+    k = np.argmax(np.abs(s2), axis=0)
+    cols = np.arange(s2.shape[1])
+    out = s2 / s2[k, cols]
+    out[k, cols] = 1.0
+    return out[:, 0] if flat else out
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@
 
 from shm.identify.core import IdentificationResult, IdentifiedMode, identify, identify_covariances
 from shm.identify.multisetup import MergeResult, merge_setups, spectral_similarity
-from shm.identify.shapes import mac, mpc, normalise
 from shm.identify.stabilization import Criteria
+from shm.modal import mac, mpc
 
 __all__ = [
     "Criteria",
@@ -19,6 +19,5 @@ __all__ = [
     "mac",
     "merge_setups",
     "mpc",
-    "normalise",
     "spectral_similarity",
 ]

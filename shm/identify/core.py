@@ -19,9 +19,9 @@ import numpy as np
 
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
-from shm.identify.shapes import mac, mpc, normalise
 from shm.identify.ssi import SsiResult, default_block_rows, poles_at, segment_covariances, ssi_cov
 from shm.identify.stabilization import Criteria, StabilizationResult, interpret
+from shm.modal import mac, mpc, normalize_largest
 from shm.recordings import Recording, channel_indices
 
 DEFAULT_MAX_ORDER = 80
@@ -113,7 +113,7 @@ def identify_covariances(covariances: np.ndarray, sample_rate: float, channels: 
     stab = interpret(ssi, criteria)
     modes = tuple(IdentifiedMode(
         frequency_hz=c.frequency_hz, damping_ratio=c.damping_ratio, eigenvalue=c.eigenvalue,
-        shape=normalise(c.shape), mpc=c.mpc, order=c.order, n_orders=c.n_orders,
+        shape=normalize_largest(c.shape), mpc=c.mpc, order=c.order, n_orders=c.n_orders,
         orders=c.orders)
         for c in stab.modes)
     settings = {"max_order": max_order, "block_rows": ssi.block_rows,

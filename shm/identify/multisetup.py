@@ -22,7 +22,7 @@ from scipy.optimize import linear_sum_assignment
 from shm.errors import ShmError
 from shm.estimates import eigenvalue_from
 from shm.identify.core import IdentificationResult, IdentifiedMode
-from shm.identify.shapes import mac, mpc, normalise
+from shm.modal import mac, mpc, normalize_largest
 from shm.recordings import Recording
 
 
@@ -125,7 +125,7 @@ def _merge_one(setups, ref_index, mode_index, base, channels):
         pos = [channels.index(c) for c in s.channels]
         merged[pos] += alpha * mode.shape
         count[pos] += 1
-    shape = normalise(merged / count)
+    shape = normalize_largest(merged / count)
     f = np.array([m.frequency_hz for m in modes])
     z = np.array([m.damping_ratio for m in modes])
     mode = IdentifiedMode(

@@ -24,8 +24,8 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
-from shm.identify.shapes import mac, mpc
 from shm.identify.ssi import Poles, SsiResult
+from shm.modal import mac, mpc
 
 
 @dataclass(frozen=True)
