@@ -183,13 +183,15 @@ def incomplete(name: str) -> Study:
     measured = _beam_measurement(dofs, modes)
     results = {method: update(beam_baseline(), measured, families=families, fix=fix,
                               expansion=method, weighting="none")
-               for method in ("guyan", "dynamic")}
+               for method in ("guyan", "serep", "dynamic")}
     rows_d, worst_d = _coefficient_rows(results["dynamic"], truth, symbols)
     rows_g, worst_g = _coefficient_rows(results["guyan"], truth, symbols)
+    worst_s = _coefficient_rows(results["serep"], truth, symbols)[1]
     rows = [[r[0], r[1], g[2], g[3], r[2], r[3]] for r, g in zip(rows_d, rows_g, strict=True)]
     summary = {
         "paper": reference()[name],
         "max relative error, Guyan (the paper's method, recomputed)": worst_g,
+        "max relative error, SEREP (one shot)": worst_s,
         "max relative error, shm (expansion by the updated model)": worst_d,
         "max |error|, shm": max(abs(r[2] - r[1]) for r in rows_d),
         "alpha e4 (preset −0.25)": results["dynamic"].alpha["e4"],

@@ -98,3 +98,18 @@ def test_complete_updating_without_a_constraint_is_reported_rank_deficient(case)
          for lab in result.labels])
     cos = abs(direction @ one_plus_x) / np.linalg.norm(one_plus_x)
     assert cos > 1 - 1e-6
+
+
+def test_tikhonov_regularization_makes_a_rank_deficient_update_unique_and_small():
+    from shm.paper import beam, beam_baseline
+
+    model, modes, truth = beam()
+    # one complete mode, all three families, no constraint: many free directions
+    meas = Measurement.of(modes.eigenvalues[:1], modes.shapes[:, :1], np.arange(model.ndof))
+    plain = update(beam_baseline(), meas, families=("stiffness", "damping", "mass"))
+    reg = update(beam_baseline(), meas, families=("stiffness", "damping", "mass"),
+                 regularization=1e-3)
+    assert not plain.success and len(plain.solve.null_directions) > 0
+    assert np.linalg.norm(reg.x) <= np.linalg.norm(plain.x) + 1e-12
+    # the regularized answer still satisfies the data almost as well
+    assert reg.solve.relative_residual < 1e-2
