@@ -182,3 +182,57 @@ def test_liveliness_token_lives_while_running(tmp_path):
         assert not alive(other, key)
     finally:
         other.close()
+
+
+def test_restart_continues_charts_and_alarm_states(tmp_path):
+    """Alarms raised before a restart stay raised (no second 'raised'); the new run's
+    recording starts with the stored history."""
+    from shm.monitor.simulate import Damage
+
+    damage = (Damage(12.0, "e4", -0.10, 0.05),)  # from estimate 144 on (two-hour interval)
+    sc = Scenario(count=400, seed=8, damage=damage)
+    with running(tmp_path) as (service, client, cfg):
+        alerts = Collector(client, cfg.key("*", "alerts"))
+        publish(client, sc.with_(count=200), rate=500)
+        assert service.wait_idle(30)
+        time.sleep(0.1)
+    first = {(a["element"], a["parameter"], a["kind"], a["state"]) for a in alerts.items}
+    assert ("e4", "alpha", "statistical", "raised") in first
+    cfg2 = cfg.with_(rerun=cfg.rerun.__class__(file=str(tmp_path / "run2.rrd"), history=True))
+    with running(tmp_path, cfg=cfg2) as (service, client, cfg):
+        state = query_state(client, cfg.key("paper-beam", "state"))
+        assert {"element": "e4", "parameter": "alpha", "kind": "statistical"} in \
+            state["active_alarms"]
+        assert state["counters"]["accepted"] == 200
+        alerts = Collector(client, cfg.key("*", "alerts"))
+        later = sc.with_(count=200, first_sequence=200, start=sc.start + 200 * sc.interval,
+                         damage=(Damage(0.0, "e4", -0.10, 0.05),), seed=9)
+        publish(client, later, rate=500)
+        assert service.wait_idle(30)
+        time.sleep(0.1)
+        state = query_state(client, cfg.key("paper-beam", "state"))
+    assert not [a for a in alerts.items if a["state"] == "raised" and
+                (a["element"], a["parameter"], a["kind"]) in {(e, p, k) for e, p, k, _ in first}]
+    assert state["counters"]["accepted"] == 400
+    _rows, batches = rrd_entities(tmp_path / "run2.rrd")
+    assert len(column(batches["/paper-beam/elements/e4/alpha"], "Scalars:scalars")) == 400
+
+
+def test_a_second_service_on_a_taken_port_fails_with_one_line(tmp_path):
+    from shm.errors import ShmError
+    from shm.monitor.service import Service
+
+    with running(tmp_path) as (_service, _client, cfg):
+        other = Service(cfg.with_(store=str(tmp_path / "other.sqlite")), rrd="")
+        with pytest.raises(ShmError, match="cannot open a zenoh session"):
+            other.start()
+
+
+def test_bad_config_is_one_line_and_exit_2(tmp_path, capsys):
+    from shm.cli import main
+
+    bad = tmp_path / "m.yaml"
+    bad.write_text("structures: {b: {model: paper-beam, modes: [1, 99]}}\n")
+    assert main(["run", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "structures.b.modes" in err[0]

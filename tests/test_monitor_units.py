@@ -198,3 +198,24 @@ def test_pipeline_never_raises_on_random_input(beam):
         doc[target] = rng.choice([None, -1, 1e308, "x", [], {}, [[1, 2]], True])
         out = pipe.process(Message("shm/paper-beam/modal", json.dumps(doc).encode(), 0.0))
         assert isinstance(out, Accepted | Refused | Duplicate)
+
+
+def test_dof_subsets_use_the_configured_expansion():
+    from shm.monitor.simulate import Damage, subset_dofs
+
+    cfg = config_from_dict({"structures": {
+        "paper-beam": {"model": "paper-beam"},  # expansion auto: dynamic on subsets
+        "strict": {"model": "paper-beam", "expansion": "complete"}}})
+    built = {n: Monitored.build(s) for n, s in cfg.structures.items()}
+    pipe = Pipeline(cfg, built, lambda *a: False)
+    dofs = subset_dofs(built["paper-beam"].model.dofs, "uy")
+    sim = Simulator(Scenario(dofs=dofs, seed=6, damage=(Damage(0, "e4", -0.1, None),)))
+    est = sim.estimate(0)
+    out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), 0.0))
+    assert isinstance(out, Accepted) and out.status == "updated"
+    assert out.record["expansion"] == "dynamic"
+    assert abs(out.record["alpha"]["e4"] + 0.1) < 0.03
+    strict = json.loads(est.to_json())
+    strict["structure"] = "strict"
+    out = pipe.process(Message("shm/strict/modal", json.dumps(strict).encode(), 0.0))
+    assert isinstance(out, Refused) and "expansion is 'complete'" in out.reason

@@ -48,7 +48,7 @@ class Service:
     def __init__(self, cfg: MonitorConfig, rrd: str | None = None,
                  structures: dict[str, Monitored] | None = None):
         self.cfg = cfg
-        self.structures = structures or {n: Monitored.build(s)
+        self.structures = structures or {n: Monitored.build(s, cfg.source)
                                          for n, s in cfg.structures.items()}
         file = rrd if rrd is not None else cfg.rerun.file
         self.rrd = file.replace("{run}", run_name()) if file else None

@@ -54,7 +54,7 @@ class Monitored:
         return tuple(e for e in self.model.stiffness.names if e in both)
 
     @classmethod
-    def build(cls, cfg: StructureConfig) -> Monitored:
+    def build(cls, cfg: StructureConfig, source: str = "config") -> Monitored:
         """Load the model and precompute what every update needs (errors name the field)."""
         where = f"structures.{cfg.name}"
         try:
@@ -62,11 +62,11 @@ class Monitored:
             baseline = prepare(model, n_modes=cfg.test_modes, family=cfg.family)
             modes = model_modes(model, cfg.test_modes, family=cfg.family)
         except ShmError as exc:
-            raise ShmError(str(exc), where, "model") from None
+            raise ShmError(str(exc), source, f"{where}.model") from None
         if len(modes) < max(cfg.modes):
             raise ShmError(f"model {model.name!r} has only {len(modes)} "
-                           f"{cfg.family or ''} modes, fewer than mode {max(cfg.modes)}",
-                           where, "modes")
+                           f"{cfg.family + ' ' if cfg.family else ''}modes, fewer than mode "
+                           f"{max(cfg.modes)}", source, f"{where}.modes")
         reference = modes.select([m - 1 for m in cfg.modes])
         return cls(cfg, model, baseline, reference, DenseBasis.of(model))
 
