@@ -79,6 +79,20 @@ class Family:
         """Xₖ, the preselected submatrix of parameter k."""
         return self.combine(np.eye(self.n)[k])
 
+    def dense_stack(self) -> np.ndarray:
+        """Every Xₙ as one dense (n, ndof, ndof) array, cached (small models only)."""
+        if "stack" not in self._cache:
+            self._cache["stack"] = (np.stack([self.submatrix(k).toarray() for k in range(self.n)])
+                                    if self.n else np.zeros((0, self.ndof, self.ndof)))
+        return self._cache["stack"]
+
+    def dense_combine(self, coefficients: np.ndarray) -> np.ndarray:
+        """Dense baseline + Σ cₙXₙ (fast for repeated evaluation on small models)."""
+        if "dense_baseline" not in self._cache:
+            self._cache["dense_baseline"] = self.baseline().toarray()
+        return self._cache["dense_baseline"] + np.tensordot(np.asarray(coefficients, float),
+                                                            self.dense_stack(), 1)
+
     def sizes(self) -> np.ndarray:
         """Physical size of each parameter (sum over its elements), e.g. its mass."""
         out = np.zeros(self.n)

@@ -40,7 +40,7 @@ class JointProblem:
         self.measured = measured
         self.weights = weights
         self.base = [x.toarray() for x in (mdl.K, mdl.C, mdl.M)]
-        stacks = {f: _dense_stack(mdl.family(f)) for f in POWER}
+        stacks = {f: mdl.family(f).dense_stack() for f in POWER}
         self.stack = np.stack([stacks[f][mdl.family(f).names.index(n)]
                                for f, n in params.entries]) if params.entries else \
             np.zeros((0, mdl.ndof, mdl.ndof))
@@ -85,12 +85,6 @@ class JointProblem:
         w = self.weights(shapes).reshape(r.shape)
         wr, wj = (w * r).reshape(-1), (w[:, :, None] * jac).reshape(-1, len(x))
         return np.concatenate([wr.real, wr.imag]), np.vstack([wj.real, wj.imag])
-
-
-def _dense_stack(family) -> np.ndarray:
-    """Xₙ of every parameter as a dense (n, ndof, ndof) array (small models)."""
-    return np.stack([family.submatrix(k).toarray() for k in range(family.n)]) if family.n \
-        else np.zeros((0, family.ndof, family.ndof))
 
 
 def solve_joint(problem: JointProblem, A: np.ndarray, b: np.ndarray, start: np.ndarray | None,

@@ -193,7 +193,8 @@ def _projected(K, C, M, rm: RealModes, cm: np.ndarray) -> tuple[np.ndarray, np.n
 def model_modes(model, n: int | None = None, alpha=None, beta=None, gamma=None,
                 family: str | None = None) -> Modes:
     """Modes of a :class:`~shm.model.Model` (with optional corrections), classified by family."""
-    K, C, M = model.matrices(alpha, beta, gamma)
+    K, C, M = (model.dense_matrices if model.ndof <= DENSE_LIMIT else model.matrices)(
+        alpha, beta, gamma)
     wanted = None if n is None else (n if family is None else 2 * n + 10)
     modes = complex_modes(K, C, M, model.dofs, wanted)
     modes = with_families(model, modes)

@@ -121,6 +121,16 @@ class Model:
         M = self.M + self.mass.combine(self.coefficients("mass", beta))
         return K, C, M
 
+    def dense_matrices(self, alpha: Mapping[str, float] | None = None,
+                       beta: Mapping[str, float] | None = None,
+                       gamma: Mapping[str, float] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`matrices` as dense arrays from cached stacks: for many evaluations of a small
+        model (a few µs each where sparse assembly takes a millisecond)."""
+        return (self.stiffness.dense_combine(self.coefficients("stiffness", alpha)),
+                self.damping.dense_combine(self.coefficients("damping", gamma)),
+                self.mass.dense_combine(self.coefficients("mass", beta)))
+
     def node_of(self, dof: str) -> str:
         return dof.rsplit(".", 1)[0]
 
