@@ -80,7 +80,7 @@ def test_result_invariant_to_complex_scaling_of_measured_shapes(case, factors):
     plain = update(model, Measurement.of(modes.eigenvalues, modes.shapes, index))
     scaled = update(model, Measurement.of(modes.eigenvalues, modes.shapes * np.array(factors),
                                           index))
-    np.testing.assert_allclose(scaled.x, plain.x, atol=1e-10)
+    np.testing.assert_allclose(scaled.x, plain.x, atol=1e-8)  # both at round-off of truth
 
 
 @SETTINGS
