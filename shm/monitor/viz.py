@@ -103,6 +103,21 @@ def alpha_color(alpha: float | None) -> list[int]:
     return [int(40 + 215 * min(1.0, 2 * t)), int(180 * min(1.0, 2 * (1 - t))), 40]
 
 
+def viewer_reachable(url: str, timeout: float = 1.0) -> bool:
+    """Whether a viewer listens at a rerun+http://host:port/proxy URL (a sink to a viewer
+    that is not there stalls the recording for seconds per message)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+    try:
+        with socket.create_connection((parts.hostname or "127.0.0.1", parts.port or 9876),
+                                      timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 class RerunSink:
     """One recording for a run (file and/or a viewer), fed with records, alerts and counts."""
 
@@ -122,8 +137,11 @@ class RerunSink:
         sinks = []
         if file:
             sinks.append(rr.FileSink(file))
-        if connect:
+        if connect and viewer_reachable(connect):
             sinks.append(rr.GrpcSink(connect))
+        elif connect:
+            log.warning("Rerun viewer %s cannot be reached; recording to %s only", connect,
+                        file or "nothing")
         self.enabled = bool(sinks)
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.structures))
@@ -254,10 +272,13 @@ class RerunSink:
         self.rec.log(f"/{structure}/input/counts",
                      self.rr.Scalars([float(counters.get(k, 0)) for k in COUNTS]))
 
-    def close(self) -> None:
-        """Flush everything to the sinks and detach them."""
+    def close(self, timeout: float = 10.0) -> None:
+        """Flush everything to the sinks and detach them (a viewer that cannot be reached
+        gets ``timeout`` seconds, the file sink is flushed regardless)."""
         try:
-            self.rec.flush()
+            self.rec.flush(timeout_sec=timeout)
+        except Exception as exc:  # an unreachable viewer
+            log.warning("Rerun: %s", exc)
         finally:
             self.rec.disconnect()
 
