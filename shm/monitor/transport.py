@@ -11,12 +11,23 @@ counted and reported in the state and the Rerun input counts.
 from __future__ import annotations
 
 import json
+import re
 import threading
 from collections import deque
 from typing import Any
 
 from shm.errors import ShmError
 from shm.monitor.config import ZenohConfig
+
+
+def _clean(exc: Exception) -> str:
+    """zenoh's error text without Rust source locations and wrappers."""
+    text = str(exc)
+    quoted = re.search(r'msg: "(.*?)"', text)
+    if quoted:
+        text = quoted.group(1)
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
+    return text.strip().rstrip(".")
 
 
 def zenoh_config(z: ZenohConfig):
@@ -46,7 +57,7 @@ def zenoh_config(z: ZenohConfig):
         try:
             c.insert_json5(key, json.dumps(value))
         except Exception as exc:  # zenoh.ZError
-            raise ShmError(f"zenoh rejects {key} = {value!r}: {exc}", "zenoh") from None
+            raise ShmError(f"zenoh rejects {key} = {value!r}: {_clean(exc)}", "zenoh") from None
     return c
 
 
@@ -59,7 +70,7 @@ def open_session(z: ZenohConfig):
     except ShmError:
         raise
     except Exception as exc:
-        raise ShmError(f"cannot open a zenoh session ({exc})", "zenoh") from None
+        raise ShmError(f"cannot open a zenoh session ({_clean(exc)})", "zenoh") from None
 
 
 def loopback(port: int, listen: bool = True) -> ZenohConfig:
