@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 BATCH = 64
 DRAW_EVERY = 0.5  # s: accepted records are drawn in Rerun in batches at most this old
 DRAW_MOST = 512
+DRAW_YIELD = 0.05  # s: the drawer waits at most this long for the worker to be idle
 
 
 def run_name(now: datetime | None = None) -> str:
@@ -57,6 +58,7 @@ class Service:
         self.store_errors = 0
         self._idle = threading.Condition()
         self._stopping = threading.Event()
+        self._worker_idle = threading.Event()  # the Rerun drawer works while this is set
         self._state: dict[str, bytes] = {}
         self._last_time: dict[str, str] = {}
         self._entities: list[Any] = []
@@ -75,6 +77,7 @@ class Service:
                                  recording_id=f"shm-monitor-{run_name()}")
             if self.cfg.rerun.history:
                 self._replay_history()
+            self.viz.pace = lambda: self._worker_idle.wait(DRAW_YIELD)
             self.drawer = Drawer(self.viz)
             for s in self.structures:
                 self._refresh_state(s)
@@ -145,6 +148,7 @@ class Service:
                 if self._worker.is_alive():
                     log.error("worker still busy after %.0f s; %d messages not processed",
                               drain_timeout, len(self.queue))
+            self._worker_idle.set()
             if self.drawer is not None:
                 self.drawer.close()
                 self.drawer = None
@@ -165,7 +169,9 @@ class Service:
 
     def _work(self) -> None:
         while True:
+            self._worker_idle.set()
             items = self.queue.take(BATCH, 0.05)
+            self._worker_idle.clear()
             if items:
                 try:
                     self._round(items)

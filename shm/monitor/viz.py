@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -146,6 +146,7 @@ class RerunSink:
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.structures))
         self.file = file
+        self.pace: Callable[[], None] = lambda: None  # called before each Rerun call
         # short series go through the batcher (which merges them into few chunks);
         # send_columns makes one chunk per call, which pays for long series only
         self.columns_from = COLUMNS_FROM
@@ -184,6 +185,7 @@ class RerunSink:
         rr = self.rr
         if not rows:
             return
+        self.pace()
         if len(rows) < self.columns_from:
             for t, row in zip(times, rows, strict=True):
                 self.rec.set_time(TIMELINE, timestamp=t)
@@ -233,6 +235,7 @@ class RerunSink:
 
     def _map(self, s: str, m: Monitored, r: Mapping[str, Any]) -> None:
         rr = self.rr
+        self.pace()
         nodes = m.model.nodes
         strips, colors, labels, radii = [], [], [], []
         active = {(e, p) for e, p, _k in r.get("alarms", [])}
