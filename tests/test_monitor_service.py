@@ -236,3 +236,27 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["run", "--config", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "structures.b.modes" in err[0]
+
+
+def test_one_process_watches_several_structures(tmp_path):
+    from monitor_support import service_config
+
+    from shm.monitor.transport import free_port
+
+    port = free_port()
+    cfg = service_config(tmp_path, port, structures={
+        "paper-beam": {"model": "paper-beam"},
+        "lab": {"model": "paper-4dof", "family": "all", "modes": 4, "test_modes": 4}})
+    with running(tmp_path, cfg=cfg) as (service, client, cfg):
+        updates = Collector(client, cfg.key("*", "updates"))
+        publish(client, Scenario(count=30, seed=1), rate=500)
+        publish(client, Scenario(structure="lab", model="paper-4dof", family=None, count=30,
+                                 seed=2), rate=500)
+        assert service.wait_idle(30) and updates.wait(60)
+        states = {s: query_state(client, cfg.key(s, "state")) for s in ("paper-beam", "lab")}
+    assert {k.split("/")[1] for k in updates.keys} == {"paper-beam", "lab"}
+    assert all(u["status"] == "updated" for u in updates.items)
+    assert states["lab"]["counters"]["accepted"] == 30 and set(states["lab"]["elements"]) == \
+        {"e1", "e2", "e3", "e4"}
+    rows, _ = rrd_entities(tmp_path / "run.rrd")
+    assert rows["/lab/elements/e3/gamma"] > 30 and rows["/lab/map"] > 0
