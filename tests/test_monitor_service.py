@@ -254,6 +254,9 @@ def test_one_process_watches_several_structures(tmp_path):
                                  seed=2), rate=500)
         assert service.wait_idle(30) and updates.wait(60)
         states = {s: query_state(client, cfg.key(s, "state")) for s in ("paper-beam", "lab")}
+        replies = [r.ok for r in client.get(cfg.key("*", "state"), timeout=5) if r.ok]
+        assert sorted(str(r.key_expr) for r in replies) == ["shm/lab/state",
+                                                            "shm/paper-beam/state"]
     assert {k.split("/")[1] for k in updates.keys} == {"paper-beam", "lab"}
     assert all(u["status"] == "updated" for u in updates.items)
     assert states["lab"]["counters"]["accepted"] == 30 and set(states["lab"]["elements"]) == \

@@ -132,8 +132,10 @@ class Service:
         self.queue.put(Message(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
 
     def _answer(self, structure: str) -> Callable:
-        def reply(query) -> None:
-            query.reply(query.key_expr, self._state[structure])
+        key = self.cfg.key(structure, "state")
+
+        def reply(query) -> None:  # a wildcard query gets the concrete key
+            query.reply(key, self._state[structure])
         return reply
 
     def stop(self, drain_timeout: float = 30.0) -> None:
