@@ -300,9 +300,30 @@ def test_cli_identify_json(chain_csv, capsys, tmp_path):
     assert "modes from 3 channels" in capsys.readouterr().out
 
 
+def test_cli_identify_publishes_the_estimate_over_zenoh(chain_csv, capsys):
+    import threading
+
+    from shm.monitor.transport import free_port, loopback, open_session
+
+    port = free_port()
+    got, arrived = [], threading.Event()
+    with open_session(loopback(port)) as session:
+        def keep(sample):
+            got.append((str(sample.key_expr), sample.payload.to_bytes()))
+            arrived.set()
+
+        session.declare_subscriber("shm/*/modal", keep)
+        code = main(["identify", str(chain_csv), "--structure", "chain", "--bootstrap", "0",
+                     "--publish", "--connect", f"tcp/127.0.0.1:{port}", "--mode", "peer"])
+        assert code == 0 and arrived.wait(10)
+    key, payload = got[0]
+    estimate = parse_estimate(payload)
+    assert key == "shm/chain/modal" and len(estimate.modes) == 5
+
+
 def test_cli_identify_errors(chain_csv, capsys, tmp_path):
     assert main(["identify", str(chain_csv), "--publish"]) == 2
-    assert "not available yet" in capsys.readouterr().err
+    assert "--connect" in capsys.readouterr().err
     asc = tmp_path / "x.asc"
     np.savetxt(asc, np.random.default_rng(0).standard_normal((2000, 2)))
     assert main(["identify", str(asc), "--json"]) == 2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -59,7 +60,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the shm.modal/1 estimate")
     p.add_argument("-o", "--output", help="also write the estimate to this JSON file")
     p.add_argument("--publish", action="store_true",
-                   help="publish the estimate on zenoh for the service (not available yet)")
+                   help="publish the estimate on zenoh, key <prefix>/<structure>/modal")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to publish to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--config", help="monitor config: publish to its zenoh endpoints and prefix")
+    p.add_argument("--prefix", help="key prefix (default: the config's, else shm)")
+    p.add_argument("--mode", default="client", choices=["client", "peer"],
+                   help="zenoh session mode of the publisher (default client)")
     p.set_defaults(func=cmd_identify)
 
 
@@ -130,9 +137,7 @@ def cmd_identify(args) -> int:
     from shm.identify import Criteria, identify, merge_setups
     from shm.recordings import read_recording
 
-    if args.publish:
-        raise ShmError("--publish is not available yet: write the estimate with --output and "
-                       "publish it with the service's tools", "--publish")
+    target = _publish_target(args) if args.publish else None
     names = _asc_channel_names(args.recordings, args.channels)
     criteria = Criteria(max_damping=args.max_damping, min_frequency_hz=args.min_frequency,
                         max_frequency_hz=args.max_frequency)
@@ -160,7 +165,7 @@ def cmd_identify(args) -> int:
         notes = [f"not in every setup (no merged shape): {f:.4f} Hz, seen in setups "
                  f"{', '.join(str(k + 1) for k in have)}" for f, have in merged.partial]
     structure = args.structure or Path(args.recordings[0]).stem
-    if args.json or args.output:
+    if args.json or args.output or target:
         try:
             estimate = result.to_estimate(structure)
         except ShmError as exc:
@@ -170,9 +175,53 @@ def cmd_identify(args) -> int:
             write_estimate(estimate, args.output)
         if args.json:
             print(estimate.to_json())
+        if target:
+            _publish(estimate, *target)
     if not args.json:
         print("\n".join([result.table(), *notes]))
     return 0
+
+
+def _publish_target(args) -> tuple[tuple[str, ...], str, str]:
+    """(endpoints, prefix, mode) from --connect/--config/--prefix, checked before the work."""
+    connect, prefix = list(args.connect), args.prefix
+    if args.config:
+        from shm.monitor.config import load_config
+
+        cfg = load_config(args.config)
+        prefix = prefix or cfg.key_prefix
+        connect = connect or [e.replace("0.0.0.0", "127.0.0.1") for e in cfg.zenoh.listen]
+    if not connect:
+        raise ShmError("give --connect ENDPOINT (e.g. tcp/127.0.0.1:7447) or --config",
+                       "--publish")
+    return tuple(connect), prefix or "shm", args.mode
+
+
+def _publish(estimate, connect: tuple[str, ...], prefix: str, mode: str,
+             wait_s: float = 10.0) -> None:
+    """Put one estimate on ``<prefix>/<structure>/modal`` (congestion control BLOCK) once a
+    subscriber matches the key; none within ``wait_s`` is an error, not a silent loss."""
+    import time
+
+    import zenoh
+
+    from shm.monitor.config import ZenohConfig
+    from shm.monitor.transport import open_session
+
+    key = f"{prefix}/{estimate.structure}/modal"
+    session = open_session(ZenohConfig(mode=mode, connect=connect))
+    try:
+        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + wait_s
+        while not pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                raise ShmError(f"no subscriber on {key} at {', '.join(connect)} within "
+                               f"{wait_s:g} s (is the service running?)", "--publish")
+            time.sleep(0.01)
+        pub.put(estimate.to_json().encode())
+        print(f"published to {key}", file=sys.stderr)
+    finally:
+        session.close()
 
 
 def _asc_channel_names(paths: list[str], channels: list[list[str]] | None) \
