@@ -11,6 +11,7 @@ as the publisher sends.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from collections.abc import Iterator, Sequence
@@ -23,6 +24,7 @@ from shm.estimates import ModalEstimate, make_estimate
 from shm.modal import Modes, model_modes
 from shm.model import load_model
 
+log = logging.getLogger(__name__)
 BAD_KINDS = ("not-json", "not-utf8", "wrong-schema", "missing-field", "non-finite",
              "oversized", "unknown-structure", "unknown-dof", "inconsistent-shape",
              "structure-mismatch", "bad-eigenvalue", "bad-time")
@@ -203,14 +205,32 @@ class Simulator:
         return name, json.dumps(good).encode()
 
 
+def wait_for_subscriber(publisher, timeout: float) -> bool:
+    """Until someone subscribes to the publisher's key (a put before the route is known is
+    lost); False after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def publish(session, scenario: Scenario, prefix: str = "shm", rate: float = 200.0,
-            stop=None, on_sent=None) -> dict[str, int]:
+            stop=None, on_sent=None, wait: float = 5.0) -> dict[str, int]:
     """Publish a scenario's messages on ``<prefix>/<structure>/modal`` at ``rate`` per second
-    (0: as fast as possible); ``on_sent(k, kind, t)`` after each. Returns counts by kind."""
+    (0: as fast as possible), after waiting up to ``wait`` s for a subscriber;
+    ``on_sent(k, kind, t)`` after each. Returns counts by kind."""
     import zenoh
 
     sim = Simulator(scenario)
     pubs: dict[str, object] = {}
+    first = session.declare_publisher(f"{prefix}/{scenario.structure}/modal",
+                                      congestion_control=zenoh.CongestionControl.BLOCK)
+    if wait > 0 and not wait_for_subscriber(first, wait):
+        log.warning("nobody subscribes to %s/%s/modal after %.0f s; publishing anyway", prefix,
+                    scenario.structure, wait)
+    pubs[scenario.structure] = first
     counts: dict[str, int] = {}
     t0 = time.perf_counter()
     for k, (name, payload, kind) in enumerate(sim.messages()):
