@@ -39,9 +39,10 @@ def _config(tmp: Path, port: int) -> Path:
 
 def _start(cfg: Path, log: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config", str(cfg)],
-                            stdout=log.open("ab"), stderr=subprocess.STDOUT, env=env,
-                            cwd=str(cfg.parent))
+    with log.open("ab") as out:  # the child keeps its own descriptor
+        return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
+                                 str(cfg)], stdout=out, stderr=subprocess.STDOUT, env=env,
+                                cwd=str(cfg.parent))
 
 
 def _publish(session, payloads: list[bytes], rate: float, stop: threading.Event | None = None

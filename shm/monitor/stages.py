@@ -134,9 +134,15 @@ def validate(estimate: ModalEstimate, key_structure: str, monitored: Monitored,
                        f"of {key_structure!r}")
     model = monitored.model
     try:
-        measurement = Measurement.from_estimate(model, estimate, source)
+        with np.errstate(all="ignore"):
+            measurement = Measurement.from_estimate(model, estimate, source)
     except ShmError as exc:
         raise Rejected(str(exc)) from None
+    std = measurement.std_eigenvalue
+    if std is not None and not np.all(np.isfinite(std)):
+        k = int(np.flatnonzero(~np.isfinite(std))[0])
+        raise Rejected(f"{source}: modes[{k}]: damping ratio {estimate.modes[k].damping_ratio:.6g}"
+                       " is not that of an oscillatory mode")
     complete = measurement.complete(model.ndof)
     if not complete and monitored.cfg.expansion == "complete":
         raise Rejected(f"{source}: dofs: measures {len(estimate.dofs)} of the model's "
