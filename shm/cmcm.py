@@ -102,7 +102,7 @@ class Measurement:
             omega = np.abs(lam)
             sf = np.array([m.std_frequency_hz for m in estimate.modes])
             sz = np.array([m.std_damping_ratio or 0.0 for m in estimate.modes])
-            std = np.hypot(2 * np.pi * sf, omega * sz / np.sqrt(1 - zeta**2))
+            std = np.hypot(2 * np.pi * sf, omega * sz / np.sqrt(np.maximum(1 - zeta**2, 1e-6)))
         return cls.of(lam, estimate.shapes, index, std)
 
     @classmethod
@@ -328,13 +328,15 @@ def update(model: Model | Baseline, measured: ModalEstimate | Measurement, *,
            fix: Mapping[str, float] | None = None, total_mass_change: float | None = None,
            expansion: str = "auto", weighting: str = "sensitivity", shape_noise: float = 1e-3,
            regularization: float = 0.0, rcond: float = 1e-12, max_iterations: int = 200,
-           tol: float = 1e-13) -> UpdateResult:
+           tol: float = 1e-13, initial: Mapping[str, float] | None = None) -> UpdateResult:
     """Update ``families`` of ``model`` from measured complex modes by CMCM.
 
     ``expansion`` completes shapes measured on a subset of DOFs: 'complete' (all measured),
     'guyan', 'serep' or 'dynamic' (iterated modal-dynamic-residual expansion); 'auto' picks
-    'complete' when every DOF is measured and 'dynamic' otherwise. ``weighting`` is
-    'sensitivity' (each equation divided by its noise sensitivity) or 'none'.
+    'complete' when every DOF is measured and 'dynamic' otherwise. ``initial`` ({label:
+    value}, labels like 'e4.alpha') starts the dynamic iteration, e.g. from the previous
+    estimate's answer: a monitor's state changes slowly, and a warm start saves most steps.
+    ``weighting`` is 'sensitivity' (each equation divided by its noise sensitivity) or 'none'.
     """
     baseline = model if isinstance(model, Baseline) else prepare(model)
     mdl = baseline.model
@@ -383,8 +385,10 @@ def update(model: Model | Baseline, measured: ModalEstimate | Measurement, *,
         shapes = T @ measured.shapes
         result = solve(baseline, shapes)
     else:
-        start = None
-        if "mass" in families and len(families) > 1:  # masses free: start from a fit without
+        start = None if initial is None else np.array([initial.get(lab, 0.0)
+                                                       for lab in params.labels])
+        if start is None and "mass" in families and len(families) > 1:  # masses free: start
+            # from a fit without them
             rest = [f for f in families if f != "mass"]
             first = update(baseline, measured, families=rest, expansion="dynamic",
                            weighting=weighting, shape_noise=shape_noise,

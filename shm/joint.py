@@ -104,6 +104,7 @@ def solve_joint(problem: JointProblem, A: np.ndarray, b: np.ndarray, start: np.n
 
     z_start = np.zeros(null.shape[1]) if start is None else null.T @ (start - x0)
     sol = so.least_squares(lambda z: evaluate(z)[0], z_start, jac=lambda z: evaluate(z)[1] @ null,
-                           method="lm", x_scale="jac", xtol=tol, ftol=tol, gtol=tol,
+                           method="lm", x_scale="jac", xtol=tol, ftol=max(tol, 1e-10),
+                           gtol=max(tol, 1e-10),
                            max_nfev=max_nfev)
     return x0 + null @ sol.x, int(sol.nfev)

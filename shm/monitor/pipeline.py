@@ -21,6 +21,7 @@ from shm.monitor.detect import Alert, Detector
 from shm.monitor.stages import (
     Monitored,
     Rejected,
+    UpdateOutcome,
     decode,
     pair,
     run_update,
@@ -112,6 +113,7 @@ class Pipeline:
                 self.counters[name].update(c)
         self.unknown = Counter()  # rejections whose key names no configured structure
         self._pending: set[tuple[str, int, str]] = set()  # accepted, not yet committed
+        self._last: dict[str, UpdateOutcome] = {}  # last usable update: warm start
 
     def committed(self) -> None:
         """The last batch is in the store: forget its keys."""
@@ -163,7 +165,10 @@ class Pipeline:
             return Duplicate(structure, sequence, time)
         self._pending.add(key)
         pairing = pair(measurement, estimate.dofs, monitored)
-        result = run_update(monitored, measurement, pairing, self.cfg.fit)
+        result = run_update(monitored, measurement, pairing, self.cfg.fit,
+                            self._last.get(structure))
+        if result.usable:
+            self._last[structure] = result
         record: dict[str, Any] = {
             "structure": structure, "sequence": sequence, "time": time,
             "received": iso(msg.received), "status": result.status, "reason": result.reason,

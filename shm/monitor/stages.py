@@ -18,7 +18,7 @@ import numpy as np
 from shm.cmcm import Baseline, Measurement, prepare, update
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, parse_estimate
-from shm.modal import Modes, mac, model_modes, pair_modes, real_modes
+from shm.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes, real_modes
 from shm.model import Model, load_model
 from shm.monitor.config import StructureConfig
 
@@ -41,7 +41,6 @@ class Monitored:
     model: Model
     baseline: Baseline
     reference: Modes  # the analytical modes estimates are paired with (cfg.modes)
-    dense: DenseBasis | None = None  # for a fast fit of small models
 
     @property
     def name(self) -> str:
@@ -68,41 +67,7 @@ class Monitored:
                            f"{cfg.family + ' ' if cfg.family else ''}modes, fewer than mode "
                            f"{max(cfg.modes)}", source, f"{where}.modes")
         reference = modes.select([m - 1 for m in cfg.modes])
-        return cls(cfg, model, baseline, reference, DenseBasis.of(model))
-
-
-@dataclass(frozen=True)
-class DenseBasis:
-    """Dense K₀, C₀, M and the per-parameter Kₙ, Cₙ of a small model: K' = K₀ + Σ αₙKₙ."""
-
-    K0: np.ndarray
-    C0: np.ndarray
-    M: np.ndarray
-    Kn: np.ndarray  # (p, n, n)
-    Cn: np.ndarray
-    k_names: tuple[str, ...]
-    c_names: tuple[str, ...]
-
-    @classmethod
-    def of(cls, model: Model, max_entries: int = 20_000_000) -> DenseBasis | None:
-        n = model.ndof
-        p = model.stiffness.n + model.damping.n
-        if p * n * n > max_entries:
-            return None
-
-        def stack(family) -> np.ndarray:
-            return np.array([family.combine(np.eye(family.n)[k]).toarray()
-                             for k in range(family.n)]).reshape(family.n, n, n)
-
-        return cls(model.K.toarray(), model.C.toarray(), model.M.toarray(),
-                   stack(model.stiffness), stack(model.damping), model.stiffness.names,
-                   model.damping.names)
-
-    def matrices(self, alpha: dict[str, float], gamma: dict[str, float]):
-        a = np.array([alpha.get(k, 0.0) for k in self.k_names])
-        g = np.array([gamma.get(k, 0.0) for k in self.c_names])
-        return (self.K0 + np.tensordot(a, self.Kn, 1), self.C0 + np.tensordot(g, self.Cn, 1),
-                self.M)
+        return cls(cfg, model, baseline, reference)
 
 
 # ----------------------------------------------------------------------------- decode
@@ -207,8 +172,12 @@ class UpdateOutcome:
 
 
 def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutcome,
-               with_fit: bool = True) -> UpdateOutcome:
-    """Stiffness + damping CMCM update (masses fixed) on the paired modes."""
+               with_fit: bool = True, previous: UpdateOutcome | None = None) -> UpdateOutcome:
+    """Stiffness + damping CMCM update (masses fixed) on the paired modes.
+
+    ``previous`` (the structure's last usable outcome) warm-starts the iterative expansion of
+    shapes measured on a DOF subset: the state changes slowly between estimates.
+    """
     cfg = monitored.cfg
     start = time.perf_counter()
     n = len(pairing.measured)
@@ -218,8 +187,11 @@ def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutc
                              f"than min_modes {cfg.min_modes}" + (f" ({why})" if why else ""))
     selected = measurement.select(list(pairing.measured))
     try:
+        initial = None if previous is None else {
+            **{f"{k}.alpha": v for k, v in previous.alpha.items()},
+            **{f"{k}.gamma": v for k, v in previous.gamma.items()}}
         result = update(monitored.baseline, selected, families=("stiffness", "damping"),
-                        expansion=cfg.expansion)
+                        expansion=cfg.expansion, initial=initial)
     except ShmError as exc:
         return UpdateOutcome("unusable", f"update failed: {exc}")
     except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
@@ -243,10 +215,8 @@ def quick_fit(monitored: Monitored, alpha: dict[str, float], gamma: dict[str, fl
     damping): frequency error, damping error and MAC on the measured DOFs per measured mode.
     """
     model = monitored.model
-    if monitored.dense is not None:
-        K, C, M = monitored.dense.matrices(alpha, gamma)
-    else:
-        K, C, M = model.matrices(alpha=alpha, gamma=gamma)
+    small = model.ndof <= DENSE_LIMIT
+    K, C, M = (model.dense_matrices if small else model.matrices)(alpha=alpha, gamma=gamma)
     n = min(model.ndof, 2 * measurement.n + 10)
     rm = real_modes(K, M, None if n >= model.ndof - 1 else n)
     keep = rm.omega2 > 0
