@@ -18,8 +18,8 @@ import shm  # noqa: F401  (single-threaded BLAS before numpy is imported)
 import numpy as np
 import scipy.linalg as sla
 
+from shm.ambient import ambient_model, simulate
 from shm.identify import identify, mac
-from shm.recordings import ambient_model, simulate
 
 
 def shear_frame(n: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

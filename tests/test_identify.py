@@ -11,13 +11,14 @@ import pytest
 import scipy.linalg as sla
 from chain_model import DOFS, chain, exact_modes
 
+from shm.ambient import ambient_model, simulate
 from shm.cli import main
 from shm.errors import ShmError
 from shm.estimates import eigenvalue_from, parse_estimate
 from shm.identify import Criteria, identify, identify_covariances, mac, merge_setups
 from shm.identify.multisetup import spectral_similarity
 from shm.identify.ssi import block_hankel, output_covariances, ssi_cov
-from shm.recordings import Recording, ambient_model, read_asc, simulate, write_recording
+from shm.recordings import Recording, read_asc, write_recording
 
 HCT = Path(__file__).parents[1].parent / "shared" / "data" / "heritage-court-tower"
 
@@ -75,8 +76,8 @@ def test_covariance_orientation_matters_for_complex_shapes():
     """R_i = E[y_{k+i} y_kᵀ] gives the right shapes; the transposed estimate does not."""
     K, C, M = chain()
     lam, phi = exact_modes(K, C, M)
-    cov = ambient_model(K, C, M, DOFS, 50.0, inputs=["m1.ux", "m3.ux", "m5.ux"]) \
-        .output_covariances(60)
+    cov = ambient_model(K, C, M, DOFS, 50.0, inputs=["m1.ux", "m3.ux", "m5.ux"],
+                        anti_alias=None).output_covariances(60)
     right = identify_covariances(cov, 50.0, DOFS)
     wrong = identify_covariances(cov.transpose(0, 2, 1), 50.0, DOFS)
     np.testing.assert_allclose(right.eigenvalues, lam, rtol=1e-9)

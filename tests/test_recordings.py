@@ -1,4 +1,4 @@
-"""Simulated recordings (exact ZOH, chunked recursion, stationarity) and recording files."""
+"""Simulated recordings (exact ZOH, anti-alias chain, chunked recursion, stationarity) and files."""
 
 from __future__ import annotations
 
@@ -13,21 +13,26 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
-from shm.errors import ShmError
-from shm.recordings import (
-    Recording,
+from shm.ambient import (
+    AntiAlias,
     ambient_model,
     continuous_model,
     propagate,
+    propagate_outputs,
+    simulate,
+    simulate_to_file,
+    stationary_covariance,
+    zoh,
+)
+from shm.errors import ShmError
+from shm.identify import identify_covariances, mac
+from shm.recordings import (
+    Recording,
     read_asc,
     read_csv,
     read_npz,
     read_recording,
-    simulate,
-    simulate_to_file,
-    stationary_covariance,
     write_recording,
-    zoh,
 )
 
 # ------------------------------------------------------------------ discretization
@@ -92,6 +97,63 @@ def test_block_recursion_equals_plain_recursion(n_samples, block, seed):
         x = a @ x + b @ e[k]
     np.testing.assert_allclose(states, np.array(ref), atol=1e-12)
     np.testing.assert_allclose(last, x, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 300), st.integers(1, 40), st.integers(0, 2**32 - 1))
+def test_block_outputs_equal_plain_recursion(n_samples, block, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((4, 4))
+    a *= 0.95 / max(abs(np.linalg.eigvals(a)))
+    b, c, d = rng.standard_normal((4, 2)), rng.standard_normal((3, 4)), rng.standard_normal((3, 2))
+    x0 = rng.standard_normal(4)
+    e = rng.standard_normal((n_samples, 2))
+    y, last = propagate_outputs(a, b, c, d, x0, e, block=block)
+    states, ref_last = propagate(a, b, x0, e)
+    np.testing.assert_allclose(y, states @ c.T + e @ d.T, atol=1e-11)
+    np.testing.assert_allclose(last, ref_last, atol=1e-12)
+
+
+# ------------------------------------------------------------------ anti-alias chain
+
+
+def test_anti_alias_filters_are_flat_in_band_and_deep_beyond():
+    aa = AntiAlias()
+    taps = aa.fir()
+    assert (len(taps) - 1) % aa.oversample == 0
+    f, h = signal.freqz(taps, worN=8192, fs=aa.oversample)  # frequencies in units of fs
+    assert np.abs(np.abs(h[f <= aa.passband]) - 1).max() < 2e-5
+    assert 20 * np.log10(np.abs(h[f >= aa.stopband]).max()) < -99
+    a, b, c, d = aa.analog(1.0)
+    g = [abs((c @ np.linalg.solve(2j * np.pi * f * np.eye(len(a)) - a, b) + d).item())
+         for f in (aa.passband, aa.oversample - aa.passband)]  # the latter folds onto the band
+    assert abs(g[0] - 1) < 1e-4 and 20 * np.log10(g[1]) < -100
+
+
+def test_modes_above_nyquist_do_not_alias_into_the_band():
+    """The chain at 20 Hz: 12.38 and 14.33 Hz lie above Nyquist. An ideal sampler folds them
+    to 7.6 and 5.7 Hz; the default acquisition removes them."""
+    K, C, M = chain()
+    lam, phi = exact_modes(K, C, M)
+    ideal, physical = (ambient_model(K, C, M, DOFS, 20.0, inputs=["m1.ux", "m3.ux", "m5.ux"],
+                                     **kw) for kw in ({"anti_alias": None}, {}))
+    folded = identify_covariances(ideal.output_covariances(80), 20.0, DOFS, max_order=40)
+    clean = identify_covariances(physical.output_covariances(80), 20.0, DOFS, max_order=40)
+    assert np.min(np.abs(folded.frequencies - (20 - 12.38))) < 0.05
+    np.testing.assert_allclose(clean.eigenvalues, lam[:2], rtol=1e-5)
+    assert min(mac(m.shape, phi[:, k]) for k, m in enumerate(clean.modes)) > 1 - 1e-8
+
+
+def test_anti_alias_leaves_the_modes_in_band_intact():
+    """At 50 Hz every chain mode is in the passband: exact covariances of the filtered,
+    decimated record give the structure's poles and shapes (the FIR adds no poles)."""
+    K, C, M = chain()
+    lam, phi = exact_modes(K, C, M)
+    model = chain_model()
+    assert model.decimation == 4 and model.internal_rate == 200.0
+    result = identify_covariances(model.output_covariances(80), 50.0, DOFS, max_order=40)
+    np.testing.assert_allclose(result.eigenvalues, lam, rtol=1e-5)
+    assert min(mac(m.shape, phi[:, k]) for k, m in enumerate(result.modes)) > 1 - 1e-9
 
 
 # ------------------------------------------------------------------ simulation

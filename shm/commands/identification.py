@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=1.0,
                    help="sensor noise, %% of each channel's RMS (default 1)")
     p.add_argument("--seed", type=int, help="random seed (default: fresh entropy)")
+    p.add_argument("--ideal-sampling", action="store_true",
+                   help="sample the accelerations directly, without the anti-alias filters "
+                        "(modes above Nyquist then fold into the band)")
     for coef, family in (("alpha", "stiffness"), ("beta", "mass"), ("gamma", "damping")):
         p.add_argument(f"--{coef}", action="append", default=[], metavar="ID=VALUE",
                        help=f"{family} correction of the truth model (repeatable)")
@@ -113,8 +116,8 @@ def read_corrections(path: str) -> dict[str, dict[str, float]]:
 
 
 def cmd_simulate_recordings(args) -> int:
+    from shm.ambient import AntiAlias, ambient_model, simulate_to_file
     from shm.model import load_model
-    from shm.recordings import ambient_model, simulate_to_file
 
     model = load_model(args.model)
     corrections = read_corrections(args.corrections) if args.corrections else {}
@@ -124,7 +127,8 @@ def cmd_simulate_recordings(args) -> int:
     K, C, M = model.matrices(**corrections)
     outputs = args.dofs or list(model.dofs)
     amb = ambient_model(K, C, M, model.dofs, args.sample_rate, inputs=args.excite or outputs,
-                        outputs=outputs, force_std=args.force_std, lowpass_hz=args.lowpass)
+                        outputs=outputs, force_std=args.force_std, lowpass_hz=args.lowpass,
+                        anti_alias=None if args.ideal_sampling else AntiAlias())
     summary = simulate_to_file(amb, args.duration, args.output, args.noise, args.seed)
     print(f"wrote {summary.path}: {summary.n_samples} samples × {len(summary.channels)} "
           f"channels at {summary.sample_rate:g} Hz ({summary.n_samples / summary.sample_rate:g} s"
