@@ -104,13 +104,18 @@ class IdentificationResult:
 def identify_covariances(covariances: np.ndarray, sample_rate: float, channels: Sequence[str],
                          references: Sequence[str] | None = None, max_order: int | None = None,
                          block_rows: int | None = None, criteria: Criteria | None = None,
-                         duration: float = math.nan) -> IdentificationResult:
-    """Identify modes from output covariances R_0..R_L (lags, channels, references)."""
+                         duration: float = math.nan,
+                         parts: Sequence[np.ndarray] = ()) -> IdentificationResult:
+    """Identify modes from output covariances R_0..R_L (lags, channels, references).
+
+    ``parts``: covariances of independent parts of the record; a mode must reappear in each.
+    """
     channels = tuple(channels)
     references = channels if references is None else tuple(references)
     max_order = max_order or DEFAULT_MAX_ORDER
     ssi = ssi_cov(covariances, sample_rate, max_order, block_rows)
-    stab = interpret(ssi, criteria)
+    checks = [ssi_cov(part, sample_rate, max_order, ssi.block_rows) for part in parts]
+    stab = interpret(ssi, criteria, checks)
     modes = tuple(IdentifiedMode(
         frequency_hz=c.frequency_hz, damping_ratio=c.damping_ratio, eigenvalue=c.eigenvalue,
         shape=normalize_largest(c.shape), mpc=c.mpc, order=c.order, n_orders=c.n_orders,
@@ -126,11 +131,13 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
              references: Sequence[str] | None = None, max_order: int | None = None,
              block_rows: int | None = None, criteria: Criteria | None = None,
              n_segments: int = 10, n_bootstrap: int = 40,
-             seed: int | None = 0) -> IdentificationResult:
+             seed: int | None = 0, n_parts: int = 2) -> IdentificationResult:
     """Identify the physical modes of a recording (channels ``dofs``, default all).
 
     ``references``: channels on the right of the covariances (default all). ``n_segments``
     consecutive segments give the bootstrap uncertainty (``n_bootstrap`` replicates; 0 for none).
+    A mode must also be found again in each of ``n_parts`` consecutive parts of the record
+    (0 or 1: no such check).
     Without ``block_rows``, the time lags are lengthened once if they cover less than half a
     period of the lowest mode found (block rows ≥ fs / 2f_min, at most ``MAX_AUTO_BLOCK_ROWS``).
     """
@@ -142,7 +149,7 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     max_order = max_order or DEFAULT_MAX_ORDER
     p = block_rows or default_block_rows(max_order, len(ref_index))
     result, segments = _identify_with(recording, ref_names, ref_index, max_order, p, criteria,
-                                      n_segments)
+                                      n_segments, n_parts)
     if block_rows is None and result.modes:
         wanted = min(MAX_AUTO_BLOCK_ROWS,
                      math.ceil(recording.sample_rate / (2 * result.frequencies.min())),
@@ -150,27 +157,30 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
         if wanted > p:
             p = wanted
             result, segments = _identify_with(recording, ref_names, ref_index, max_order, p,
-                                              criteria, n_segments)
+                                              criteria, n_segments, n_parts)
     n_used = segments.shape[0]
     if n_bootstrap and n_used >= 4 and result.modes:
         result = with_bootstrap_std(result, segments, n_bootstrap, seed)
-    result.settings.update(n_segments=n_used, n_bootstrap=n_bootstrap, source=source)
+    result.settings.update(n_segments=n_used, n_bootstrap=n_bootstrap, n_parts=n_parts,
+                           source=source)
     return result
 
 
 def _identify_with(recording: Recording, ref_names, ref_index, max_order: int, p: int,
-                   criteria: Criteria | None, n_segments: int) \
+                   criteria: Criteria | None, n_segments: int, n_parts: int) \
         -> tuple[IdentificationResult, np.ndarray]:
     """One identification with ``p`` block rows; also returns the segment covariances."""
     max_lag = 2 * p
-    n_segments = max(1, n_segments)
+    n_segments = max(1, n_segments, n_parts)
     while n_segments > 1 and recording.n_samples // n_segments <= 4 * max_lag:
         n_segments //= 2
     try:
         segments = segment_covariances(recording.data, max_lag, n_segments, ref_index)
+        parts = [segments[idx].mean(axis=0) for idx in np.array_split(
+            np.arange(len(segments)), n_parts)] if 2 <= n_parts <= len(segments) else []
         result = identify_covariances(segments.mean(axis=0), recording.sample_rate,
                                       recording.channels, ref_names, max_order, p, criteria,
-                                      recording.duration)
+                                      recording.duration, parts)
     except ShmError as exc:
         raise exc.within(recording.source or "recording") from None
     return result, segments
