@@ -21,6 +21,7 @@ from shm.errors import ShmError
 MODES = ("peer", "client", "router")
 EXPANSIONS = ("auto", "complete", "guyan", "serep", "dynamic")
 SYNCHRONOUS = ("normal", "full")
+QUEUE_POLICIES = ("drop-oldest", "block")
 KEY_CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
 
 
@@ -41,6 +42,27 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     tls: TlsConfig = field(default_factory=TlsConfig)
+    wait_for_router: bool = True  # client mode: keep trying to open until the router is up
+    retry_initial_ms: int = 200  # reconnection back-off after the router went away ...
+    retry_max_ms: int = 2000  # ... doubling up to this
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """zenoh's advanced subscriber on the estimates: history from the publishers' caches at
+    start and take-over, sample-miss detection and recovery (see :mod:`shm.monitor.intake`)."""
+
+    enabled: bool = True
+    history: int = 1000  # cached samples asked of each publisher at start / take-over
+    max_age: float | None = 86400.0  # s: older cached samples are not asked for
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Several service processes sharing the structures (see :mod:`shm.monitor.fleet`)."""
+
+    member: str | None = None  # None: one process owns every structure
+    settle: float = 1.0  # s to learn the other members before claiming structures
 
 
 @dataclass(frozen=True)
@@ -101,6 +123,9 @@ class MonitorConfig:
     store: str = "monitor-store/monitor.sqlite"
     synchronous: str = "full"
     queue_size: int = 1024
+    queue_policy: str = "drop-oldest"  # or block: a publisher that outruns us is slowed
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
     max_message_bytes: int = 1_000_000
     fit: bool = True  # per-estimate fit of the updated model (one small eigen-solve)
     rerun: RerunConfig = field(default_factory=RerunConfig)
@@ -193,8 +218,9 @@ class _Fields:
         return tuple(value)
 
 
-def load_config(path: str | Path) -> MonitorConfig:
-    """Read and validate a monitor configuration file."""
+def load_config(path: str | Path, check_files: bool = True) -> MonitorConfig:
+    """Read and validate a monitor configuration file (``check_files``: that the TLS files
+    exist — not wanted when only generating the router's configuration elsewhere)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -206,15 +232,16 @@ def load_config(path: str | Path) -> MonitorConfig:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         raise ShmError(f"is not valid YAML{where}", str(path)) from None
-    return config_from_dict(data, str(path), base=path.parent)
+    return config_from_dict(data, str(path), base=path.parent, check_files=check_files)
 
 
-def config_from_dict(data: Any, source: str = "<config>", base: Path | None = None
-                     ) -> MonitorConfig:
+def config_from_dict(data: Any, source: str = "<config>", base: Path | None = None,
+                     check_files: bool = True) -> MonitorConfig:
     """Validate a decoded configuration; relative paths are resolved against ``base``."""
     base = base or Path(".")
     top = _Fields(data, "", source, {"zenoh", "key_prefix", "structures", "detection", "store",
-                                     "queue", "max_message_bytes", "fit", "rerun"})
+                                     "queue", "max_message_bytes", "fit", "rerun", "recovery",
+                                     "fleet"})
     prefix = top.text("key_prefix", "shm")
     if not all(KEY_CHUNK.match(c) for c in prefix.split("/")):
         raise top.fail("key_prefix", f"{prefix!r} is not a zenoh key of plain chunks")
@@ -225,14 +252,17 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
     structures = {str(n): _structure(str(n), s, source, base, detection)
                   for n, s in raw_structures.items()}
     store = _Fields(top.raw("store"), "store", source, {"path", "synchronous"})
-    queue = _Fields(top.raw("queue"), "queue", source, {"size"})
+    queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy"})
     return MonitorConfig(
         structures=structures,
-        zenoh=_zenoh(top.raw("zenoh"), source, base),
+        zenoh=_zenoh(top.raw("zenoh"), source, base, check_files),
         key_prefix=prefix,
         store=_path(store.text("path", "monitor-store/monitor.sqlite"), base),
         synchronous=store.text("synchronous", "full", SYNCHRONOUS),
         queue_size=queue.number("size", 1024, lo=1, integer=True),
+        queue_policy=queue.text("policy", "drop-oldest", QUEUE_POLICIES),
+        recovery=_recovery(top.raw("recovery"), source),
+        fleet=_fleet(top.raw("fleet"), source),
         max_message_bytes=top.number("max_message_bytes", 1_000_000, lo=1, integer=True),
         fit=top.flag("fit", True),
         rerun=_rerun(top.raw("rerun"), source, base),
@@ -245,9 +275,9 @@ def _path(value: str, base: Path) -> str:
     return os.path.normpath(p if p.is_absolute() else base / p)
 
 
-def _zenoh(obj: Any, source: str, base: Path) -> ZenohConfig:
+def _zenoh(obj: Any, source: str, base: Path, check_files: bool = True) -> ZenohConfig:
     z = _Fields(obj, "zenoh", source, {"mode", "listen", "connect", "multicast_scouting",
-                                       "tls"})
+                                       "tls", "wait_for_router", "retry"})
     endpoints = {k: z.strings(k) for k in ("listen", "connect")}
     for k, eps in endpoints.items():
         for e in eps:
@@ -260,7 +290,7 @@ def _zenoh(obj: Any, source: str, base: Path) -> ZenohConfig:
         value = t.text(key, None, optional=True)
         if value is not None:
             value = _path(value, base)
-            if not Path(value).is_file():
+            if check_files and not Path(value).is_file():
                 raise t.fail(key, f"no such file {value!r}")
         files[key] = value
     tls = TlsConfig(**files, mtls=t.flag("mtls", False))
@@ -269,9 +299,33 @@ def _zenoh(obj: Any, source: str, base: Path) -> ZenohConfig:
     uses_tls = any(e.startswith(("tls/", "quic/")) for eps in endpoints.values() for e in eps)
     if uses_tls and not tls.root_ca and endpoints["connect"]:
         raise t.fail("root_ca", "a tls/ endpoint to connect to needs the CA certificate")
-    return ZenohConfig(mode=z.text("mode", "peer", MODES), listen=endpoints["listen"],
-                       connect=endpoints["connect"],
-                       multicast_scouting=z.flag("multicast_scouting", False), tls=tls)
+    mode = z.text("mode", "peer", MODES)
+    if mode == "client" and not endpoints["connect"]:
+        raise z.fail("connect", "a client needs the router's endpoint, e.g. [tls/router:7447]")
+    r = _Fields(z.raw("retry"), "zenoh.retry", source, {"initial_ms", "max_ms"})
+    initial = r.number("initial_ms", 200, lo=10, integer=True)
+    return ZenohConfig(mode=mode, listen=endpoints["listen"], connect=endpoints["connect"],
+                       multicast_scouting=z.flag("multicast_scouting", False), tls=tls,
+                       wait_for_router=z.flag("wait_for_router", True),
+                       retry_initial_ms=initial,
+                       retry_max_ms=r.number("max_ms", max(2000, initial), lo=initial,
+                                             integer=True))
+
+
+def _recovery(obj: Any, source: str) -> RecoveryConfig:
+    r = _Fields(obj, "recovery", source, {"enabled", "history", "max_age"})
+    return RecoveryConfig(enabled=r.flag("enabled", True),
+                          history=r.number("history", 1000, lo=0, integer=True),
+                          max_age=r.number("max_age", 86400.0, lo=0, open_lo=True,
+                                           optional=True) if "max_age" in r.obj else 86400.0)
+
+
+def _fleet(obj: Any, source: str) -> FleetConfig:
+    f = _Fields(obj, "fleet", source, {"member", "settle"})
+    member = f.text("member", None, optional=True)
+    if member is not None and (not KEY_CHUNK.match(member) or "." in member):
+        raise f.fail("member", f"{member!r} is not one zenoh key chunk (letters, digits, _ -)")
+    return FleetConfig(member=member, settle=f.number("settle", 1.0, lo=0))
 
 
 def _limits(obj: Any, where: str, source: str, default: Limits) -> Limits:

@@ -115,6 +115,12 @@ class Pipeline:
         self._pending: set[tuple[str, int, str]] = set()  # accepted, not yet committed
         self._last: dict[str, UpdateOutcome] = {}  # last usable update: warm start
 
+    def adopt(self, structure: str, detector: Detector, counters: Mapping[str, int]) -> None:
+        """Continue ``structure`` from stored state (a fleet member taking it over)."""
+        self.detectors[structure] = detector
+        self.counters[structure] = Counter(counters)
+        self._last.pop(structure, None)
+
     def committed(self) -> None:
         """The last batch is in the store: forget its keys."""
         self._pending.clear()

@@ -4,12 +4,15 @@ Threads: zenoh's callback threads only copy samples into the :class:`HandOver` q
 state queryable replies with bytes the worker prepared); one worker thread takes batches of up
 to ``BATCH`` messages, runs each through the :class:`Pipeline`, commits the batch to the store
 in one transaction, and only then publishes alerts, rejections and updates and draws them in
-Rerun. ``stop()`` undeclares the subscriber, lets the worker drain the queue, closes the Rerun
+Rerun. ``stop()`` undeclares the subscribers, lets the worker drain the queue, closes the Rerun
 recording and the store, and always closes the zenoh session (a session with callbacks left
 open keeps the process from exiting).
 
-Keys (``p`` the prefix, ``s`` a structure): subscribes ``p/*/modal``; publishes ``p/s/alerts``,
+Keys (``p`` the prefix, ``s`` a structure): subscribes ``p/*/modal`` (in a fleet: ``p/s/modal``
+of each structure it owns, see :mod:`shm.monitor.fleet`); publishes ``p/s/alerts``,
 ``p/s/rejected``, ``p/s/updates``; answers ``p/s/state``; holds liveliness ``p/s/service``.
+Estimates come through zenoh's advanced subscriber when ``recovery`` is on
+(:mod:`shm.monitor.intake`): nothing published during a short outage of the router is lost.
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ from typing import Any
 from shm.errors import ShmError
 from shm.monitor.config import MonitorConfig
 from shm.monitor.detect import Detector
+from shm.monitor.fleet import Fleet
+from shm.monitor.intake import Intake, Misses
+from shm.monitor.links import Link
 from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored
 from shm.monitor.store import Batch, Store
@@ -53,7 +59,10 @@ class Service:
                                          for n, s in cfg.structures.items()}
         file = rrd if rrd is not None else cfg.rerun.file
         self.rrd = file.replace("{run}", run_name()) if file else None
-        self.queue = HandOver(cfg.queue_size)
+        self.queue = HandOver(cfg.queue_size, cfg.queue_policy)
+        self.misses = Misses()
+        self.links: dict[str, Link] = {}  # the structures this process owns
+        self.fleet: Fleet | None = None
         self.processed = 0
         self.store_errors = 0
         self._idle = threading.Condition()
@@ -61,10 +70,10 @@ class Service:
         self._worker_idle = threading.Event()  # the Rerun drawer works while this is set
         self._state: dict[str, bytes] = {}
         self._last_time: dict[str, str] = {}
-        self._entities: list[Any] = []
         self.session = self.store = self.viz = self.pipeline = self._worker = None
         self.drawer: Drawer | None = None
-        self._subscriber = None
+        self._intake: Intake | None = None  # the one wildcard subscriber outside a fleet
+        self.started = False
 
     # -- lifecycle ------------------------------------------------------------------------
 
@@ -75,21 +84,23 @@ class Service:
             self.pipeline = self._restore()
             self.viz = RerunSink(self.structures, self.rrd, self.cfg.rerun.connect,
                                  recording_id=f"shm-monitor-{run_name()}")
-            if self.cfg.rerun.history:
+            if self.cfg.rerun.history and not self.cfg.fleet.member:
                 self._replay_history()
             self.viz.pace = lambda: self._worker_idle.wait(DRAW_YIELD)
             self.drawer = Drawer(self.viz)
             for s in self.structures:
                 self._refresh_state(s)
-            self.session = open_session(self.cfg.zenoh)
+            self.session = open_session(self.cfg.zenoh, stop=self._stopping)
             self._declare()
             self._worker = threading.Thread(target=self._work, name="shm-worker", daemon=True)
             self._worker.start()
         except BaseException:
             self.stop()
             raise
-        log.info("monitoring %s on %s/*/modal", ", ".join(self.structures),
-                 self.cfg.key_prefix)
+        self.started = True
+        member = self.cfg.fleet.member
+        log.info("monitoring %s on %s/*/modal%s", ", ".join(self.structures),
+                 self.cfg.key_prefix, f" as fleet member {member}" if member else "")
         return self
 
     def _restore(self) -> Pipeline:
@@ -114,22 +125,56 @@ class Service:
         self.viz.records(batch)
 
     def _declare(self) -> None:
-        import zenoh
-
-        z, p = self.session, self.cfg.key_prefix
-        block = zenoh.CongestionControl.BLOCK
-        self._pubs = {}
+        p, fleet = self.cfg.key_prefix, self.cfg.fleet
+        if fleet.member:  # the worker claims structures once it knows the other members
+            self.fleet = Fleet(self.session, p, fleet.member, self.structures, fleet.settle)
+            return
         for s in self.structures:
-            for leaf in ("alerts", "rejected", "updates"):
-                self._pubs[(s, leaf)] = z.declare_publisher(f"{p}/{s}/{leaf}",
-                                                            congestion_control=block)
-            self._entities.append(z.declare_queryable(f"{p}/{s}/state", self._answer(s)))
-            self._entities.append(z.liveliness().declare_token(f"{p}/{s}/service"))
-        self._subscriber = z.declare_subscriber(f"{p}/*/modal", self._on_sample)
+            self.links[s] = Link(self.session, p, s).open(self._answer(s))
+        self._intake = self._subscribe(f"{p}/*/modal")
+
+    def _subscribe(self, key: str) -> Intake:
+        return Intake(self.session, key, self._on_sample, self.cfg.recovery, self.misses)
 
     def _on_sample(self, sample) -> None:
         """zenoh callback: copy and hand over, nothing else."""
         self.queue.put(Message(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+    # -- fleet: claim and give up structures (on the worker thread) -------------------------
+
+    def _rebalance(self) -> None:
+        give_up, claim = self.fleet.decide(set(self.links))
+        for s in sorted(give_up):
+            self._give_up(s)
+        for s in sorted(claim):
+            self._claim(s)
+
+    def _claim(self, structure: str) -> None:
+        """Continue ``structure`` from the shared store, then subscribe (history included)."""
+        m = self.structures[structure]
+        state, counts = self.store.state(structure)
+        self.pipeline.adopt(structure, Detector.restore(structure, m.elements,
+                                                        m.cfg.detection, state), counts)
+        self._refresh_state(structure)
+        if self.cfg.rerun.history:
+            self.drawer.add(list(self.store.records(structure)), {})
+        self.fleet.claim(structure)
+        key = self.cfg.key(structure, "modal")
+        self.links[structure] = Link(self.session, self.cfg.key_prefix, structure).open(
+            self._answer(structure), intake=lambda: self._subscribe(key))
+
+    def _give_up(self, structure: str) -> None:
+        """Stop intake, finish and commit what is queued, then let the others have it."""
+        link = self.links.pop(structure)
+        link.close_intake()
+        self._drain()
+        link.close()
+        self.fleet.release(structure)
+
+    def _drain(self) -> None:
+        while items := self.queue.take(BATCH, 0):
+            self._round(items)
+            self._done(len(items))
 
     def _answer(self, structure: str) -> Callable:
         key = self.cfg.key(structure, "state")
@@ -141,16 +186,20 @@ class Service:
     def stop(self, drain_timeout: float = 30.0) -> None:
         """Stop intake, drain the queue, flush store and Rerun, close zenoh (idempotent)."""
         try:
-            if self._subscriber is not None:
-                self._subscriber.undeclare()
-                self._subscriber = None
             self._stopping.set()
+            if self._intake is not None:
+                self._intake.close()
+                self._intake = None
+            for link in self.links.values():
+                link.close_intake()
             if self._worker is not None:
                 self._worker.join(drain_timeout)
                 if self._worker.is_alive():
                     log.error("worker still busy after %.0f s; %d messages not processed",
                               drain_timeout, len(self.queue))
+            self.queue.close()
             self._worker_idle.set()
+            self._close_links()
             if self.drawer is not None:
                 self.drawer.close()
                 self.drawer = None
@@ -167,11 +216,24 @@ class Service:
                 finally:
                     self.session = None
 
+    def _close_links(self) -> None:
+        for link in self.links.values():
+            link.close()
+        self.links = {}
+        if self.fleet is not None:
+            self.fleet.close()
+            self.fleet = None
+
     # -- the worker -----------------------------------------------------------------------
 
     def _work(self) -> None:
         while True:
             self._worker_idle.set()
+            if self.fleet is not None and not self._stopping.is_set():
+                try:
+                    self._rebalance()
+                except Exception:
+                    log.exception("fleet hand-over failed")
             items = self.queue.take(BATCH, 0.05)
             self._worker_idle.clear()
             if items:
@@ -179,12 +241,14 @@ class Service:
                     self._round(items)
                 except Exception:  # never let the worker die
                     log.exception("worker round failed")
-            if items:
-                with self._idle:
-                    self.processed += len(items)
-                    self._idle.notify_all()
+                self._done(len(items))
             elif self._stopping.is_set():
                 return
+
+    def _done(self, n: int) -> None:
+        with self._idle:
+            self.processed += n
+            self._idle.notify_all()
 
     def _round(self, items: list[Message]) -> None:
         pipe = self.pipeline
@@ -232,7 +296,8 @@ class Service:
     def _put(self, structure: str, leaf: str, body: dict[str, Any]) -> None:
         data = json.dumps(body).encode()
         try:
-            pub = self._pubs.get((structure, leaf))
+            link = self.links.get(structure)
+            pub = link.publishers.get(leaf) if link is not None else None
             if pub is not None:
                 pub.put(data)
             else:
@@ -245,13 +310,18 @@ class Service:
     def counters(self, structure: str) -> dict[str, int]:
         c = dict(self.pipeline.counters[structure])
         c["dropped"] = self.queue.dropped
+        c["missed"] = self.misses.count
         return c
 
     def _refresh_state(self, structure: str) -> None:
-        state = self.pipeline.state(structure, self.queue.dropped)
-        state["queue"] = {"size": self.queue.size, "waiting": len(self.queue),
-                          "dropped": self.queue.dropped, "policy": "drop-oldest"}
+        q = self.queue
+        state = self.pipeline.state(structure, q.dropped)
+        state["queue"] = {"size": q.size, "waiting": len(q), "dropped": q.dropped,
+                          "blocked": q.blocked, "policy": q.policy}
+        state["missed"] = self.misses.count  # by zenoh's advanced subscriber, unrecoverable
         state["store_errors"] = self.store_errors
+        if self.cfg.fleet.member:
+            state["fleet"] = {"member": self.cfg.fleet.member, "owned": sorted(self.links)}
         self._state[structure] = json.dumps(state).encode()
 
     def state(self, structure: str) -> dict[str, Any]:
@@ -332,10 +402,14 @@ def run_forever(cfg: MonitorConfig, stop: threading.Event | None = None,
                 ready: Callable[[Service], None] | None = None) -> int:
     """``shm run``: serve until SIGTERM or SIGINT, then shut down cleanly."""
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
     service = Service(cfg)
+    if threading.current_thread() is threading.main_thread():
+        def on_signal(*_: Any) -> None:
+            stop.set()
+            if not service.started:  # still waiting for the router
+                service._stopping.set()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, on_signal)
     try:
         service.start()
         if ready:

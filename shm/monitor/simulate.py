@@ -23,6 +23,7 @@ import numpy as np
 from shm.estimates import ModalEstimate, make_estimate
 from shm.modal import Modes, model_modes
 from shm.model import load_model
+from shm.monitor.intake import PUBLISHER_CACHE, estimate_publisher, wait_for_subscriber
 
 log = logging.getLogger(__name__)
 BAD_KINDS = ("not-json", "not-utf8", "wrong-schema", "missing-field", "non-finite",
@@ -205,50 +206,40 @@ class Simulator:
         return name, json.dumps(good).encode()
 
 
-def wait_for_subscriber(publisher, timeout: float) -> bool:
-    """Until someone subscribes to the publisher's key (a put before the route is known is
-    lost); False after ``timeout`` seconds."""
-    deadline = time.monotonic() + timeout
-    while not publisher.matching_status.matching:
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 def publish(session, scenario: Scenario, prefix: str = "shm", rate: float = 200.0,
-            stop=None, on_sent=None, wait: float = 5.0) -> dict[str, int]:
+            stop=None, on_sent=None, wait: float = 5.0, cache: int = PUBLISHER_CACHE,
+            linger: float = 0.0) -> dict[str, int]:
     """Publish a scenario's messages on ``<prefix>/<structure>/modal`` at ``rate`` per second
     (0: as fast as possible), after waiting up to ``wait`` s for a subscriber;
-    ``on_sent(k, kind, t)`` after each. Returns counts by kind."""
-    import zenoh
-
+    ``on_sent(k, kind, t)`` after each. With ``cache`` > 0 the publisher keeps that many
+    estimates for the service to recover after an outage (:mod:`shm.monitor.intake`), for at
+    least ``linger`` s after the last one. Returns counts by kind."""
     sim = Simulator(scenario)
-    pubs: dict[str, object] = {}
-    first = session.declare_publisher(f"{prefix}/{scenario.structure}/modal",
-                                      congestion_control=zenoh.CongestionControl.BLOCK)
-    if wait > 0 and not wait_for_subscriber(first, wait):
-        log.warning("nobody subscribes to %s/%s/modal after %.0f s; publishing anyway", prefix,
-                    scenario.structure, wait)
-    pubs[scenario.structure] = first
+    key = f"{prefix}/{scenario.structure}/modal"
+    if wait > 0 and not wait_for_subscriber(session, key, wait):
+        log.warning("nobody subscribes to %s after %.0f s; publishing anyway", key, wait)
+    pubs: dict[str, object] = {scenario.structure: estimate_publisher(session, key, cache)}
     counts: dict[str, int] = {}
     t0 = time.perf_counter()
-    for k, (name, payload, kind) in enumerate(sim.messages()):
-        if stop is not None and stop.is_set():
-            break
-        if name not in pubs:
-            pubs[name] = session.declare_publisher(
-                f"{prefix}/{name}/modal", congestion_control=zenoh.CongestionControl.BLOCK)
-        if rate > 0:
-            delay = t0 + k / rate - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-        pubs[name].put(payload)
-        counts[kind] = counts.get(kind, 0) + 1
-        if on_sent is not None:
-            on_sent(k, kind, time.perf_counter())
-    for p in pubs.values():
-        p.undeclare()
+    try:
+        for k, (name, payload, kind) in enumerate(sim.messages()):
+            if stop is not None and stop.is_set():
+                break
+            if name not in pubs:
+                pubs[name] = estimate_publisher(session, f"{prefix}/{name}/modal", 0)
+            if rate > 0:
+                delay = t0 + k / rate - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+            pubs[name].put(payload)
+            counts[kind] = counts.get(kind, 0) + 1
+            if on_sent is not None:
+                on_sent(k, kind, time.perf_counter())
+        if linger > 0:  # the cache stays until the publisher is undeclared
+            (stop.wait if stop is not None else time.sleep)(linger)
+    finally:
+        for p in pubs.values():
+            p.undeclare()
     return counts
 
 

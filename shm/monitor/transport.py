@@ -1,24 +1,34 @@
-"""zenoh at the edge: session configuration from :class:`ZenohConfig`, and the hand-over queue
-between zenoh's callback threads and the worker.
+"""zenoh at the edge: session configuration from :class:`ZenohConfig`, opening a session that
+waits for its router, and the hand-over queue between zenoh's callback threads and the worker.
 
 zenoh runs each subscriber's and queryable's callbacks on one thread behind a 256-slot queue; a
 slow callback stalls every key on the link (``../shared/notes/zenoh-and-rerun.md``). The
-callbacks here only copy the payload into a :class:`HandOver` queue — bounded, **dropping the
-oldest** waiting message when full (the freshest estimates matter most to a monitor), each drop
-counted and reported in the state and the Rerun input counts.
+callbacks here only copy the payload into a :class:`HandOver` queue — bounded; when full it
+either **drops the oldest** waiting message (policy ``drop-oldest``: the freshest estimates
+matter most to a monitor; each drop counted and reported in the state and the Rerun input
+counts) or **blocks** the callback (policy ``block``: zenoh's flow control then slows a
+publisher that uses BLOCK congestion control), never silently.
+
+Reconnection: a client or peer whose router goes away retries with the ``connect/retry``
+back-off (``zenoh.retry``); subscribers, queryables and liveliness tokens come back by
+themselves once the link is up again.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import re
 import threading
+import time
 from collections import deque
 from typing import Any
 
 from shm.errors import ShmError
 from shm.monitor.config import ZenohConfig
 
+log = logging.getLogger(__name__)
+ATTEMPT_MS = 1000  # a client's open() waits this long per attempt for its router
 
 def _clean(exc: Exception) -> str:
     """zenoh's error text without Rust source locations and wrappers."""
@@ -43,6 +53,12 @@ def zenoh_config(z: ZenohConfig):
     ]
     if not z.multicast_scouting:
         entries.append(("scouting/delay", 0))
+    if z.connect:
+        entries.append(("connect/retry", {"period_init_ms": z.retry_initial_ms,
+                                          "period_max_ms": z.retry_max_ms,
+                                          "period_increase_factor": 2}))
+        if z.mode == "client" and z.wait_for_router:
+            entries.append(("connect/timeout_ms", ATTEMPT_MS))
     tls = z.tls
     for key, value in (("root_ca_certificate", tls.root_ca),
                        ("listen_certificate", tls.certificate),
@@ -61,16 +77,32 @@ def zenoh_config(z: ZenohConfig):
     return c
 
 
-def open_session(z: ZenohConfig):
-    """Open a zenoh session; a failure is one ShmError line (e.g. the endpoint is in use)."""
+def open_session(z: ZenohConfig, stop: threading.Event | None = None, report_every: float = 30.0):
+    """Open a zenoh session; a failure is one ShmError line (e.g. the endpoint is in use).
+
+    A client with ``wait_for_router`` whose router is not up keeps trying (a warning now and
+    every ``report_every`` s) until it is, or until ``stop`` is set (then ShmError)."""
     import zenoh
 
-    try:
-        return zenoh.open(zenoh_config(z))
-    except ShmError:
-        raise
-    except Exception as exc:
-        raise ShmError(f"cannot open a zenoh session ({_clean(exc)})", "zenoh") from None
+    waiting = z.mode == "client" and z.wait_for_router
+    first, reported = time.monotonic(), None
+    while True:
+        try:
+            session = zenoh.open(zenoh_config(z))  # a Config is consumed by open()
+        except Exception as exc:
+            reason = _clean(exc)
+            if not (waiting and "Unable to connect" in reason):
+                raise ShmError(f"cannot open a zenoh session ({reason})", "zenoh") from None
+            now = time.monotonic()
+            if reported is None or now - reported >= report_every:
+                log.warning("router not reachable (%s); retrying", reason)
+                reported = now
+            if stop is not None and stop.wait(0.2):
+                raise ShmError("stopped while waiting for the router", "zenoh") from None
+            continue
+        if reported is not None:
+            log.warning("connected to the router after %.1f s", time.monotonic() - first)
+        return session
 
 
 def loopback(port: int, listen: bool = True) -> ZenohConfig:
@@ -89,23 +121,34 @@ def free_port() -> int:
 
 
 class HandOver:
-    """A bounded FIFO from callbacks to the worker; when full the oldest item is dropped."""
+    """A bounded FIFO from callbacks to the worker. When full: ``drop-oldest`` drops the oldest
+    item (counted in ``dropped``); ``block`` makes ``put`` wait for room (counted in
+    ``blocked``) until :meth:`close`."""
 
-    def __init__(self, size: int):
-        self.size = size
+    def __init__(self, size: int, policy: str = "drop-oldest"):
+        if policy not in ("drop-oldest", "block"):
+            raise ValueError(f"unknown queue policy {policy!r}")
+        self.size, self.policy = size, policy
         self._items: deque = deque()
         self._cv = threading.Condition()
+        self._closed = False
         self.dropped = 0
+        self.blocked = 0  # puts that had to wait for room
         self.put_count = 0
 
     def put(self, item: Any) -> None:
         with self._cv:
             if len(self._items) >= self.size:
-                self._items.popleft()
-                self.dropped += 1
+                if self.policy == "block":
+                    self.blocked += 1
+                    while len(self._items) >= self.size and not self._closed:
+                        self._cv.wait(0.5)
+                else:
+                    self._items.popleft()
+                    self.dropped += 1
             self._items.append(item)
             self.put_count += 1
-            self._cv.notify()
+            self._cv.notify_all()
 
     def take(self, most: int, timeout: float) -> list[Any]:
         """Up to ``most`` items, waiting at most ``timeout`` s for the first."""
@@ -113,7 +156,16 @@ class HandOver:
             if not self._items:
                 self._cv.wait(timeout)
             n = min(most, len(self._items))
-            return [self._items.popleft() for _ in range(n)]
+            items = [self._items.popleft() for _ in range(n)]
+            if items and self.policy == "block":
+                self._cv.notify_all()
+            return items
+
+    def close(self) -> None:
+        """Release blocked producers (their items are still queued)."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
 
     def __len__(self) -> int:
         return len(self._items)

@@ -1,0 +1,57 @@
+"""The zenoh entities of one structure the service owns: its output publishers, the state
+queryable, the liveliness token and — in a fleet — its own estimate subscriber.
+
+Keys (``p`` the prefix, ``s`` the structure): publishes ``p/s/alerts``, ``p/s/rejected``,
+``p/s/updates``; answers ``p/s/state``; holds liveliness ``p/s/service``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from shm.monitor.intake import Intake
+
+log = logging.getLogger(__name__)
+OUTPUTS = ("alerts", "rejected", "updates")
+
+
+class Link:
+    """Declared on :meth:`open`, undeclared on :meth:`close` (intake first, on its own)."""
+
+    def __init__(self, session, prefix: str, structure: str):
+        self.session, self.prefix, self.structure = session, prefix, structure
+        self.publishers: dict[str, Any] = {}
+        self.intake: Intake | None = None
+        self._entities: list[Any] = []
+
+    def key(self, leaf: str) -> str:
+        return f"{self.prefix}/{self.structure}/{leaf}"
+
+    def open(self, answer: Callable[[Any], None],
+             intake: Callable[[], Intake] | None = None) -> Link:
+        import zenoh
+
+        z, block = self.session, zenoh.CongestionControl.BLOCK
+        for leaf in OUTPUTS:
+            self.publishers[leaf] = z.declare_publisher(self.key(leaf), congestion_control=block)
+        self._entities.append(z.declare_queryable(self.key("state"), answer))
+        self._entities.append(z.liveliness().declare_token(self.key("service")))
+        if intake is not None:
+            self.intake = intake()
+        return self
+
+    def close_intake(self) -> None:
+        if self.intake is not None:
+            self.intake.close()
+            self.intake = None
+
+    def close(self) -> None:
+        self.close_intake()
+        for entity in [*self.publishers.values(), *self._entities]:
+            try:
+                entity.undeclare()
+            except Exception:
+                log.debug("undeclare on %s failed", self.structure, exc_info=True)
+        self.publishers, self._entities = {}, []
