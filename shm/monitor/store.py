@@ -89,7 +89,8 @@ class Store:
                                           check_same_thread=False)
             else:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-                self.db = sqlite3.connect(self.path, check_same_thread=False)
+                # timeout: fleet members sharing the file wait for each other's commits
+                self.db = sqlite3.connect(self.path, check_same_thread=False, timeout=30)
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute(f"PRAGMA synchronous={synchronous.upper()}")
                 self.db.executescript(SCHEMA)
@@ -191,3 +192,30 @@ class Store:
         """(sequence, time) of every stored estimate of ``structure``."""
         return [(s, t) for s, t in self.db.execute(
             "SELECT sequence, time FROM estimates WHERE structure=? ORDER BY id", (structure,))]
+
+
+def backup(source: str | Path, target: str | Path) -> int:
+    """Copy a store, live or not, with SQLite's online backup API (consistent while the service
+    writes; the WAL included), check the copy and move it into place. Returns its estimates."""
+    source, target = Path(source), Path(target)
+    if not source.is_file():
+        raise ShmError("no such store file", str(source))
+    partial = target.with_name(target.name + ".partial")
+    partial.unlink(missing_ok=True)
+    try:
+        src = sqlite3.connect(source, timeout=30)
+        dst = sqlite3.connect(partial)
+        try:
+            src.backup(dst)  # one step: a WAL reader never blocks the writer
+            check = dst.execute("PRAGMA integrity_check").fetchone()[0]
+            if check != "ok":
+                raise ShmError(f"the copy fails its integrity check ({check})", str(target))
+            count = dst.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
+        finally:
+            dst.close()
+            src.close()
+    except sqlite3.Error as exc:
+        partial.unlink(missing_ok=True)
+        raise ShmError(f"backup failed ({exc})", str(source)) from None
+    partial.replace(target)
+    return count
