@@ -15,7 +15,16 @@ from shm.ambient import ambient_model, simulate
 from shm.cli import main
 from shm.errors import ShmError
 from shm.estimates import eigenvalue_from, parse_estimate
-from shm.identify import Criteria, identify, identify_covariances, mac, merge_setups
+from shm.identify import (
+    Criteria,
+    IdentificationResult,
+    IdentifiedMode,
+    identify,
+    identify_covariances,
+    mac,
+    merge_setups,
+    mpc,
+)
 from shm.identify.multisetup import spectral_similarity
 from shm.identify.ssi import block_hankel, output_covariances, ssi_cov
 from shm.recordings import Recording, read_asc, write_recording
@@ -167,6 +176,49 @@ def test_chain_multi_setup_merge():
     assert merged.reference_mac.min() > 0.98
 
 
+def exact_setup(channels, skip=(), seed=0) -> IdentificationResult:
+    """A setup 'identified' without error: the chain's exact modes on ``channels``, each
+    multiplied by a random complex factor, modes ``skip`` missing."""
+    K, C, M = chain()
+    lam, phi = exact_modes(K, C, M)
+    rng = np.random.default_rng(seed)
+    modes = []
+    for k in range(len(lam)):
+        if k in skip:
+            continue
+        shape = _on(phi, channels)[:, k] * complex(*rng.standard_normal(2))
+        f, z = abs(lam[k]) / (2 * math.pi), -lam[k].real / abs(lam[k])
+        modes.append(IdentifiedMode(f, z, lam[k], shape, float(mpc(shape))))
+    return IdentificationResult(tuple(channels), tuple(channels), 50.0, 600.0, tuple(modes))
+
+
+def test_merge_chains_setups_and_keeps_modes_missing_in_the_base():
+    """No channel is common to all three setups: A–B share m1, m2 and B–C share m3, m4. The
+    14.3 Hz mode is missing in the base A, the 6.3 Hz mode in B (so A and C cannot be linked
+    for it)."""
+    K, C, M = chain()
+    lam, phi = exact_modes(K, C, M)
+    setups = [exact_setup(["m1.ux", "m2.ux"], skip=(4,), seed=1),
+              exact_setup(["m1.ux", "m2.ux", "m3.ux", "m4.ux"], skip=(1,), seed=2),
+              exact_setup(["m3.ux", "m4.ux", "m5.ux"], seed=3)]
+    merged = merge_setups(setups)
+    assert merged.references == () and merged.result.channels == DOFS[:2] + DOFS[2:]
+    by_mode: dict[int, list] = {}
+    for m in merged.modes:
+        k = int(np.argmin(np.abs(np.abs(lam) / (2 * math.pi) - m.frequency_hz)))
+        by_mode.setdefault(k, []).append(m)
+        assert m.frequency_hz == pytest.approx(abs(lam[k]) / (2 * math.pi))
+        assert mac(m.mode.shape, _on(phi, m.channels)[:, k]) > 1 - 1e-12
+    assert sorted(by_mode) == [0, 1, 2, 3, 4]
+    (late,) = by_mode[4]  # not in the base, yet merged over B and C: all five DOFs
+    assert late.seen_in == (1, 2) and late.setups == (1, 2) and late.channels == DOFS
+    a_part, c_part = sorted(by_mode[1], key=lambda m: m.channels)  # no link between A and C
+    assert a_part.channels == DOFS[:2] and c_part.channels == DOFS[2:]
+    assert len(merged.result.modes) == 4  # the modes that cover every DOF
+    sub = merged.covering(DOFS[2:])
+    assert len(sub.modes) == 5 and sub.channels == DOFS[2:]
+
+
 def _on(phi: np.ndarray, channels) -> np.ndarray:
     return phi[[DOFS.index(c) for c in channels]]
 
@@ -206,6 +258,34 @@ def test_paper_beam_at_its_transverse_dofs():
     assert abs(df) < 0.005 and abs(dz) < 0.2 and m >= 0.99
     for mode in result.modes:  # whatever is reported is one of the two physical modes
         assert min(abs(mode.frequency_hz / (abs(lam) / (2 * math.pi)) - 1)) < 0.01
+
+
+@pytest.fixture(scope="module")
+def damaged_beam():
+    """The paper beam with a moderate damage correction at e4 (stiffness −25 %, damping ×2):
+    40.8, 268, 794 Hz in the band of a 2.5 kHz acquisition, 1380 (axial) and 1433 Hz just above
+    its Nyquist frequency, and modes up to 70 kHz beyond."""
+    model_mod = pytest.importorskip("shm.model")
+    from shm.modal import complex_modes
+
+    beam = model_mod.load_model("paper-beam")
+    K, C, M = beam.matrices(alpha={"e4": -0.25}, gamma={"e4": 1.0})
+    uy = [d for d in beam.dofs if d.endswith(".uy")]
+    modes = complex_modes(K, C, M, beam.dofs)
+    return K, C, M, beam.dofs, uy, modes.eigenvalues, modes.on(uy)
+
+
+def test_damaged_beam_exactly_its_modes_in_band(damaged_beam):
+    """10 transverse sensors, forces at n1, n4, n7, n10, 300 s at 2.5 kHz, 2 % noise: the three
+    modes in the band and nothing else — no mode above Nyquist folded into the band."""
+    K, C, M, dofs, uy, lam, phi = damaged_beam
+    model = ambient_model(K, C, M, dofs, 2500.0, inputs=uy[::3], outputs=uy)
+    result = identify(simulate(model, 300.0, 2.0, seed=3), n_bootstrap=0)
+    in_band = np.abs(lam) / (2 * math.pi) < 1000.0
+    assert in_band.sum() == 3 and len(result.modes) == 3
+    for df, dz, m in accuracy(result, lam[in_band], phi[:, in_band]):
+        assert abs(df) < 0.005 and abs(dz) < 0.2 and m >= 0.99
+    assert min(m.mpc for m in result.modes) < 0.999  # the damage makes the modes complex
 
 
 def test_identify_errors():
@@ -276,6 +356,16 @@ def test_hct_shapes_consistent_across_setups(hct):
     assert merged.reference_mac.min() > 0.95
     estimate = merged.result.to_estimate("heritage-court-tower")
     assert len(estimate.dofs) == 2 + 4 + 3 * 6
+    # the 1.29 Hz mode, missing in setup 4, gets one shape over setups 1–3 even from base 4
+    for base in (0, 3):
+        (mode,) = [m for m in merge_setups([hct[1][s] for s in range(1, 5)], base=base).modes
+                   if abs(m.frequency_hz / 1.29 - 1) < 0.01]
+        assert mode.setups == (0, 1, 2) and len(mode.channels) == 2 + 4 + 2 * 6
+        assert mode.link_mac.min() > 0.95
+    seen_1_to_3 = [c for c in merged.result.channels if not c.startswith("s4.")]
+    sub = merged.covering(seen_1_to_3)
+    assert min(abs(sub.frequencies / 1.29 - 1)) < 0.01
+    assert len(sub.to_estimate("heritage-court-tower").modes) >= 6
 
 
 # ------------------------------------------------------------------ command line

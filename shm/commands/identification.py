@@ -166,8 +166,10 @@ def cmd_identify(args) -> int:
     else:
         merged = merge_setups(results)
         result = merged.result
-        notes = [f"not in every setup (no merged shape): {f:.4f} Hz, seen in setups "
-                 f"{', '.join(str(k + 1) for k in have)}" for f, have in merged.partial]
+        notes = [f"not on every DOF: {m.frequency_hz:.4f} Hz, seen in setups "
+                 f"{', '.join(str(k + 1) for k in m.seen_in)}, merged shape on "
+                 f"{len(m.channels)} of {len(result.channels)} DOFs"
+                 for m in merged.modes if len(m.channels) < len(result.channels)]
     structure = args.structure or Path(args.recordings[0]).stem
     if args.json or args.output or target:
         try:

@@ -21,7 +21,7 @@ from shm.errors import ShmError
 from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
 from shm.identify.ssi import SsiResult, default_block_rows, poles_at, segment_covariances, ssi_cov
 from shm.identify.stabilization import Criteria, StabilizationResult, interpret
-from shm.modal import mac, mpc, normalize_largest
+from shm.modal import mac, normalize_largest
 from shm.recordings import Recording, channel_indices
 
 DEFAULT_MAX_ORDER = 80
@@ -236,7 +236,3 @@ def _match(poles, mode: IdentifiedMode, tolerance: float = 0.05) -> tuple[float,
         return None
     return float(abs(lam[k]) / (2 * math.pi)), float(-lam[k].real / abs(lam[k]))
 
-
-def mode_mpc(shape: np.ndarray) -> float:
-    """MPC of one shape (re-exported for merged shapes)."""
-    return float(mpc(shape))

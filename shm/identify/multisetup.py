@@ -1,19 +1,28 @@
 """Multi-setup surveys: one set of mode shapes from setups that share reference channels.
 
 Each setup is identified on its own (:func:`shm.identify.identify`); channels carry the same name
-in every setup where they measure the same DOF (the references), the others rove. Modes are
-matched to those of a base setup by frequency and by MAC on the shared channels (an optimal
-one-to-one assignment), every setup's shape is scaled onto the base on the shared channels by
-complex least squares, α = φ_sᴴφ_0 / φ_sᴴφ_s, and the scaled shapes are merged (shared channels
-averaged). Frequencies and damping ratios are averaged over the setups. Only modes found in every
-setup get a merged shape; the others are listed in the diagnostics.
+in every setup where they measure the same DOF (the references), the others rove.
+
+1. *Matching.* Setups are taken in turn (the base first). Each mode of a setup joins the survey
+   mode whose frequency is within ``frequency_tol`` and whose shapes, on the channels this setup
+   shares with the setups already in it (at least two), have MAC ≥ ``mac_min`` — an optimal
+   one-to-one assignment. A mode that matches none starts a survey mode of its own, so a mode
+   missed in the base setup is still found in the others.
+2. *Scaling.* A survey mode is merged over the setups where it is seen, in a chain: starting from
+   the base (or the first setup that has it), every setup that shares channels with the setups
+   merged so far is scaled onto them by complex least squares on those channels,
+   α = φ_sᴴφ / φ_sᴴφ_s, and added (shared channels averaged). A setup without such a link
+   stays out of the shape.
+3. *Result.* Each :class:`MergedMode` reports the DOFs its shape covers. Modes covering every
+   channel of the survey form ``result`` (the survey's estimate); :meth:`MergeResult.covering`
+   gives the modes on any subset of DOFs.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import signal
@@ -25,60 +34,121 @@ from shm.identify.core import IdentificationResult, IdentifiedMode
 from shm.modal import mac, mpc, normalize_largest
 from shm.recordings import Recording
 
+MIN_SHARED = 2  # channels two setups must share to compare shapes (MAC on one is always 1)
+NO_MATCH = 1e6  # assignment cost of a pair that does not match
+
+
+@dataclass(frozen=True)
+class MergedMode:
+    """One mode of the survey, merged over the linked setups where it was seen."""
+
+    mode: IdentifiedMode  # shape on ``channels``, normalised to its largest entry
+    channels: tuple[str, ...]  # the DOFs the merged shape covers
+    setups: tuple[int, ...]  # setups merged into the shape, in chaining order
+    seen_in: tuple[int, ...]  # setups where the mode was identified (ascending)
+    frequencies: np.ndarray  # per setup of seen_in, Hz
+    damping_ratios: np.ndarray  # per setup of seen_in
+    scales: np.ndarray = field(repr=False)  # per setup of ``setups``: complex α applied
+    link_mac: np.ndarray = field(repr=False)  # per setup of ``setups``: MAC on the shared DOFs
+    link_residual: np.ndarray = field(repr=False)  # |φ − αφ_s| / |φ| on the shared DOFs
+
+    @property
+    def frequency_hz(self) -> float:
+        return self.mode.frequency_hz
+
 
 @dataclass(frozen=True)
 class MergeResult:
-    """Merged modes (``result``) and how each setup contributed to them."""
+    """Every mode of the survey (``modes``) and those covering all its channels (``result``)."""
 
     result: IdentificationResult
-    references: tuple[str, ...]
-    frequencies: np.ndarray  # (modes, setups), Hz
-    damping_ratios: np.ndarray  # (modes, setups)
-    scales: np.ndarray  # (modes, setups), complex α applied to each setup's shape
-    reference_mac: np.ndarray  # (modes, setups): MAC of each setup's references with the base's
-    reference_residual: np.ndarray  # (modes, setups): |φ_0 − αφ_s| / |φ_0| on the references
-    partial: tuple[tuple[float, tuple[int, ...]], ...]  # (base frequency, setups that have it)
+    references: tuple[str, ...]  # channels common to every setup
+    modes: tuple[MergedMode, ...]  # ascending frequency
+    n_setups: int
+
+    @property
+    def complete(self) -> tuple[MergedMode, ...]:
+        """The modes whose merged shape covers every channel of the survey."""
+        return tuple(m for m in self.modes if len(m.channels) == len(self.result.channels))
+
+    @property
+    def partial(self) -> tuple[tuple[float, tuple[int, ...]], ...]:
+        """(frequency, setups where seen) of the modes not seen in every setup."""
+        return tuple((m.frequency_hz, m.seen_in) for m in self.modes
+                     if len(m.seen_in) < self.n_setups)
+
+    def _per_setup(self, name: str) -> np.ndarray:
+        """(complete modes, setups) array of a per-setup diagnostic, in setup order."""
+        rows = []
+        for m in self.complete:
+            values = getattr(m, name)
+            order = m.seen_in if name in ("frequencies", "damping_ratios") else m.setups
+            row = np.empty(self.n_setups, dtype=values.dtype)
+            row[list(order)] = values
+            rows.append(row)
+        return np.array(rows).reshape(len(rows), self.n_setups)
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        return self._per_setup("frequencies")
+
+    @property
+    def damping_ratios(self) -> np.ndarray:
+        return self._per_setup("damping_ratios")
+
+    @property
+    def scales(self) -> np.ndarray:
+        return self._per_setup("scales")
+
+    @property
+    def reference_mac(self) -> np.ndarray:
+        return self._per_setup("link_mac")
+
+    @property
+    def reference_residual(self) -> np.ndarray:
+        return self._per_setup("link_residual")
+
+    def covering(self, channels: Sequence[str]) -> IdentificationResult:
+        """The modes whose merged shape covers ``channels``, with shapes on those channels."""
+        channels = tuple(channels)
+        chosen = [m for m in self.modes if set(channels) <= set(m.channels)]
+        modes = []
+        for m in chosen:
+            shape = normalize_largest(m.mode.shape[[m.channels.index(c) for c in channels]])
+            modes.append(_with_shape(m.mode, shape))
+        return IdentificationResult(channels, tuple(r for r in self.references if r in channels),
+                                    self.result.sample_rate, self.result.duration, tuple(modes),
+                                    settings=dict(self.result.settings))
 
 
 def merge_setups(setups: Sequence[IdentificationResult], references: Sequence[str] | None = None,
                  base: int = 0, frequency_tol: float = 0.03, mac_min: float = 0.8) -> MergeResult:
-    """Merge single-setup identifications sharing the ``references`` channels.
+    """Merge single-setup identifications sharing channels (see the module docstring).
 
-    ``references`` default to the channels common to all setups. A mode of the base setup is
-    matched in another setup if the frequencies differ by at most ``frequency_tol`` (relative)
-    and the MAC on the references is at least ``mac_min``.
+    ``references`` default to the channels common to all setups; given, every setup must have
+    them. Shapes are compared and scaled on whatever channels the setups share.
     """
     if len(setups) < 2:
         raise ShmError("merging needs at least two setups")
     refs = tuple(references) if references is not None else _common_channels(setups)
-    if not refs:
-        raise ShmError("the setups share no channel, so their shapes cannot be scaled together")
     for k, s in enumerate(setups):
         missing = [r for r in refs if r not in s.channels]
         if missing:
             raise ShmError(f"setup {k + 1} has no reference channel {missing[0]!r}")
-    ref_index = [[s.channels.index(r) for r in refs] for s in setups]
-    matches = [_match_modes(setups[base], ref_index[base], s, idx, frequency_tol, mac_min)
-               for s, idx in zip(setups, ref_index, strict=True)]
-    complete, partial = [], []
-    for i, mode in enumerate(setups[base].modes):
-        have = tuple(k for k, m in enumerate(matches) if i in m)
-        if len(have) == len(setups):
-            complete.append(i)
-        else:
-            partial.append((mode.frequency_hz, have))
-    channels = _merged_channels(setups, refs)
-    rows = [_merge_one(setups, ref_index, [m[i] for m in matches], base, channels)
-            for i in complete]
-    n_set = len(setups)
+    if not refs and not _linked(setups):
+        raise ShmError("the setups share no channel, so their shapes cannot be scaled together")
+    order = [base, *(k for k in range(len(setups)) if k != base)]
+    groups = group_modes(setups, order, frequency_tol, mac_min)
+    channels = _merged_channels(setups, refs, order)
+    merged = sorted((merge_group(setups, g, order, channels) for g in groups),
+                    key=lambda m: m.frequency_hz)
+    complete = [m.mode for m in merged if len(m.channels) == len(channels)]
     result = IdentificationResult(
         channels=channels, references=refs, sample_rate=setups[base].sample_rate,
-        duration=float(sum(s.duration for s in setups)),
-        modes=tuple(r[0] for r in rows),
-        settings={"merged_setups": n_set, "base": base, "frequency_tol": frequency_tol,
+        duration=float(sum(s.duration for s in setups)), modes=tuple(complete),
+        settings={"merged_setups": len(setups), "base": base, "frequency_tol": frequency_tol,
                   "mac_min": mac_min})
-    per_setup = [np.array([r[key] for r in rows]).reshape(len(rows), n_set) for key in range(1, 6)]
-    return MergeResult(result, refs, *per_setup, tuple(partial))
+    return MergeResult(result, refs, tuple(merged), len(setups))
 
 
 def _common_channels(setups: Sequence[IdentificationResult]) -> tuple[str, ...]:
@@ -86,56 +156,110 @@ def _common_channels(setups: Sequence[IdentificationResult]) -> tuple[str, ...]:
     return tuple(c for c in setups[0].channels if c in common)
 
 
-def _merged_channels(setups: Sequence[IdentificationResult], refs: tuple[str, ...]) \
-        -> tuple[str, ...]:
-    """References first, then every setup's roving channels in order (each name once)."""
+def _linked(setups: Sequence[IdentificationResult]) -> bool:
+    """Whether any two setups share a channel."""
+    return any(set(a.channels) & set(b.channels)
+               for i, a in enumerate(setups) for b in setups[i + 1:])
+
+
+def _merged_channels(setups: Sequence[IdentificationResult], refs: tuple[str, ...],
+                     order: Sequence[int]) -> tuple[str, ...]:
+    """References first, then every setup's other channels in order (each name once)."""
     out = list(refs)
-    for s in setups:
-        out.extend(c for c in s.channels if c not in out)
+    for k in order:
+        out.extend(c for c in setups[k].channels if c not in out)
     return tuple(out)
 
 
-def _match_modes(base: IdentificationResult, base_ref: list[int], other: IdentificationResult,
-                 other_ref: list[int], frequency_tol: float, mac_min: float) -> dict[int, int]:
-    """Optimal one-to-one assignment {base mode: other mode} within the tolerances."""
-    if not base.modes or not other.modes:
-        return {}
-    fb, fo = base.frequencies, other.frequencies
-    df = np.abs(fb[:, None] - fo[None, :]) / fb[:, None]
-    m = np.atleast_2d(mac(base.shapes[base_ref], other.shapes[other_ref]))
-    feasible = (df <= frequency_tol) & (m >= mac_min)
-    cost = np.where(feasible, df / frequency_tol + (1 - m), 1e6)
-    rows, cols = linear_sum_assignment(cost)
-    return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if feasible[r, c]}
+def _on(result: IdentificationResult, mode: int, channels: Sequence[str]) -> np.ndarray:
+    """Shape of one mode of a setup on the given channels."""
+    return result.modes[mode].shape[[result.channels.index(c) for c in channels]]
 
 
-def _merge_one(setups, ref_index, mode_index, base, channels):
-    """One merged mode and its per-setup diagnostics."""
-    modes = [s.modes[j] for s, j in zip(setups, mode_index, strict=True)]
-    phi0 = modes[base].shape[ref_index[base]]
-    merged = np.zeros(len(channels), complex)
-    count = np.zeros(len(channels))
-    scales, ref_mac, resid = [], [], []
-    for s, mode, idx in zip(setups, modes, ref_index, strict=True):
-        phi_ref = mode.shape[idx]
-        alpha = np.vdot(phi_ref, phi0) / np.vdot(phi_ref, phi_ref)
-        scales.append(alpha)
-        ref_mac.append(float(mac(phi0, phi_ref)))
-        resid.append(float(np.linalg.norm(phi0 - alpha * phi_ref) / np.linalg.norm(phi0)))
-        pos = [channels.index(c) for c in s.channels]
-        merged[pos] += alpha * mode.shape
-        count[pos] += 1
-    shape = normalize_largest(merged / count)
+def group_modes(setups: Sequence[IdentificationResult], order: Sequence[int],
+                frequency_tol: float, mac_min: float) -> list[dict[int, int]]:
+    """Survey modes as {setup: mode index}, built setup by setup (stage 1)."""
+    groups: list[dict[int, int]] = []
+    for s in order:
+        setup = setups[s]
+        if not setup.modes:
+            continue
+        if groups:
+            cost = np.array([[_match_cost(setups, g, s, j, frequency_tol, mac_min)
+                              for j in range(len(setup.modes))] for g in groups])
+            rows, cols = linear_sum_assignment(cost)
+            taken = set()
+            for g, j in zip(rows, cols, strict=True):
+                if cost[g, j] < NO_MATCH:
+                    groups[g][s] = int(j)
+                    taken.add(int(j))
+        else:
+            taken = set()
+        groups.extend({s: j} for j in range(len(setup.modes)) if j not in taken)
+    return groups
+
+
+def _match_cost(setups, group: dict[int, int], s: int, j: int, frequency_tol: float,
+                mac_min: float) -> float:
+    """Cost of adding mode j of setup s to a survey mode (NO_MATCH if it does not match)."""
+    f = np.mean([setups[t].modes[i].frequency_hz for t, i in group.items()])
+    df = abs(setups[s].modes[j].frequency_hz / f - 1)
+    macs = []
+    for t, i in group.items():
+        shared = [c for c in setups[s].channels if c in setups[t].channels]
+        if len(shared) >= MIN_SHARED:
+            macs.append(float(mac(_on(setups[s], j, shared), _on(setups[t], i, shared))))
+    if df > frequency_tol or not macs or np.mean(macs) < mac_min:
+        return NO_MATCH
+    return df / frequency_tol + 1 - float(np.mean(macs))
+
+
+def merge_group(setups: Sequence[IdentificationResult], group: dict[int, int],
+                order: Sequence[int], survey_channels: tuple[str, ...]) -> MergedMode:
+    """Chain-scale one survey mode over its linked setups (stage 2)."""
+    seen = sorted(group)
+    pending = [k for k in order if k in group]
+    root = pending.pop(0)
+    total = dict(zip(setups[root].channels, setups[root].modes[group[root]].shape, strict=True))
+    count = dict.fromkeys(total, 1)
+    chain, scales, link_mac, resid = [root], [1.0 + 0j], [1.0], [0.0]
+    while True:
+        nxt = next((k for k in pending if any(c in total for c in setups[k].channels)), None)
+        if nxt is None:
+            break
+        pending.remove(nxt)
+        mode = setups[nxt].modes[group[nxt]]
+        shared = [c for c in setups[nxt].channels if c in total]
+        target = np.array([total[c] / count[c] for c in shared])
+        phi = _on(setups[nxt], group[nxt], shared)
+        alpha = np.vdot(phi, target) / np.vdot(phi, phi)
+        chain.append(nxt)
+        scales.append(complex(alpha))
+        link_mac.append(float(mac(target, phi)) if len(shared) >= MIN_SHARED else math.nan)
+        resid.append(float(np.linalg.norm(target - alpha * phi) / np.linalg.norm(target)))
+        for c, value in zip(setups[nxt].channels, alpha * mode.shape, strict=True):
+            total[c] = total.get(c, 0) + value
+            count[c] = count.get(c, 0) + 1
+    channels = tuple(c for c in survey_channels if c in total)
+    shape = normalize_largest(np.array([total[c] / count[c] for c in channels]))
+    modes = [setups[k].modes[group[k]] for k in seen]
     f = np.array([m.frequency_hz for m in modes])
     z = np.array([m.damping_ratio for m in modes])
-    mode = IdentifiedMode(
+    merged = IdentifiedMode(
         frequency_hz=float(f.mean()), damping_ratio=float(z.mean()),
         eigenvalue=eigenvalue_from(float(f.mean()), float(z.mean())), shape=shape,
         mpc=float(mpc(shape)),
         std_frequency_hz=_mean_std([m.std_frequency_hz for m in modes]),
         std_damping_ratio=_mean_std([m.std_damping_ratio for m in modes]),
-        order=modes[base].order, n_orders=min(m.n_orders for m in modes))
-    return mode, f, z, np.array(scales), np.array(ref_mac), np.array(resid)
+        order=setups[root].modes[group[root]].order, n_orders=min(m.n_orders for m in modes))
+    return MergedMode(merged, channels, tuple(chain), tuple(seen), f, z, np.array(scales),
+                      np.array(link_mac), np.array(resid))
+
+
+def _with_shape(mode: IdentifiedMode, shape: np.ndarray) -> IdentifiedMode:
+    return IdentifiedMode(mode.frequency_hz, mode.damping_ratio, mode.eigenvalue, shape,
+                          float(mpc(shape)), mode.std_frequency_hz, mode.std_damping_ratio,
+                          mode.order, mode.n_orders, mode.orders)
 
 
 def _mean_std(stds: list[float | None]) -> float | None:
