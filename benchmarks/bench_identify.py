@@ -1,9 +1,12 @@
-"""Timing of the recording simulator and of the identification, per hour of data.
+"""Timing of the recording simulator and of the identification, per hour of data; accuracy.
 
 A 10-storey shear frame (10 DOFs, non-proportional damping) is recorded at all 10 DOFs at 100 Hz
 under random forces at 3 DOFs with 2 % sensor noise. Prints seconds per hour of data for the
 simulation and for ``shm.identify.identify`` (with and without the bootstrap uncertainty), and
-how well the identified modes match the exact ones. Run: ``python benchmarks/bench_identify.py``.
+how well the identified modes match the exact ones. Then the paper beam with a damage
+correction at e4 (α = −0.25, γ = 1), 10 transverse sensors at 2.5 kHz, 300 s, 2 % noise: its
+modes found, their errors and MAC, and the number of spurious modes — with the default
+(anti-aliased) acquisition and with an ideal sampler. Run: ``python benchmarks/bench_identify.py``.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import scipy.linalg as sla
 
 from shm.ambient import ambient_model, simulate
 from shm.identify import identify, mac
+from shm.modal import complex_modes
+from shm.model import load_model
 
 
 def shear_frame(n: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -51,9 +56,52 @@ def exact_modes(K, C, M):
     return lam[keep][order], vec[:n, keep][:, order]
 
 
+def print_accuracy(result, lam: np.ndarray, phi: np.ndarray) -> None:
+    """One line per identified mode against the nearest exact mode; spurious ones flagged."""
+    f0, z0 = np.abs(lam) / (2 * math.pi), -lam.real / np.abs(lam)
+    print("  f exact   f ident  err %   zeta exact  zeta ident  err %    MAC      MPC")
+    spurious = 0
+    for m in result.modes:
+        macs = np.atleast_1d(mac(phi, m.shape[:, None]).ravel())
+        k = int(np.argmin(np.abs(f0 - m.frequency_hz)))
+        ef, ez = m.frequency_hz / f0[k] - 1, m.damping_ratio / z0[k] - 1
+        bad = abs(ef) > 0.02 or macs[k] < 0.9
+        spurious += bad
+        best = int(np.argmax(macs))
+        flag = f"  SPURIOUS (MAC {macs[best]:.3f} with the {f0[best]:.1f} Hz mode)" if bad else ""
+        print(f"  {f0[k]:7.3f}  {m.frequency_hz:7.3f}  {100 * ef:+6.3f}   {z0[k]:9.4f}"
+              f"   {m.damping_ratio:9.4f}  {100 * ez:+6.1f}  {macs[k]:.5f}  {m.mpc:.3f}{flag}")
+    print(f"  {spurious} spurious")
+
+
+def beam_case() -> None:
+    """The damaged paper beam seen at its 10 transverse DOFs (see the module docstring)."""
+    beam = load_model("paper-beam")
+    K, C, M = beam.matrices(alpha={"e4": -0.25}, gamma={"e4": 1.0})
+    uy = [d for d in beam.dofs if d.endswith(".uy")]
+    modes = complex_modes(K, C, M, beam.dofs)
+    lam, phi = modes.eigenvalues, modes.on(uy)
+    in_band = np.abs(lam) / (2 * math.pi) < 1000.0
+    for label, kwargs in (("anti-aliased acquisition (default)", {}),
+                          ("ideal sampler", {"anti_alias": None})):
+        model = ambient_model(K, C, M, beam.dofs, 2500.0, inputs=uy[::3], outputs=uy, **kwargs)
+        t0 = time.perf_counter()
+        rec = simulate(model, 300.0, 2.0, seed=3)
+        t_sim = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result = identify(rec, n_bootstrap=0)
+        t_id = time.perf_counter() - t0
+        print(f"\ndamaged paper beam, {label}: 300 s x 10 channels at 2500 Hz, 2 % noise; "
+              f"simulation {t_sim:.1f} s, identification {t_id:.1f} s")
+        print(f"{len(result.modes)} modes identified, {int(in_band.sum())} exact in the "
+              f"band (< 1000 Hz)")
+        print_accuracy(result, lam, phi)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0, help="record length (default 1 h)")
+    parser.add_argument("--no-beam", action="store_true", help="skip the paper-beam case")
     args = parser.parse_args()
     K, C, M = shear_frame()
     dofs = [f"f{i + 1}.ux" for i in range(10)]
@@ -77,17 +125,12 @@ def main() -> None:
     print(f"identification (no uncertainty):  {t_id * per_hour:7.2f} s per hour of data")
     print(f"identification (40 bootstraps):   {t_boot * per_hour:7.2f} s per hour of data")
     lam, phi = exact_modes(K, C, M)
-    f0, z0 = np.abs(lam) / (2 * math.pi), -lam.real / np.abs(lam)
+    f0 = np.abs(lam) / (2 * math.pi)
     print(f"{len(result.modes)} modes identified, {len(lam)} exist "
-          f"({int(np.sum(f0 < 45))} below 0.9 x Nyquist)")
-    print("  f exact   f ident  err %   zeta exact  zeta ident  err %    MAC      MPC")
-    for m in result.modes:
-        k = int(np.argmin(np.abs(f0 - m.frequency_hz)))
-        ef, ez = m.frequency_hz / f0[k] - 1, m.damping_ratio / z0[k] - 1
-        print(f"  {f0[k]:7.3f}  {m.frequency_hz:7.3f}  {100 * ef:+6.3f}   {z0[k]:9.4f}"
-              f"   {m.damping_ratio:9.4f}  {100 * ez:+6.1f}  {mac(m.shape, phi[:, k]):.5f}"
-              f"  {m.mpc:.3f}")
-
+          f"({int(np.sum(f0 < 40))} below 0.8 x Nyquist)")
+    print_accuracy(result, lam, phi)
+    if not args.no_beam:
+        beam_case()
 
 if __name__ == "__main__":
     main()
