@@ -288,6 +288,14 @@ def test_damaged_beam_exactly_its_modes_in_band(damaged_beam):
     assert min(m.mpc for m in result.modes) < 0.999  # the damage makes the modes complex
 
 
+def test_one_mac_and_mpc():
+    import shm.identify as ident
+    import shm.identify.stabilization as stab
+    from shm import modal
+
+    assert ident.mpc is modal.mpc and ident.mac is modal.mac and stab.mpc is modal.mpc
+
+
 def test_identify_errors():
     rec = Recording(DOFS[:2], 50.0, np.random.default_rng(0).standard_normal((100, 2)),
                     source="short.csv")
@@ -304,8 +312,10 @@ def test_identify_errors():
 # ------------------------------------------------------------------ Heritage Court Tower
 
 TARGETS = (1.23, 1.29, 1.45, 3.86, 4.26, 5.35)
-# Setup 4 shows no 1.29 Hz mode: its spectral matrix has no peak there (first singular value
-# −18 dB against −9 dB at 1.23 Hz) and SSI finds no stable pole near it at any order.
+# Setup 4 shows the 1.29 Hz mode only weakly: no peak in the first singular value of its
+# spectral matrix, a faint one at 1.31 Hz in the second (−18.6 dB); SSI has a pole there only
+# from order 50 up (with max_order=120 it is stable at 30 orders, 1.308 Hz, its reference-channel
+# ratio that of the 1.29 Hz mode of setups 1–3) — too weak for the defaults, and 1.4 % off.
 VISIBLE = {1: TARGETS, 2: TARGETS, 3: TARGETS, 4: (1.23, 1.45, 3.86, 4.26, 5.35)}
 
 

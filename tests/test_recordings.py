@@ -314,6 +314,15 @@ def test_asc_reader(tmp_path):
         read_asc(path)
 
 
+def test_simulator_names_still_reachable_from_recordings():
+    import shm.ambient
+    import shm.recordings
+
+    assert shm.recordings.simulate is shm.ambient.simulate
+    with pytest.raises(AttributeError):
+        shm.recordings.no_such_name  # noqa: B018
+
+
 def test_recording_validation_and_selection(recording):
     sub = recording.select(["m5.ux", "m1.ux"])
     np.testing.assert_array_equal(sub.data[:, 0], recording.data[:, 4])

@@ -55,11 +55,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-damping", type=float, default=0.2,
                    help="largest admissible damping ratio (default 0.2)")
     p.add_argument("--min-frequency", type=float, default=0.0, help="Hz (default 0)")
-    p.add_argument("--max-frequency", type=float, help="Hz (default 0.9 × Nyquist)")
+    p.add_argument("--max-frequency", type=float,
+                   help="Hz (default 0.8 × Nyquist, the passband of usual anti-alias filters)")
     p.add_argument("--segments", type=int, default=10,
                    help="segments for the bootstrap uncertainty (default 10)")
     p.add_argument("--bootstrap", type=int, default=40,
                    help="bootstrap replicates, 0 for none (default 40)")
+    p.add_argument("--parts", type=int, default=2,
+                   help="consecutive parts of the record in each of which every mode must be "
+                        "found again (default 2; 1 for no such check)")
     p.add_argument("--json", action="store_true", help="print the shm.modal/1 estimate")
     p.add_argument("-o", "--output", help="also write the estimate to this JSON file")
     p.add_argument("--publish", action="store_true",
@@ -159,7 +163,8 @@ def cmd_identify(args) -> int:
             refs = [r for r in args.references if r in (dofs or recording.channels)]
         results.append(identify(recording, dofs, refs or None, max_order=args.max_order,
                                 block_rows=args.block_rows, criteria=criteria,
-                                n_segments=args.segments, n_bootstrap=args.bootstrap))
+                                n_segments=args.segments, n_bootstrap=args.bootstrap,
+                                n_parts=args.parts))
     notes = []
     if len(results) == 1:
         result = results[0]
