@@ -1,0 +1,150 @@
+"""The site's router (deploy/zenohd.json5, run by ``shm router`` in place of zenohd) on loopback:
+mutual TLS accepts the site's certificates and refuses others; every access rule is proven both
+ways — the allowed message arrives, the forbidden one does not."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import pytest
+from site_support import DEPLOY, Received, Router, client, make_certs, wait_until
+
+from shm.errors import ShmError
+from shm.monitor.config import load_config
+from shm.monitor.router import render, router_config
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("site")
+    certs = make_certs(tmp / "certs")
+    with Router(tmp, certs) as router:
+        yield router
+
+
+def test_the_router_config_is_generated_from_the_site_config():
+    cfg = load_config(DEPLOY / "monitor.yaml", check_files=False)
+    text = render(router_config(cfg.key_prefix, cfg.structures), "monitor.yaml")
+    assert (DEPLOY / "zenohd.json5").read_text() == text, \
+        "regenerate: shm router-config --config deploy/monitor.yaml -o deploy/zenohd.json5"
+
+
+def test_mutual_tls_accepts_the_sites_certificates(site):
+    for cn in ("shm-service", "publisher-paper-beam", "dashboard"):
+        client(site, cn).close()
+
+
+def test_mutual_tls_refuses_no_certificate_and_a_foreign_one(site, tmp_path):
+    with pytest.raises(ShmError, match="Unable to connect"):
+        client(site, None).close()
+    foreign = make_certs(tmp_path / "foreign")  # another CA, same common names
+    with pytest.raises(ShmError, match="Unable to connect"):
+        client(site, "shm-service", certs=foreign).close()
+
+
+@dataclass(frozen=True)
+class Case:
+    rule: str
+    sender: str  # session doing the put
+    key: str
+    observer: str  # a different session subscribed to the key
+    allowed: bool
+
+
+PUTS = [
+    Case("publisher puts its own structure's estimates", "pub_beam", "shm/paper-beam/modal",
+         "service", True),
+    Case("publisher puts another structure's estimates", "pub_beam", "shm/lab/modal",
+         "service", False),
+    Case("second publisher puts its own estimates", "pub_lab", "shm/lab/modal", "service", True),
+    Case("publisher puts an alert", "pub_beam", "shm/paper-beam/alerts", "dashboard", False),
+    Case("publisher puts an update", "pub_beam", "shm/paper-beam/updates", "dashboard", False),
+    Case("service puts an alert", "service", "shm/paper-beam/alerts", "dashboard", True),
+    Case("service puts an advisory", "service", "shm/lab/advisories", "dashboard", True),
+    Case("service puts a rejection", "service", "shm/lab/rejected", "dashboard", True),
+    Case("service puts an update", "service", "shm/paper-beam/updates", "dashboard", True),
+    Case("dashboard puts an alert", "dashboard", "shm/paper-beam/alerts", "dashboard2", False),
+    Case("dashboard puts an estimate", "dashboard", "shm/paper-beam/modal", "service", False),
+    Case("unknown client puts an estimate", "intruder", "shm/paper-beam/modal", "service", False),
+    Case("dashboard subscribes to estimates", "pub_beam", "shm/paper-beam/modal", "dashboard",
+         False),
+    Case("publisher subscribes to alerts", "service", "shm/paper-beam/alerts", "pub_beam", False),
+]
+SESSIONS = {"service": "shm-service", "pub_beam": "publisher-paper-beam",
+            "pub_lab": "publisher-lab", "dashboard": "dashboard", "dashboard2": "dashboard",
+            "intruder": "intruder"}
+OBSERVED = {"service": ["shm/*/modal"], "pub_beam": ["shm/*/alerts"],
+            "dashboard": ["shm/*/alerts", "shm/*/advisories", "shm/*/rejected",
+                          "shm/*/updates", "shm/*/modal"],
+            "dashboard2": ["shm/*/alerts"]}
+
+
+@pytest.fixture(scope="module")
+def exchange(site):
+    """Every case's put, once; what each observer received."""
+    sessions = {name: client(site, cn) for name, cn in SESSIONS.items()}
+    try:
+        seen = {name: [Received(sessions[name], k) for k in keys]
+                for name, keys in OBSERVED.items()}
+        time.sleep(0.5)  # subscriptions known to the router
+        for n, case in enumerate(PUTS):
+            sessions[case.sender].put(case.key, f"case-{n}".encode())
+
+        def got() -> dict[str, set[bytes]]:
+            return {name: set().union(*(r.payloads() for r in rs)) for name, rs in seen.items()}
+
+        allowed = {(c.observer, f"case-{n}".encode()) for n, c in enumerate(PUTS) if c.allowed}
+        wait_until(lambda: all(p in got()[o] for o, p in allowed), 10)
+        time.sleep(0.5)  # anything forbidden that were to come would be here by now
+        received = got()
+        state = _state_queries(sessions)
+        tokens = _token_views(sessions)
+        yield received, state, tokens
+    finally:
+        for s in sessions.values():
+            s.close()
+
+
+def _state_queries(sessions) -> dict[str, int]:
+    """Replies to a state query, by who asks (the service answers shm/paper-beam/state)."""
+    q = sessions["service"].declare_queryable(
+        "shm/paper-beam/state", lambda query: query.reply("shm/paper-beam/state", b"{}"))
+    try:
+        time.sleep(0.3)
+        return {who: sum(r.ok is not None for r in sessions[who].get("shm/paper-beam/state",
+                                                                       timeout=2))
+                for who in ("dashboard", "pub_beam", "intruder")}
+    finally:
+        q.undeclare()
+
+
+def _token_views(sessions) -> set[str]:
+    """Liveliness tokens a dashboard sees: the service's and a publisher's impersonation."""
+    own = sessions["service"].liveliness().declare_token("shm/paper-beam/service")
+    fake = sessions["pub_lab"].liveliness().declare_token("shm/lab/service")
+    try:
+        time.sleep(0.3)
+        return {str(r.ok.key_expr) for r in
+                sessions["dashboard"].liveliness().get("shm/*/service", timeout=2)
+                if r.ok is not None}
+    finally:
+        own.undeclare()
+        fake.undeclare()
+
+
+@pytest.mark.parametrize("n", range(len(PUTS)), ids=[c.rule for c in PUTS])
+def test_access_rule(exchange, n):
+    got, _, _ = exchange
+    case = PUTS[n]
+    assert (f"case-{n}".encode() in got[case.observer]) == case.allowed
+
+
+def test_only_the_dashboard_and_service_get_state(exchange):
+    _, state, _ = exchange
+    assert state == {"dashboard": 1, "pub_beam": 0, "intruder": 0}
+
+
+def test_only_the_service_holds_service_tokens(exchange):
+    _, _, tokens = exchange
+    assert tokens == {"shm/paper-beam/service"}
