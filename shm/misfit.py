@@ -1,0 +1,576 @@
+"""How large a CMCM misfit noise explains: first-order noise propagation through the update.
+
+For measured modes with shape noise δφ (per entry, complex) and eigenvalue noise (δf, δζ), the
+weighted cross-equation residual r = W Φᵀ Q'(λⱼ) φⱼ (Eq. 20, expanded shapes where incomplete)
+moves by δr = N ξ, ξ ~ N(0, I), with N from the derivatives of r in every noise variable. After
+the least-squares fit (Jacobian J, projector H), r ≈ (I − H) δr, so T = ‖r‖² has
+
+    E[T] = ‖(I − H)N‖²_F,   Var[T] = 2‖((I − H)N)ᵀ(I − H)N‖²_F,
+
+and is compared with a scaled χ² of Satterthwaite's degrees of freedom. The same quantities give
+the parameter covariance J⁺NNᵀJ⁺ᵀ, score tests of extra columns (a candidate's χ²₁ at a zero
+coefficient), and the uncertainty of predicted eigenvalues for held-out modes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.linalg as sl
+import scipy.optimize as so
+from scipy import stats
+
+from shm.cmcm import Baseline, Measurement, Parameters
+from shm.estimates import ModalEstimate, eigenvalue_from
+from shm.joint import JointProblem
+from shm.modal import Modes, mac, model_modes, pair_modes
+from shm.model import FAMILIES, Model
+
+DEFAULT_SHAPE_NOISE = 2e-3  # relative std of a shape entry when nothing says otherwise
+DEFAULT_FREQUENCY_NOISE = 1e-3  # relative std of a frequency, likewise
+DEFAULT_DAMPING_NOISE = 0.05  # relative std of a damping ratio, likewise
+
+
+@dataclass(frozen=True)
+class Noise:
+    """First-order noise of one measurement: std per mode (f, ζ) and per shape entry."""
+
+    std_frequency_hz: np.ndarray
+    std_damping_ratio: np.ndarray
+    std_shape: np.ndarray  # (m, Nⱼ), absolute, on unit-norm shapes (E|δφ|² = std²)
+    source: dict[str, str] = field(default_factory=dict)  # what each part came from
+    n_estimates: int = 1
+    dof: float = np.inf  # degrees of freedom of the noise level itself (scatter: finite)
+
+    def select(self, modes: Sequence[int]) -> Noise:
+        modes = list(modes)
+        return Noise(self.std_frequency_hz[modes], self.std_damping_ratio[modes],
+                     self.std_shape[:, modes], self.source, self.n_estimates, self.dof)
+
+    def std_eigenvalue(self, eigenvalues: np.ndarray) -> np.ndarray:
+        """|δλ| per mode (what :func:`shm.cmcm.equation_weights` expects)."""
+        c = eigenvalue_covariance(eigenvalues, self)
+        return np.sqrt(c[:, 0, 0] + c[:, 1, 1])
+
+    @property
+    def shape_level(self) -> float:
+        """One typical shape noise for the weights (rms over entries of unit-norm shapes)."""
+        return float(np.sqrt(np.mean(np.sum(self.std_shape**2, axis=0))))
+
+
+def eigenvalue_covariance(eigenvalues: np.ndarray, noise: Noise) -> np.ndarray:
+    """2×2 covariance of (Re λ, Im λ) per mode from independent δf and δζ, (Nⱼ, 2, 2)."""
+    d = eigenvalue_derivatives(eigenvalues)  # (Nⱼ, 2 [f, ζ]) complex
+    s = np.stack([noise.std_frequency_hz, noise.std_damping_ratio], axis=1)
+    g = np.stack([d.real, d.imag], axis=1) * s[:, None, :]  # (Nⱼ, 2 [re, im], 2)
+    return np.einsum("jak,jbk->jab", g, g)
+
+
+def eigenvalue_derivatives(eigenvalues: np.ndarray) -> np.ndarray:
+    """∂λ/∂f and ∂λ/∂ζ of λ = −ζω + iω√(1−ζ²), ω = 2πf (Eq. 4), (Nⱼ, 2)."""
+    lam = np.asarray(eigenvalues)
+    omega = np.abs(lam)
+    zeta = -lam.real / omega
+    root = np.sqrt(1 - zeta**2)
+    return np.stack([2 * np.pi * lam / omega, -omega - 1j * omega * zeta / root], axis=1)
+
+
+# ----------------------------------------------------------------------------- measurements
+
+def stated_noise(estimate: ModalEstimate, measurement: Measurement,
+                 shape_noise: float | None = None) -> Noise:
+    """Noise from the estimate's own uncertainties; defaults (flagged 'assumed') otherwise.
+
+    Shape noise: ``shape_noise`` if given, else the estimate's top-level ``std_shape`` (relative
+    std of a shape entry, one number or one per mode), else the default.
+    """
+    lam = measurement.eigenvalues
+    f = np.abs(lam) / 2 / np.pi
+    zeta = -lam.real / np.abs(lam)
+    have = all(m.std_frequency_hz is not None for m in estimate.modes)
+    sf = np.array([m.std_frequency_hz for m in estimate.modes]) if have else \
+        DEFAULT_FREQUENCY_NOISE * f
+    sz = np.array([m.std_damping_ratio or 0.0 for m in estimate.modes]) if have else \
+        DEFAULT_DAMPING_NOISE * zeta
+    stated = estimate.extra.get("std_shape")
+    rel = shape_noise if shape_noise is not None else stated
+    source = {"eigenvalues": "stated" if have else "assumed",
+              "shapes": "given" if shape_noise is not None else
+              "stated" if stated is not None else "assumed"}
+    rel = np.broadcast_to(np.asarray(DEFAULT_SHAPE_NOISE if rel is None else rel, float),
+                          (measurement.n,))
+    return Noise(sf, sz, rel[None, :] * np.abs(measurement.shapes), source)
+
+
+def combine(model: Model, estimates: Sequence[ModalEstimate],
+            shape_noise: float | None = None) -> tuple[Measurement, Noise, list[str]]:
+    """One measurement from several estimates of one state: paired, aligned, averaged.
+
+    Noise comes from the estimates' stated uncertainties (divided by √n) when all state them,
+    else from their scatter: per mode, shape variance c·|φ|² + d fitted over the entries, and
+    frequency and damping variances shrunk halfway to their pooled relative values.
+    """
+    notes: list[str] = []
+    first = Measurement.from_estimate(model, estimates[0], "estimate 1")
+    if len(estimates) == 1:
+        return first, stated_noise(estimates[0], first, shape_noise), notes
+    dofs = estimates[0].dofs
+    lams, shapes = [first.eigenvalues], [first.shapes]
+    keep = np.ones(first.n, bool)
+    for k, est in enumerate(estimates[1:], start=2):
+        if tuple(est.dofs) != tuple(dofs):
+            from shm.errors import ShmError
+            raise ShmError("all estimates must measure the same DOFs to be averaged",
+                           f"estimate {k}", "dofs")
+        m = Measurement.from_estimate(model, est, f"estimate {k}")
+        lam, phi = _paired(first, m)
+        keep &= ~np.isnan(lam.real)
+        lams.append(lam)
+        shapes.append(phi)
+    if not keep.all():
+        notes.append(f"measured modes {list(np.flatnonzero(~keep) + 1)} of the first estimate "
+                     "are not in every estimate and were left out")
+    lam = np.array(lams)[:, keep]
+    phi = _align(np.array(shapes)[:, :, keep], first.shapes[:, keep])
+    n = len(estimates)
+    mean = Measurement.of(lam.mean(0), phi.mean(0), first.dof_index)
+    phi = _align(phi, mean.shapes)
+    stated = all(m.std_frequency_hz is not None for e in estimates for m in e.modes)
+    f, z = np.abs(lam) / 2 / np.pi, -lam.real / np.abs(lam)
+    if stated:
+        one = stated_noise(estimates[0], first.select(np.flatnonzero(keep)), shape_noise)
+        sf = np.sqrt(np.mean([[m.std_frequency_hz**2 for m in e.modes] for e in estimates],
+                             0))[keep]
+        sz = np.sqrt(np.mean([[(m.std_damping_ratio or 0.0)**2 for m in e.modes]
+                              for e in estimates], 0))[keep]
+        noise = Noise(sf / np.sqrt(n), sz / np.sqrt(n), one.std_shape / np.sqrt(n),
+                      {**one.source}, n)
+        if one.source["shapes"] == "assumed":
+            noise = Noise(noise.std_frequency_hz, noise.std_damping_ratio,
+                          _scatter_shapes(phi, mean.shapes) / np.sqrt(n),
+                          {**one.source, "shapes": "scatter"}, n,
+                          2.0 * (n - 1) * len(sf) * one.std_shape.shape[0])
+    else:
+        sf, sz = _shrunk_std(f), _shrunk_std(z)
+        shape_std = (_scatter_shapes(phi, mean.shapes) if shape_noise is None else
+                     shape_noise * np.abs(mean.shapes))
+        noise = Noise(sf / np.sqrt(n), sz / np.sqrt(n), shape_std / np.sqrt(n),
+                      {"eigenvalues": "scatter",
+                       "shapes": "scatter" if shape_noise is None else "given"}, n,
+                      2.0 * (n - 1) * len(sf))
+    return mean, noise, notes
+
+
+def _paired(ref: Measurement, other: Measurement) -> tuple[np.ndarray, np.ndarray]:
+    """``other``'s modes in ``ref``'s order (NaN where none pairs)."""
+    m = mac(ref.shapes, other.shapes)
+    fr, fo = np.abs(ref.eigenvalues), np.abs(other.eigenvalues)
+    cost = (1 - m) + np.abs(fr[:, None] - fo[None, :]) / fr[:, None]
+    from scipy.optimize import linear_sum_assignment
+    rows, cols = linear_sum_assignment(cost)
+    lam = np.full(ref.n, np.nan + 0j)
+    phi = np.zeros_like(ref.shapes)
+    for r, c in zip(rows, cols, strict=True):
+        if m[r, c] > 0.8 and abs(fr[r] - fo[c]) / fr[r] < 0.2:
+            lam[r], phi[:, r] = other.eigenvalues[c], other.shapes[:, c]
+    return lam, phi
+
+
+def _align(phi: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Each shape (n, m, Nⱼ) scaled by the complex factor that best matches ``ref``."""
+    num = np.einsum("mj,nmj->nj", ref.conj(), phi)
+    den = np.einsum("nmj,nmj->nj", phi.conj(), phi).real
+    return phi * (num.conj() / den)[:, None, :]
+
+
+def _scatter_shapes(phi: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Per-entry std of one estimate from the scatter: variance c_j|φ|² + d_j per mode.
+
+    Aligning each shape to the mean removes the noise along the shape, most of it on the
+    largest entries: with w = |φ|² (unit norm) the aligned scatter of entry k has expectation
+    σ²_k(1 − 2w_k) + w_k Σ w_l σ²_l, which is what c, d are fitted to.
+    """
+    from scipy.optimize import nnls
+    n = phi.shape[0]
+    var = np.sum(np.abs(phi - phi.mean(0)) ** 2, axis=0) / max(n - 1, 1)  # (m, Nⱼ)
+    w = np.abs(mean) ** 2 / np.sum(np.abs(mean) ** 2, axis=0)
+    regressors = [np.column_stack([wj * (1 - 2 * wj) + wj * np.sum(wj**2), 1 - wj])
+                  for wj in w.T]
+    coefs = np.array([nnls(a, v)[0] for a, v in zip(regressors, var.T, strict=True)])
+    pooled = nnls(np.vstack(regressors), var.T.reshape(-1))[0]
+    coefs = 0.5 * coefs + 0.5 * pooled  # per mode, shrunk halfway to the pooled level
+    out = coefs[:, 0][None, :] * w + coefs[:, 1][None, :]
+    return np.sqrt(np.maximum(out, 1e-300))
+
+
+def _shrunk_std(values: np.ndarray) -> np.ndarray:
+    """Per-mode std shrunk halfway (in variance) to the pooled relative std."""
+    mean = values.mean(0)
+    var = values.var(0, ddof=1)
+    pooled = np.mean(var / np.maximum(mean, 1e-300) ** 2)
+    return np.sqrt(0.5 * var + 0.5 * pooled * mean**2)
+
+
+# ----------------------------------------------------------------------------- fitting
+
+@dataclass(frozen=True)
+class Misfit:
+    """The weighted CMCM residual and what noise makes of it (see the module docstring)."""
+
+    T: float  # ‖r‖²
+    mean: float  # E[T] from noise
+    var: float  # Var[T] from noise
+    p_value: float
+    residual: np.ndarray = field(repr=False)
+    jacobian: np.ndarray = field(repr=False)  # (n, p), ∂r/∂x
+    noise_map: np.ndarray = field(repr=False)  # (n, q), Σ_r = N Nᵀ
+    basis: np.ndarray = field(repr=False)  # orthonormal range of J
+    covariance: np.ndarray = field(repr=False)  # (p, p) of the coefficients
+
+    @property
+    def ratio(self) -> float:
+        """T / E[T]: about 1 when noise explains the misfit."""
+        return self.T / self.mean if self.mean > 0 else float("inf")
+
+    @property
+    def dof(self) -> float:
+        return 2 * self.mean**2 / self.var if self.var > 0 else float("inf")
+
+    def std(self, k: int) -> float:
+        return float(np.sqrt(max(self.covariance[k, k], 0.0)))
+
+    def score(self, columns: np.ndarray) -> np.ndarray:
+        """χ²₁ score statistic of each extra Jacobian column (n, c) at a zero coefficient."""
+        u = columns - self.basis @ (self.basis.T @ columns)
+        s = columns.T @ self.residual
+        v = np.sum((u.T @ self.noise_map) ** 2, axis=1)
+        return np.where(v > 0, s**2 / np.where(v > 0, v, 1.0), 0.0)
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Coefficients of one model fitted to one measurement, with its noise statistics.
+
+    The residual and Jacobian are the engine's (:class:`shm.joint.JointProblem`: Eq. 20 with
+    unmeasured shape entries eliminated, weighted as :func:`shm.cmcm.update` weights them); the
+    model's own element coefficients carry a weak prior N(0, σ²) (``prior``), which keeps
+    directions the modes cannot see — e.g. the tip element with only transverse DOFs measured
+    — from drifting to unphysical values, while candidate coefficients are free.
+    """
+
+    model: Model
+    baseline: Baseline
+    families: tuple[str, ...]
+    noise: Noise = field(repr=False)
+    measurement: Measurement = field(repr=False)
+    problem: JointProblem = field(repr=False)
+    x: np.ndarray
+    shapes: np.ndarray = field(repr=False)  # measured shapes, expanded to every DOF
+    misfit: Misfit = field(repr=False)
+    relative_residual: float  # ‖r(x)‖ / ‖r(0)‖, the CMCM relative residual
+
+    @cached_property
+    def problem_params(self) -> Parameters:
+        return Parameters.of(self.model, self.families)
+
+    @cached_property
+    def split(self) -> dict[str, dict[str, float]]:
+        return self.problem_params.split(self.x)
+
+    @property
+    def alpha(self) -> dict[str, float]:
+        return self.split["alpha"]
+
+    @property
+    def beta(self) -> dict[str, float]:
+        return self.split["beta"]
+
+    @property
+    def gamma(self) -> dict[str, float]:
+        return self.split["gamma"]
+
+    @property
+    def coefficients(self) -> dict[str, float]:
+        return {**self.alpha, **self.gamma, **self.beta}
+
+    def matrices(self):
+        return self.model.matrices(self.alpha, self.beta, self.gamma)
+
+    @cached_property
+    def modes(self) -> Modes:
+        n = min(self.model.ndof, max(2 * self.measurement.n + 10, 20))
+        return model_modes(self.model, n, self.alpha, self.beta, self.gamma)
+
+    def std_of(self, family: str, name: str) -> float:
+        return self.misfit.std(self.problem_params.entries.index((family, name)))
+
+    @property
+    def start(self) -> dict[tuple[str, str], float]:
+        """{(family, name): value}, to start another fit from this one."""
+        return dict(zip(self.problem_params.entries, self.x.tolist(), strict=True))
+
+
+PRIOR = {"stiffness": 0.5, "damping": 1.0, "mass": 0.5}  # std of an own element coefficient
+
+
+def fit(model: Model, baseline: Baseline, measurement: Measurement, noise: Noise,
+        families: Sequence[str], own: Mapping[str, set[str]] | None = None,
+        start: Mapping[tuple[str, str], float] | None = None) -> Fit:
+    """Fit ``families`` of ``model`` with weights from ``noise`` (Levenberg–Marquardt).
+
+    ``own``: per family, the parameters that get the weak prior (default all); ``start``:
+    {(family, name): value} to start from (e.g. the previous fit), zero elsewhere.
+    """
+    meas = Measurement(measurement.eigenvalues, measurement.shapes, measurement.dof_index,
+                       noise.std_eigenvalue(measurement.eigenvalues))
+    families = tuple(f for f in families if model.family(f).n)
+    params = Parameters.of(model, families)
+
+    x0 = np.array([(start or {}).get(e, 0.0) for e in params.entries])
+    w = exact_weights(baseline, meas, params, noise)
+    problem = JointProblem(baseline, meas, params, lambda shapes: w)
+    inv = np.array([1 / PRIOR[f] if own is None or n in own.get(f, set()) else 0.0
+                    for f, n in params.entries])
+    x = solve(problem, x0, inv)
+    r, J = problem.real_residual(x)
+    shapes = problem.shapes(x)
+    split = params.split(x)
+    N = noise_map(problem, model.matrices(split["alpha"], split["beta"], split["gamma"]),
+                  shapes, noise)
+    prior = inv > 0
+    P = np.diag(inv)[prior]
+    mis = statistics(np.concatenate([r, P @ x]), np.vstack([J, P]),
+                     np.vstack([N, np.zeros((len(P), N.shape[1]))]), noise.dof, len(P))
+    r0 = np.linalg.norm(problem.real_residual(np.zeros_like(x))[0])
+    return Fit(model, baseline, families, noise, meas, problem, x, shapes, mis,
+               float(np.linalg.norm(r) / r0) if r0 else 0.0)
+
+
+def exact_weights(baseline: Baseline, meas: Measurement, params: Parameters,
+                  noise: Noise) -> np.ndarray:
+    """1/σ of each cross equation from the full first-order noise map at the model's baseline.
+
+    The sensitivity weighting of the notes (``../shared/notes/cmcm-with-noise.md``: shape
+    noise enters as (ωᵢ² + λⱼ²)ΦᵢᵀMδφ) evaluated exactly for the stated noise of every shape
+    entry and eigenvalue, so that every equation has unit variance and no few noise directions
+    dominate the misfit.
+    """
+    unit = JointProblem(baseline, meas, params, lambda shapes: np.ones(baseline.n_test * meas.n))
+    x = np.zeros(len(params.entries))
+    N = noise_map(unit, baseline.model.matrices(), unit.shapes(x), noise)
+    n = N.shape[0] // 2
+    var = (np.sum(N[:n] ** 2, axis=1) + np.sum(N[n:] ** 2, axis=1)) / 2
+    return 1.0 / np.sqrt(var + 1e-12 * var.max() + 1e-300)
+
+
+def solve(problem: JointProblem, x0: np.ndarray, prior: np.ndarray,
+          max_nfev: int = 200) -> np.ndarray:
+    """min ‖r(x)‖² + ‖diag(prior)·x‖² by Levenberg–Marquardt with the exact Jacobian."""
+    cache: dict = {}
+    rows = prior > 0
+    P = np.diag(prior)[rows]
+
+    def evaluate(x: np.ndarray):
+        key = x.tobytes()
+        if key not in cache:
+            cache.clear()
+            r, J = problem.real_residual(x)
+            cache[key] = (np.concatenate([r, P @ x]), np.vstack([J, P]))
+        return cache[key]
+
+    sol = so.least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1],
+                           method="lm", x_scale="jac", xtol=1e-13, ftol=1e-13, gtol=1e-13,
+                           max_nfev=max_nfev)
+    return sol.x
+
+
+def weights_problem(f: Fit, model: Model) -> JointProblem:
+    """``f``'s residual problem for ``model`` (same DOFs, e.g. with extra parameters)."""
+    b = f.baseline
+    base = Baseline(model, b.test_vectors, b.omega2, {}, b.base_products)
+    return JointProblem(base, f.measurement, Parameters.of(model, FAMILIES), f.problem.weights)
+
+
+def statistics(r: np.ndarray, J: np.ndarray, N: np.ndarray, noise_dof: float = np.inf,
+               n_prior: int = 0) -> Misfit:
+    """T, its noise distribution and the coefficient covariance from r, J and N.
+
+    T/c is χ²(ν) (Satterthwaite); when the noise level is itself estimated with
+    ``noise_dof`` degrees of freedom, (T/c)/ν is compared with F(ν, noise_dof) instead. The
+    last ``n_prior`` rows are prior rows (x/σ): no noise of their own in T's distribution,
+    unit noise in the covariance (so a direction only the prior fixes keeps the prior's std).
+    """
+    scale = np.linalg.norm(J, axis=0)
+    scale[scale == 0] = 1.0
+    u, s, vt = np.linalg.svd(J / scale, full_matrices=False)
+    rank = int(np.count_nonzero(s > 1e-10 * (s[0] if len(s) else 0)))
+    U = u[:, :rank]
+    R = N - U @ (U.T @ N)
+    gram = R.T @ R if R.shape[1] < R.shape[0] else R @ R.T
+    mean = float(np.trace(gram))
+    var = float(2 * np.sum(gram**2))
+    mu = np.linalg.eigvalsh(gram)
+    T = float(r @ r)
+    pinv = (vt[:rank].T / s[:rank]) @ U.T / scale[:, None]
+    cov = pinv @ N @ (pinv @ N).T
+    if n_prior:
+        part = pinv[:, -n_prior:]
+        cov = cov + part @ part.T
+    return Misfit(T, mean, var, tail_probability(T, mu, noise_dof), r, J, N, U, cov)
+
+
+def tail_probability(T: float, mu: np.ndarray, noise_dof: float = np.inf) -> float:
+    """P(Q > T) for Q = Σ μₖχ²₁: Pearson's three-cumulant χ², which keeps the heavier tail
+    when a few noise directions dominate; with an estimated noise level (``noise_dof``), the
+    F distribution of the two-cumulant approximation when that is larger."""
+    mu = np.clip(np.asarray(mu, float), 0.0, None)
+    top = mu.max(initial=0.0)
+    if top <= 0:
+        return 0.0 if T > 0 else 1.0
+    mu, t = mu / top, T / top
+    k1, k2, k3 = mu.sum(), 2 * np.sum(mu**2), 8 * np.sum(mu**3)
+    nu = 8 * k2**3 / k3**2
+    p = float(stats.chi2.sf((t - k1) * np.sqrt(2 * nu / k2) + nu, nu))
+    if np.isfinite(noise_dof):
+        c, nu2 = k2 / (2 * k1), 2 * k1**2 / k2
+        p = max(p, float(stats.f.sf(t / c / nu2, nu2, noise_dof)))
+    return p
+
+
+def noise_map(problem: JointProblem, matrices, shapes: np.ndarray, noise: Noise) -> np.ndarray:
+    """N with Σ_r = NNᵀ: columns for each shape entry (re, im) and each mode's δf, δζ.
+
+    ``matrices`` are the fitted K', C', M'; ``shapes`` the expanded measured shapes.
+    """
+    K, C, M = (a.toarray() for a in matrices)
+    meas = problem.measured
+    phi = problem.phi
+    m_idx, u_idx = meas.dof_index, problem.unmeasured
+    ni, nj = phi.shape[1], meas.n
+    w = problem.weights(shapes).reshape(ni, nj)
+    cols = []
+    for j, lam in enumerate(meas.eigenvalues):
+
+        def residual(lam_: complex, j: int = j) -> np.ndarray:
+            Q = K + lam_ * C + lam_**2 * M
+            s = np.zeros(K.shape[0], complex)
+            s[m_idx] = meas.shapes[:, j]
+            if len(u_idx):
+                s[u_idx] = -np.linalg.lstsq(Q[:, u_idx], Q[:, m_idx] @ s[m_idx], rcond=None)[0]
+            return w[:, j] * (phi.T @ (Q @ s))
+
+        Q = K + lam * C + lam**2 * M
+        if len(u_idx):
+            q, _ = sl.qr(Q[:, u_idx], mode="economic")
+            A = Q[:, m_idx] - q @ (q.conj().T @ Q[:, m_idx])
+        else:
+            A = Q[:, m_idx]
+        A = w[:, j, None] * (phi.T @ A) * (noise.std_shape[:, j] / np.sqrt(2))[None, :]
+        block = np.zeros((ni, nj, 2 * len(m_idx) + 2), complex)
+        block[:, j, : len(m_idx)] = A
+        block[:, j, len(m_idx): 2 * len(m_idx)] = 1j * A
+        f = abs(lam) / 2 / np.pi
+        zeta = -lam.real / abs(lam)
+        for k, (df, dz, std) in enumerate(((1e-6 * f, 0.0, noise.std_frequency_hz[j]),
+                                           (0.0, 1e-6 * max(zeta, 1e-3),
+                                            noise.std_damping_ratio[j]))):
+            hi = residual(eigenvalue_from(f + df, zeta + dz))
+            lo = residual(eigenvalue_from(f - df, zeta - dz))
+            block[:, j, 2 * len(m_idx) + k] = (hi - lo) / (2 * (df + dz)) * std
+        flat = block.reshape(ni * nj, -1)
+        cols.append(np.vstack([flat.real, flat.imag]))
+    return np.hstack(cols)
+
+
+# ----------------------------------------------------------------------------- prediction
+
+@dataclass(frozen=True)
+class Prediction:
+    """A predicted mode beside the measured one, with the prediction's uncertainty."""
+
+    measured: int
+    frequency_hz: float
+    predicted_frequency_hz: float
+    damping_ratio: float
+    predicted_damping_ratio: float
+    mac: float
+    z2: float  # Mahalanobis² of (Re, Im) Δλ under measurement + prediction covariance
+
+    @property
+    def frequency_error(self) -> float:
+        return (self.predicted_frequency_hz - self.frequency_hz) / self.frequency_hz
+
+    @property
+    def damping_error(self) -> float:
+        z = self.damping_ratio
+        return (self.predicted_damping_ratio - z) / z if z else self.predicted_damping_ratio
+
+    def to_dict(self) -> dict[str, float]:
+        return {"mode": self.measured + 1, "frequency_hz": self.frequency_hz,
+                "predicted_frequency_hz": self.predicted_frequency_hz,
+                "frequency_error": self.frequency_error, "damping_ratio": self.damping_ratio,
+                "predicted_damping_ratio": self.predicted_damping_ratio,
+                "damping_error": self.damping_error, "mac": self.mac, "z2": self.z2}
+
+
+def predict(f: Fit, measurement: Measurement, noise: Noise,
+            modes: Sequence[int] | None = None) -> list[Prediction]:
+    """The fitted model's modes paired with measured ``modes`` (default all of them)."""
+    return predict_modes(f.model, (f.alpha, f.beta, f.gamma), f.problem, f.misfit.covariance,
+                         measurement, noise, modes)
+
+
+def predict_modes(model: Model, coefficients, problem: JointProblem, covariance: np.ndarray,
+                  measurement: Measurement, noise: Noise,
+                  modes: Sequence[int] | None = None) -> list[Prediction]:
+    """Modes of ``model`` with ``coefficients`` (α, β, γ) paired with measured ``modes``.
+
+    The prediction's covariance comes from the coefficients' (``problem`` gives ∂X/∂x):
+    ∂λ/∂xₖ = −φᵀ(λ^p Xₖ)φ / φᵀ(C' + 2λM')φ for the symmetric quadratic eigenproblem.
+    """
+    alpha, beta, gamma = coefficients
+    modes = list(range(measurement.n)) if modes is None else list(modes)
+    n = min(model.ndof, max(2 * measurement.n + 10, 20))
+    sub = measurement.select(modes)
+    try:
+        pm = model_modes(model, n, alpha, beta, gamma)
+    except (np.linalg.LinAlgError, ValueError):  # an unphysical fit (e.g. M' not definite)
+        return [Prediction(m, abs(lm) / 2 / np.pi, np.nan, -lm.real / abs(lm), np.nan, 0.0,
+                           np.inf) for m, lm in zip(modes, sub.eigenvalues, strict=True)]
+    dofs = [model.dofs[i] for i in measurement.dof_index]
+    pairing = pair_modes(sub.eigenvalues, sub.shapes, pm, dofs, mac_min=0.0,
+                         max_frequency_error=np.inf)
+    _, C, M = (a.toarray() for a in model.matrices(alpha, beta, gamma))
+    meas_cov = eigenvalue_covariance(sub.eigenvalues, noise.select(modes))
+    out = []
+    for jj, a, mc in zip(pairing.measured, pairing.analytical, pairing.mac, strict=True):
+        lam, phi = pm.eigenvalues[a], pm.shapes[:, a]
+        lm = sub.eigenvalues[jj]
+        g = -np.einsum("a,kab,b->k", phi, problem.stack, phi) * lam ** problem.power
+        g = g / (phi @ ((C + 2 * lam * M) @ phi))
+        gr = np.stack([g.real, g.imag])
+        cov = gr @ covariance @ gr.T + meas_cov[jj]
+        d = np.array([lam.real - lm.real, lam.imag - lm.imag])
+        cov = cov + (1e-12 * np.trace(cov) + 1e-300) * np.eye(2)
+        z2 = float(d @ np.linalg.lstsq(cov, d, rcond=None)[0]) if np.all(np.isfinite(cov)) \
+            else np.inf
+        out.append(Prediction(modes[jj], abs(lm) / 2 / np.pi, abs(lam) / 2 / np.pi,
+                              -lm.real / abs(lm), -lam.real / abs(lam), float(mc), z2))
+    return out
+
+
+def held_out(f: Fit, measurement: Measurement, noise: Noise,
+             own: Mapping[str, set[str]] | None = None) -> list[Prediction]:
+    """Leave-one-mode-out: each measured mode predicted by a fit to the others (≥ 3 modes)."""
+    if measurement.n < 3:
+        return []
+    out = []
+    for h in range(measurement.n):
+        rest = [j for j in range(measurement.n) if j != h]
+        sub = fit(f.model, f.baseline, measurement.select(rest), noise.select(rest),
+                  f.families, own, f.start)
+        out.extend(predict(sub, measurement, noise, [h]))
+    return out
