@@ -406,19 +406,23 @@ def run_forever(cfg: MonitorConfig, stop: threading.Event | None = None,
     if threading.current_thread() is threading.main_thread():
         def on_signal(*_: Any) -> None:
             stop.set()
-            if not service.started:  # still waiting for the router
+            if not service.started:  # still waiting for the router: give up
                 service._stopping.set()
+
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, on_signal)
     try:
-        service.start()
+        try:
+            service.start()
+        except ShmError:
+            if stop.is_set():  # asked to stop while waiting for the router
+                return 0
+            raise
         if ready:
             ready(service)
         while not stop.wait(0.2):
             pass
         log.info("stopping")
-    except ShmError:
-        raise
     finally:
         service.stop()
     return 0
