@@ -156,17 +156,18 @@ def stable_poles(ssi: SsiResult, criteria: Criteria) -> tuple[list[np.ndarray], 
                 best = np.minimum(best, d)
         masks.append(ok & found)
         dists.append(best[ok & found])
-    n_out = ssi.poles[0].shapes.shape[0] if ssi.poles else 0
-    table = _PoleTable(
-        np.concatenate([np.full(int(m.sum()), p.order) for p, m in zip(ssi.poles, masks,
-                                                                        strict=True)])
-        if masks else np.empty(0, int),
-        np.concatenate([p.eigenvalues[m] for p, m in zip(ssi.poles, masks, strict=True)])
-        if masks else np.empty(0, complex),
-        np.hstack([p.shapes[:, m] for p, m in zip(ssi.poles, masks, strict=True)])
-        if masks else np.empty((n_out, 0), complex),
-        np.concatenate(dists) if dists else np.empty(0))
-    return masks, table
+    return masks, _flatten(ssi, masks, dists)
+
+
+def _flatten(ssi: SsiResult, masks: list[np.ndarray], dists: list[np.ndarray]) -> _PoleTable:
+    """The stable poles of every order as one table."""
+    if not ssi.poles:
+        return _PoleTable(np.empty(0, int), np.empty(0, complex), np.empty((0, 0), complex),
+                          np.empty(0))
+    pairs = list(zip(ssi.poles, masks, strict=True))
+    return _PoleTable(np.concatenate([np.full(int(m.sum()), p.order) for p, m in pairs]),
+                      np.concatenate([p.eigenvalues[m] for p, m in pairs]),
+                      np.hstack([p.shapes[:, m] for p, m in pairs]), np.concatenate(dists))
 
 
 def cut_distance(table: _PoleTable, criteria: Criteria) -> float:
