@@ -114,6 +114,12 @@ def client(router: Router, cn: str | None, certs: Path | None = None):
 def site_config(tmp: Path, router: Router, structures: dict | None = None,
                 **top: Any) -> MonitorConfig:
     """A service behind ``router`` with the shm-service certificate; no Rerun file."""
+    return config_from_dict(site_dict(tmp, router, structures, **top), "site-test-config")
+
+
+def site_dict(tmp: Path, router: Router, structures: dict | None = None,
+              **top: Any) -> dict[str, Any]:
+    """:func:`site_config` as the YAML data of a monitor config file."""
     z: dict[str, Any] = {"mode": "client", "connect": [router.endpoint],
                          "retry": {"initial_ms": 100, "max_ms": 500}}
     if router.certs:
@@ -129,7 +135,7 @@ def site_config(tmp: Path, router: Router, structures: dict | None = None,
         "rerun": {"file": None, "history": False},
     }
     data.update(top)
-    return config_from_dict(data, "site-test-config")
+    return data
 
 
 class Received:

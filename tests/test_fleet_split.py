@@ -1,0 +1,159 @@
+"""Two service processes sharing a fleet of structures behind the site's router (mutual TLS,
+access control) and one shared store: they split the structures, the liveliness view says who
+owns what, and when one stops — cleanly or by kill -9 — the other takes its structures over
+from the shared store and the publishers' caches without losing or repeating an estimate."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+import yaml
+from site_support import LAB, ROOT, Router, client, make_certs, site_config, site_dict, wait_until
+
+from shm.monitor.fleet import assign, owners_view
+from shm.monitor.service import Service
+from shm.monitor.simulate import Scenario, publish
+from shm.monitor.store import Store
+
+STRUCTURES = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
+SCENARIOS = {"paper-beam": Scenario(count=300, seed=41),
+             "lab": Scenario(structure="lab", model="paper-4dof", family=None, count=300,
+                             seed=42)}
+N = 300
+
+
+def test_assign_is_balanced_and_moves_only_what_it_must():
+    names = [f"s{k}" for k in range(7)]
+    three = assign(["a", "b", "c"], names)
+    assert sorted(len(v) for v in three.values()) == [2, 2, 3]
+    assert sorted(s for v in three.values() for s in v) == names
+    two = assign(["a", "c"], names)  # b left: only b's structures move
+    assert three["a"] <= two["a"] or three["c"] <= two["c"]
+    moved = {s for m in ("a", "c") for s in three[m] if s not in two[m]}
+    assert len(moved) <= 1
+    assert assign(["b", "a"], names) == assign(["a", "b"], names)  # order-free
+    assert assign(["a", "b"], ["paper-beam", "lab"]) == {"a": {"lab"}, "b": {"paper-beam"}}
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    return make_certs(tmp_path_factory.mktemp("certs") / "certs")
+
+
+def _member(tmp, router, name: str) -> Service:
+    return Service(site_config(tmp, router, STRUCTURES, fleet={"member": name, "settle": 0.5}))
+
+
+class Publishers:
+    """One publisher per structure (its own certificate), 100 estimates/s each."""
+
+    def __init__(self, router: Router):
+        self.sessions = {s: client(router, f"publisher-{s}") for s in SCENARIOS}
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=publish, args=(self.sessions[s], sc),
+                                         kwargs={"rate": 100, "stop": self.stop,
+                                                 "linger": 60, "wait": 10})
+                        for s, sc in SCENARIOS.items()]
+
+    def start(self) -> Publishers:
+        for t in self.threads:
+            t.start()
+        return self
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(20)
+        for s in self.sessions.values():
+            s.close()
+
+
+def _stored(tmp) -> dict[str, list[int]]:
+    store = Store(tmp / "store.sqlite", readonly=True)
+    try:
+        return {s: sorted(q for q, _t in store.keys(s)) for s in STRUCTURES}
+    finally:
+        store.db.close()
+
+
+def _accepted(tmp) -> int:
+    store = Store(tmp / "store.sqlite", readonly=True)
+    try:
+        return store.count()
+    finally:
+        store.db.close()
+
+
+def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stops(
+        tmp_path, certs):
+    router = Router(tmp_path, certs).start()
+    a, b = _member(tmp_path, router, "a"), _member(tmp_path, router, "b")
+    dash = pubs = None
+    try:
+        a.start()
+        b.start()
+        dash = client(router, "dashboard")
+        split = {"lab": ["a"], "paper-beam": ["b"]}
+        assert wait_until(lambda: owners_view(dash, "shm", 0.5) == split, 20), \
+            owners_view(dash, "shm", 0.5)
+        pubs = Publishers(router).start()
+        assert wait_until(lambda: a.processed >= 60 and b.processed >= 60, 30)
+        b.stop()  # a takes paper-beam over
+        assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
+                          {"lab": ["a"], "paper-beam": ["a"]}, 20)
+        assert wait_until(lambda: _accepted(tmp_path) >= 2 * N, 60)
+        state = a.state("paper-beam")
+    finally:
+        if pubs is not None:
+            pubs.close()
+        if dash is not None:
+            dash.close()
+        a.stop()
+        b.stop()
+        router.stop()
+    assert _stored(tmp_path) == {s: list(range(N)) for s in STRUCTURES}
+    assert b.pipeline.counters["lab"]["accepted"] == 0  # b never touched a's structure
+    assert state["counters"]["accepted"] == N  # a continued b's counters and charts
+    assert state["fleet"] == {"member": "a", "owned": ["lab", "paper-beam"]}
+
+
+def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
+    router = Router(tmp_path, certs).start()
+    path = tmp_path / "monitor.yaml"
+    path.write_text(yaml.safe_dump(site_dict(tmp_path, router, STRUCTURES,
+                                             fleet={"settle": 0.5})))
+    log = tmp_path / "b.log"
+    a = _member(tmp_path, router, "a")
+    b = pubs = dash = None
+    try:
+        with log.open("wb") as out:
+            b = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
+                                  str(path), "--member", "b"], stdout=out,
+                                 stderr=subprocess.STDOUT, env=dict(os.environ,
+                                                                    PYTHONPATH=str(ROOT)))
+        a.start()
+        dash = client(router, "dashboard")
+        assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
+                          {"lab": ["a"], "paper-beam": ["b"]}, 40), log.read_text()
+        pubs = Publishers(router).start()
+        assert wait_until(lambda: len(_stored(tmp_path)["paper-beam"]) >= 80, 30)
+        b.send_signal(signal.SIGKILL)
+        b.wait(10)
+        assert wait_until(lambda: _accepted(tmp_path) >= 2 * N, 60), _stored(tmp_path)
+    finally:
+        if pubs is not None:
+            pubs.close()
+        if dash is not None:
+            dash.close()
+        a.stop()
+        if b is not None and b.poll() is None:
+            b.kill()
+            b.wait()
+        router.stop()
+    assert _stored(tmp_path) == {s: list(range(N)) for s in STRUCTURES}
+    assert a.misses.count == 0
