@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -136,6 +137,7 @@ class RerunSink:
         self.rec.set_log_tick_enabled(False)
         sinks = []
         if file:
+            Path(file).parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(file))
         if connect and viewer_reachable(connect):
             sinks.append(rr.GrpcSink(connect))
