@@ -8,6 +8,9 @@ zenoh:
   connect: []                    # e.g. [tcp/router.example:7447] in client mode
   multicast_scouting: false
   # tls: {root_ca: ca.pem, certificate: service.pem, private_key: service-key.pem, mtls: true}
+  #                              # certificates: deploy/make-certs.sh; a site: deploy/monitor.yaml
+  wait_for_router: true          # client mode: start before the router, connect once it is up
+  retry: {initial_ms: 200, max_ms: 2000}   # reconnection back-off after the router went away
 key_prefix: shm                  # subscribes shm/*/modal; publishes shm/<s>/alerts|rejected|updates
 
 structures:
@@ -38,7 +41,18 @@ store:
   synchronous: full              # full: each batch fsynced before its alarms go out
 
 queue:
-  size: 1024                     # waiting estimates; when full the oldest is dropped (counted)
+  size: 1024                     # estimates waiting for the worker
+  policy: drop-oldest            # when full: drop-oldest (counted as dropped in the state) or
+                                 # block (the publisher is slowed through zenoh; nothing dropped)
+
+recovery:                        # zenoh's advanced subscriber (publishers need a cache: shm simulate
+  enabled: true                  #   --cache); no estimate lost in a short router outage; what
+  history: 1000                  #   cannot be recovered is counted (missed). history: cached
+  max_age: 86400                 #   estimates asked of each publisher at start, no older than max_age s
+
+fleet:                           # several `shm run` processes sharing these structures
+  member: null                   # this process's name (or shm run --member NAME); null: owns all
+  settle: 1.0                    # s to learn the other members before claiming structures
 max_message_bytes: 1000000
 fit: true                        # per-estimate fit of the updated model (frequency, ζ, MAC)
 

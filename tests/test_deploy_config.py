@@ -1,0 +1,68 @@
+"""The monitor options a site needs (zenoh reconnection, recovery, queue policy, fleet) are
+validated with one error naming the file and the field; the site's example config loads."""
+
+from __future__ import annotations
+
+import pytest
+from site_support import DEPLOY
+
+from shm.errors import ShmError
+from shm.monitor.config import config_from_dict, load_config
+
+BASE = {"structures": {"b": {"model": "paper-beam"}}}
+
+
+def _cfg(**top):
+    return config_from_dict({**BASE, **top}, "site.yaml")
+
+
+@pytest.mark.parametrize("top, field, words", [
+    ({"queue": {"policy": "wait"}}, "queue.policy", "drop-oldest, block"),
+    ({"recovery": {"history": -1}}, "recovery.history", "≥ 0"),
+    ({"recovery": {"enabled": "yes"}}, "recovery.enabled", "true or false"),
+    ({"recovery": {"max_age": 0}}, "recovery.max_age", "> 0"),
+    ({"recovery": {"cache": 5}}, "recovery.cache", "unknown field"),
+    ({"fleet": {"member": "a/b"}}, "fleet.member", "key chunk"),
+    ({"fleet": {"settle": -1}}, "fleet.settle", "≥ 0"),
+    ({"zenoh": {"retry": {"initial_ms": 5}}}, "zenoh.retry.initial_ms", "≥ 10"),
+    ({"zenoh": {"retry": {"initial_ms": 500, "max_ms": 100}}}, "zenoh.retry.max_ms", "≥ 500"),
+    ({"zenoh": {"mode": "client"}}, "zenoh.connect", "router's endpoint"),
+    ({"zenoh": {"wait_for_router": 1}}, "zenoh.wait_for_router", "true or false"),
+])
+def test_bad_site_options_name_file_and_field(top, field, words):
+    with pytest.raises(ShmError) as err:
+        _cfg(**top)
+    assert str(err.value).startswith(f"site.yaml: {field}: ") and words in str(err.value)
+
+
+def test_site_options_and_defaults():
+    c = _cfg()
+    assert c.recovery.enabled and c.recovery.history == 1000 and c.queue_policy == "drop-oldest"
+    assert c.fleet.member is None and c.zenoh.wait_for_router
+    c = _cfg(queue={"policy": "block"}, recovery={"enabled": False, "max_age": None},
+             fleet={"member": "edge-1"}, zenoh={"mode": "client", "connect": ["tcp/r:7447"],
+                                                "retry": {"initial_ms": 50, "max_ms": 800}})
+    assert c.queue_policy == "block" and not c.recovery.enabled and c.recovery.max_age is None
+    assert c.fleet.member == "edge-1"
+    assert (c.zenoh.retry_initial_ms, c.zenoh.retry_max_ms) == (50, 800)
+
+
+def test_the_site_config_loads_and_checks_its_certificate_files():
+    cfg = load_config(DEPLOY / "monitor.yaml", check_files=False)
+    assert cfg.zenoh.mode == "client" and cfg.zenoh.tls.mtls
+    assert set(cfg.structures) == {"paper-beam", "lab"} and cfg.queue_policy == "block"
+    with pytest.raises(ShmError, match="zenoh.tls.root_ca: no such file"):
+        load_config(DEPLOY / "monitor.yaml")
+
+
+def test_zenoh_settings_reach_the_session_config():
+    import json
+
+    from shm.monitor.transport import zenoh_config
+
+    c = _cfg(zenoh={"mode": "client", "connect": ["tcp/127.0.0.1:7447"],
+                    "retry": {"initial_ms": 50, "max_ms": 800}})
+    z = zenoh_config(c.zenoh)
+    retry = json.loads(z.get_json("connect/retry"))
+    assert retry["period_init_ms"] == 50 and retry["period_max_ms"] == 800
+    assert json.loads(z.get_json("connect/timeout_ms")) == 1000
