@@ -26,11 +26,11 @@ import numpy as np
 from scipy import stats
 
 from shm import physics
-from shm.cmcm import Baseline, Measurement, Parameters, prepare
+from shm.cmcm import Baseline, Measurement, prepare
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, eigenvalue_from
 from shm.locate import Suspect, force_residuals, rank_places
-from shm.misfit import Fit, Noise, Prediction, combine, fit, held_out, predict, weights_problem
+from shm.misfit import Fit, Noise, Prediction, combine, extra_jacobian, fit, held_out, predict
 from shm.model import FAMILIES, Model
 
 IDENTIFIABLE = 0.05  # relative std below which a value counts as identified
@@ -206,14 +206,15 @@ class Context:
 
     def fit(self, model: Model, baseline: Baseline | None = None,
             start: dict | None = None) -> Fit:
-        """Fit from zero and, when given, also from ``start``; the lower misfit wins (a fit
-        started where a wrong model compensated can stop in that model's valley)."""
+        """Fit from ``start`` and, where shapes are incomplete (the joint problem is not
+        linear), also from zero; the lower misfit wins (a fit started where a wrong model
+        compensated can stop in that model's valley)."""
         baseline = baseline or self.baseline_for(model)
-        cold = fit(model, baseline, self.measurement, self.noise, self.families, self.own)
-        if not start:
-            return cold
         warm = fit(model, baseline, self.measurement, self.noise, self.families, self.own,
                    start)
+        if not start or self.measurement.complete(model.ndof):  # linear: one minimum
+            return warm
+        cold = fit(model, baseline, self.measurement, self.noise, self.families, self.own)
         return warm if warm.misfit.T < cold.misfit.T else cold
 
     def held_out(self, f: Fit) -> list[Prediction]:
@@ -261,7 +262,7 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     mismatch = beyond_noise(ctx, naive, held0)
     reduction, scores, u = screen(ctx, naive, candidates)
     ranked = sorted(range(len(candidates)), key=lambda k: -reduction[k])[:5]
-    location = rank_places(naive, ctx.base_model) + [
+    location = rank_places(naive, ctx.base_model, ctx.fit, refine=8 if mismatch else 0) + [
         Suspect("candidate", candidates[k].name, float(scores[k]),
                 float(reduction[k] / max(naive.misfit.T, 1e-300))) for k in ranked]
     alpha0, gamma0 = _element_coefficients(ctx, naive)
@@ -338,19 +339,14 @@ def screen(ctx: Context, current: Fit, candidates: list[physics.Candidate]
     ones (the exact least-squares reduction where the problem is linear); χ²₁ = (uᵀr)²/uᵀΣu.
     Also returns the u (columns), whose directions tell candidates the data cannot separate.
     """
-    names, aug = [], current.model
-    for k, c in enumerate(candidates):
+    power = {"stiffness": 0, "damping": 1, "mass": 2}
+    cols = []
+    for c in candidates:
         blocks = (physics.condensed_block(ctx.base_model, c.release, current.alpha)[0],) \
             if c.release is not None else c.blocks
-        aug = physics.with_parameter(aug, c.family, f"?{k}", blocks)
-        names.append((c.family, f"?{k}"))
-    problem = weights_problem(current, aug)
-    entries = list(Parameters.of(aug, FAMILIES).entries)
-    start = current.start
-    _, jac = problem.real_residual(np.array([start.get(e, 0.0) for e in entries]))
-    cols = jac[:, [entries.index(n) for n in names]]
+        cols.append(extra_jacobian(current, blocks, [power[c.family]] * len(blocks)).sum(1))
+    cols = np.column_stack(cols)
     mis = current.misfit
-    cols = np.vstack([cols, np.zeros((len(mis.residual) - len(cols), cols.shape[1]))])
     u = cols - mis.basis @ (mis.basis.T @ cols)
     reduction = (u.T @ mis.residual) ** 2 / np.maximum(np.sum(u**2, axis=0), 1e-300)
     return reduction, mis.score(cols), u

@@ -1,10 +1,11 @@
 """Where a misfit lives: nodes, DOFs and elements ranked two ways.
 
-*Local terms*: at every node, a generic symmetric stiffness, damping and mass term on the node's
-DOFs (ground springs, dashpots, masses and their couplings) is screened like a candidate: the
-part of the weighted CMCM residual it could remove once the fitted parameters have had their
-say (the residual projected on its Jacobian columns made orthogonal to the fitted ones). Which
-family removes most tells how the misfit scales with λ (K: λ⁰, C: λ¹, M: λ²).
+*Generic local terms*: a spring, dashpot and mass (k, c, m: three coefficients) on every DOF to
+the ground, and between every pair of nodes along a DOF, each screened like a candidate — the
+part of the weighted CMCM residual it removes once the fitted parameters have had their say (to
+first order: the residual projected on its Jacobian columns made orthogonal to the fitted ones;
+the best few refitted). Which of k, λc, λ²m carries the best term tells how the misfit scales
+with λ. A pair term finds couplings no single place explains (a tie between distant nodes).
 
 *Modal force residuals*: (λ²M' + λC' + K')φ of the updated model with the measured (expanded)
 shapes, standardized per DOF by what the measurement noise puts there — the picture on the
@@ -14,15 +15,12 @@ structure (``--rrd``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations_with_replacement
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from shm import physics
-from shm.cmcm import Parameters
-from shm.misfit import Fit, Noise, weights_problem
+from shm.misfit import Fit, Noise, extra_jacobian
 from shm.model import FAMILIES, Model
 
 LABEL = {"stiffness": "stiffness-like (λ⁰)", "damping": "damping-like (λ¹)",
@@ -43,20 +41,40 @@ class Suspect:
         return {k: v for k, v in self.__dict__.items() if v is not None}
 
 
-def _local_blocks(model: Model) -> list[tuple[str, str, str, physics.Block]]:
-    """(node, dof pair, family, unit block) for every local term of every node."""
+@dataclass(frozen=True)
+class Term:
+    """A generic local term: k, c and m on one DOF (to the ground) or between two nodes."""
+
+    label: str
+    nodes: tuple[str, ...]
+    blocks: tuple[physics.Block, ...]  # one per family, in FAMILIES order
+
+
+def generic_terms(model: Model) -> list[Term]:
+    """Ground terms on every free DOF and coupling terms between every pair of nodes."""
+    pos = model.dof_position
     out = []
-    for node in model.nodes:
-        idx = [k for k, d in enumerate(model.dofs) if model.node_of(d) == node and ":" not in d]
-        for a, b in combinations_with_replacement(idx, 2):
-            mat = np.zeros((2, 2)) if a != b else np.ones((1, 1))
-            dofs = [a, b] if a != b else [a]
-            if a != b:
-                mat[0, 1] = mat[1, 0] = 1.0
-            pair = f"{model.dofs[a]}~{model.dofs[b]}" if a != b else model.dofs[a]
-            for fam in FAMILIES:
-                out.append((node, pair, fam, physics._unit_block(dofs, mat)))
+    for d in model.dofs:
+        if ":" in d:
+            continue
+        block = physics._unit_block([pos[d]], [[1.0]])
+        out.append(Term(d, (model.node_of(d),), (block,) * 3))
+    nodes = list(model.nodes)
+    unit = np.array([[1.0, -1.0], [-1.0, 1.0]])
+    for i, a in enumerate(nodes):
+        for b in nodes[i + 1:]:
+            for name in ("ux", "uy", "rz"):
+                da, db = f"{a}.{name}", f"{b}.{name}"
+                if da in pos and db in pos:
+                    block = physics._unit_block([pos[da], pos[db]], unit)
+                    out.append(Term(f"{a}~{b}.{name}", (a, b), (block,) * 3))
     return out
+
+
+def _with_term(model: Model, term: Term, tag: str) -> Model:
+    for fam, block in zip(FAMILIES, term.blocks, strict=True):
+        model = physics.with_parameter(model, fam, f"{tag}{fam}", [block])
+    return model
 
 
 def _projected(mis, cols: np.ndarray) -> float:
@@ -64,53 +82,64 @@ def _projected(mis, cols: np.ndarray) -> float:
     u = cols - mis.basis @ (mis.basis.T @ cols)
     if not np.any(u):
         return 0.0
-    q, rr = np.linalg.qr(u)
-    keep = np.abs(np.diag(rr)) > 1e-10 * np.abs(np.diag(rr)).max()
-    return float(np.sum((q[:, keep].T @ mis.residual) ** 2))
+    q, sv, _ = np.linalg.svd(u, full_matrices=False)
+    q = q[:, sv > 1e-10 * sv[0]]
+    return float(np.sum((q.T @ mis.residual) ** 2))
 
 
-def rank_places(f: Fit, model: Model, top: int = 5) -> list[Suspect]:
-    """Nodes, DOFs and elements of ``model`` ranked by the local terms' misfit removal."""
-    terms = _local_blocks(model)
-    aug = f.model
-    for k, (_, _, fam, block) in enumerate(terms):
-        aug = physics.with_parameter(aug, fam, f"@{k}", [block])
-    problem = weights_problem(f, aug)
-    entries = list(Parameters.of(aug, FAMILIES).entries)
-    start = f.start
-    _, jac = problem.real_residual(np.array([start.get(e, 0.0) for e in entries]))
-    mis = f.misfit
-    pad = len(mis.residual) - jac.shape[0]
-    cols = np.vstack([jac[:, [entries.index((fam, f"@{k}")) for k, (_, _, fam, _) in
-                               enumerate(terms)]], np.zeros((pad, len(terms)))])
-    scale = mis.var / (2 * mis.mean) if mis.mean > 0 and mis.var > 0 else 1.0
-    total = max(mis.T, 1e-300)
+def linear_removal(f: Fit, terms: list[Term]) -> np.ndarray:
+    """Misfit each term would remove to first order (its three columns at the fit)."""
+    blocks = [b for t in terms for b in t.blocks]
+    power = [0, 1, 2] * len(terms)
+    jac = extra_jacobian(f, blocks, power)
+    return np.array([_projected(f.misfit, jac[:, 3 * k: 3 * k + 3]) for k in range(len(terms))])
 
-    def suspect(kind: str, key: str, sel: list[int], label: bool) -> Suspect:
-        removed = _projected(mis, cols[:, sel])
-        p = stats.chi2.sf(removed / scale, len(sel))
-        scaling = None
-        if label:
-            parts = {fam: _projected(mis, cols[:, [k for k in sel if terms[k][2] == fam]])
-                     for fam in FAMILIES}
-            best = max(parts, key=parts.get)
-            scaling = f"{LABEL[best]}, {parts[best] / max(removed, 1e-300):.0%}"
-        return Suspect(kind, key, float(min(-np.log10(max(p, 1e-300)), 300.0)),
-                       removed / total, scaling)
 
-    nodes = [suspect("node", n, [k for k, t in enumerate(terms) if t[0] == n], True)
-             for n in model.nodes if any(t[0] == n for t in terms)]
-    dofs = [suspect("dof", d, [k for k, t in enumerate(terms) if t[1] == d], True)
-            for d in model.dofs if ":" not in d]
-    score = {s.id: s for s in nodes}
-    elems = [Suspect("element", e, float(np.mean([score[n].score for n in v.nodes if n in score]
-                                                  or [0.0])),
-                     float(np.mean([score[n].share for n in v.nodes if n in score] or [0.0])))
-             for e, v in model.elements.items()]
-    out = []
-    for group in (nodes, dofs, elems):
-        out += sorted(group, key=lambda s: (-s.score, -s.share))[:top]
+def rank_places(f: Fit, model: Model, refit, top: int = 5,
+                refine: int = 12) -> list[Suspect]:
+    """Nodes, DOFs, elements and generic terms ranked by the misfit a local term removes.
+
+    Every generic term is screened to first order; the best ``refine`` are refitted
+    (``refit(model) -> Fit``) and ranked by what they really remove. A node's score is that of
+    the best term acting on it. ``refine=0`` keeps the first-order ranking.
+    """
+    terms = generic_terms(model)
+    total = max(f.misfit.T, 1e-300)
+    removal = linear_removal(f, terms) / total
+    order = np.argsort(-removal)
+    ranked: list[tuple[float, Term, str | None]] = []
+    for k in order[:refine]:
+        g = refit(_with_term(f.model, terms[k], "@:"))
+        ranked.append((1 - g.misfit.T / total, terms[k], _scaling(g, f)))
+    ranked += [(float(removal[k]), terms[k], None) for k in order[refine:]]
+    ranked.sort(key=lambda t: -t[0])
+    out = [Suspect("term", t.label, round(100 * share, 2), share, lab)
+           for share, t, lab in ranked[:top]]
+    best_node: dict[str, tuple[float, str | None]] = {}
+    best_dof: dict[str, float] = {}
+    for share, t, lab in ranked:
+        for n in t.nodes:
+            best_node.setdefault(n, (share, lab))
+        if len(t.nodes) == 1:
+            best_dof.setdefault(t.label, share)
+    nodes = sorted(best_node.items(), key=lambda kv: -kv[1][0])
+    out += [Suspect("node", n, round(100 * v, 2), v, lab) for n, (v, lab) in nodes[:top]]
+    out += [Suspect("dof", d, round(100 * v, 2), v)
+            for d, v in sorted(best_dof.items(), key=lambda kv: -kv[1])[:top]]
+    elems = {e: float(np.mean([best_node.get(n, (0.0, None))[0] for n in v.nodes]))
+             for e, v in model.elements.items()}
+    out += [Suspect("element", e, round(100 * v, 2), v)
+            for e, v in sorted(elems.items(), key=lambda kv: -kv[1])[:top]]
     return out
+
+
+def _scaling(g: Fit, f: Fit) -> str:
+    """Which of the term's k, λc, λ²m carries it at the measured eigenvalues."""
+    lam = np.abs(f.measurement.eigenvalues).mean()
+    part = {fam: abs(g.coefficients.get(f"@:{fam}", 0.0)) * lam**power
+            for fam, power in zip(FAMILIES, (0, 1, 2), strict=True)}
+    best = max(part, key=part.get)
+    return f"{LABEL[best]}, {part[best] / max(sum(part.values()), 1e-300):.0%}"
 
 
 def force_residuals(f: Fit, model: Model, noise: Noise) -> dict[str, float]:

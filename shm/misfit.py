@@ -23,6 +23,7 @@ import scipy.linalg as sl
 import scipy.optimize as so
 from scipy import stats
 
+from shm.basis import Block
 from shm.cmcm import Baseline, Measurement, Parameters
 from shm.estimates import ModalEstimate, eigenvalue_from
 from shm.joint import JointProblem
@@ -382,9 +383,43 @@ def solve(problem: JointProblem, x0: np.ndarray, prior: np.ndarray,
         return cache[key]
 
     sol = so.least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1],
-                           method="lm", x_scale="jac", xtol=1e-13, ftol=1e-13, gtol=1e-13,
+                           method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
                            max_nfev=max_nfev)
     return sol.x
+
+
+def extra_jacobian(f: Fit, blocks: Sequence[Block], power: Sequence[int]) -> np.ndarray:
+    """Real Jacobian columns of extra terms (one block each, ``power`` of λ: 0 K, 1 C, 2 M) at
+    the fit, zero coefficient — :class:`shm.joint.JointProblem`'s derivative (incl. the
+    expansion of unmeasured entries) without building a model per term. Rows as the misfit's
+    (prior rows zero)."""
+    problem, x = f.problem, f.x
+    K0, C0, M0 = problem.base
+    ndof = K0.shape[0]
+    X = np.stack([b.coo(np.ones(len(b.group)), ndof).toarray() for b in blocks])
+    pw = np.asarray(power)
+    meas = problem.measured
+    u = problem.unmeasured
+    phi = problem.phi
+    w = problem.weights(f.shapes).reshape(phi.shape[1], meas.n)
+    jac = np.zeros((phi.shape[1], meas.n, len(blocks)), complex)
+    for j, lam in enumerate(meas.eigenvalues):
+        Q = K0 + lam * C0 + lam**2 * M0 + np.tensordot(x * lam ** problem.power, problem.stack, 1)
+        s = f.shapes[:, j]
+        scale = lam**pw
+        D = np.einsum("kab,b->ak", X, s) * scale
+        if len(u):
+            qu = Q[:, u]
+            q_, r_ = sl.qr(qu, mode="economic")
+            rho = Q @ s
+            E = np.einsum("kab,b->ak", X[:, u, :], rho) * scale.conj()
+            rhs = qu.conj().T @ D + E
+            du = -sl.solve_triangular(r_, sl.solve_triangular(r_, rhs, trans="C"))
+            D = D + qu @ du
+        jac[:, j] = w[:, j, None] * (phi.T @ D)
+    flat = jac.reshape(-1, len(blocks))
+    out = np.vstack([flat.real, flat.imag])
+    return np.vstack([out, np.zeros((len(f.misfit.residual) - len(out), len(blocks)))])
 
 
 def weights_problem(f: Fit, model: Model) -> JointProblem:

@@ -425,7 +425,7 @@ def judge(s: Scenario, d) -> Outcome:
     elif s.expected == "explained":
         right = d.explained and set(found) == set(truth)
     else:
-        nodes = [x.id for x in d.location if x.kind == "node"][:3]
+        nodes = [x.id for x in d.location if x.kind == "node"][:3]  # where the best terms act
         places = {n for e in s.effects for n in (e.location, e.to) if n}
         right = d.verdict == "unexplained" and not d.effects and bool(places & set(nodes))
     better = None
