@@ -243,7 +243,7 @@ class Trial:
 
     @property
     def cost(self) -> float:
-        return float(sum(p.z2 for p in self.held))
+        return float(sum(p.deviance for p in self.held))
 
     def summary(self) -> dict[str, Any]:
         return {"candidate": self.candidate.name, "score": self.score, "value": self.value,
@@ -272,35 +272,18 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
                     residual_map=force_residuals(naive, ctx.base_model, ctx.noise))
     if not mismatch:
         return out
-    accepted: list[physics.Applied] = []
-    same: dict[str, tuple[str, ...]] = {}
-    current, current_held = naive, held0
-    threshold = stats.chi2.isf(ctx.significance, 1)
-    for _ in range(max_effects):
-        if accepted:
-            reduction, scores, u = screen(ctx, current, candidates)
-        taken = {a.candidate.name for a in accepted}
-        order = [k for k in np.argsort(-reduction) if scores[k] > threshold
-                 and candidates[k].name not in taken][:top]
-        trials = [try_candidate(ctx, current, accepted, candidates[k], float(scores[k]))
-                  for k in order]
-        out.tried.extend(t.summary() for t in trials)
-        best = choose(ctx, trials, current, current_held)
-        if best is None:
-            break
-        same[best.candidate.name] = equivalent(candidates, u, candidates.index(best.candidate))
-        accepted, current, current_held = prune(ctx, best.applied, best.fit, best.held, out)
-        if not accepted or not beyond_noise(ctx, current, current_held):
-            break
-    if not accepted:
+    best = explain(ctx, candidates, State(naive, held0, [], {}), u, reduction, scores,
+                   max_effects, top, out)
+    if not best.applied:
         out.verdict = "unexplained"
         out.notes.append("no candidate term explains the misfit")
         return out
-    effects = final_effects(current, accepted, same)
+    current, current_held = best.fit, best.held
+    effects = final_effects(current, best.applied, best.same)
     alpha1, gamma1 = _element_coefficients(ctx, current)
     out.fit_after = ctx.report(current, current_held)
     out.alpha_after, out.gamma_after = alpha1, gamma1
-    worse = held0 and sum(p.z2 for p in current_held) >= sum(p.z2 for p in held0)
+    worse = held0 and sum(p.deviance for p in current_held) >= sum(p.deviance for p in held0)
     if not beyond_noise(ctx, current, current_held) and not worse:
         out.explained, out.verdict, out.effects = True, "explained", effects
     elif worse:
@@ -310,6 +293,71 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
         out.verdict, out.partial = "unexplained", effects
         out.notes.append("the best candidate terms reduce the misfit but leave it beyond noise")
     return out
+
+
+@dataclass
+class State:
+    """A partial explanation: accepted effects, their fit and held-out predictions."""
+
+    fit: Fit
+    held: list[Prediction]
+    applied: list[physics.Applied]
+    same: dict[str, tuple[str, ...]]
+
+    @property
+    def names(self) -> frozenset[str]:
+        return frozenset(a.candidate.name for a in self.applied)
+
+
+def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: np.ndarray,
+            reduction: np.ndarray, scores: np.ndarray, max_effects: int, top: int,
+            out: Diagnosis, width: int = 3) -> State:
+    """Beam search over explanations (``width`` kept per round, ranked by evidence).
+
+    Greedy choice fails when two effects mask each other (either alone can predict held-out
+    modes worse than the element-wise compensation of both); keeping a few partial
+    explanations finds the pair. The answer: the explanation with the fewest effects that
+    leaves no misfit beyond noise (least evidence among those), else the least evidence seen.
+    """
+    threshold = stats.chi2.isf(ctx.significance, 1)
+    beams, seen, visited = [start], {start.names}, []
+    screens = {start.names: (reduction, scores, u)}
+    for _ in range(max_effects):
+        grown: list[State] = []
+        for state in beams:
+            red, sco, uu = screens.get(state.names) or screen(ctx, state.fit, candidates)
+            order = [k for k in np.argsort(-red) if sco[k] > threshold
+                     and candidates[k].name not in state.names][:top]
+            trials = [try_candidate(ctx, state.fit, state.applied, candidates[k],
+                                    float(sco[k])) for k in order]
+            out.tried.extend(t.summary() for t in trials)
+            now = evidence(state.fit, state.held)
+            for t in trials:
+                if t.reason or t.fit is None:
+                    continue
+                if evidence(t.fit, t.held) + ctx.penalty >= now:
+                    t.reason = "not better than without it"
+                    continue
+                k = next(i for i, c in enumerate(candidates) if c is t.candidate)
+                same = {**state.same, t.candidate.name: equivalent(candidates, uu, k)}
+                applied, f, held = prune(ctx, t.applied, t.fit, t.held, out)
+                new = State(f, held, applied, same)
+                if new.names not in seen:
+                    seen.add(new.names)
+                    grown.append(new)
+        if not grown:
+            break
+        grown.sort(key=lambda st: evidence(st.fit, st.held))
+        visited += grown
+        if any(not beyond_noise(ctx, st.fit, st.held) for st in grown):
+            break
+        beams = grown[:width]
+    done = [st for st in visited if not beyond_noise(ctx, st.fit, st.held)]
+    pool = done or visited
+    if not pool:
+        return start
+    return min(pool, key=lambda st: (len(st.applied) if done else 0,
+                                     evidence(st.fit, st.held)))
 
 
 HELD_OUT_FACTOR = 0.1  # the held-out test runs at significance × this (first-order covariance)
@@ -417,29 +465,11 @@ def _fit_applied(ctx: Context, current: Fit, applied: list[physics.Applied],
 
 
 def evidence(f: Fit, held: list[Prediction]) -> float:
-    """χ²-like cost of a fit: held-out Σz² plus the CMCM misfit on its χ² scale."""
+    """χ²-like cost of a fit: held-out predictive deviance plus the CMCM misfit on its χ²
+    scale."""
     m = f.misfit
     scale = m.var / (2 * m.mean) if m.mean > 0 and m.var > 0 else 1.0
-    return float(sum(p.z2 for p in held) + m.T / scale)
-
-
-def choose(ctx: Context, trials: list[Trial], current: Fit,
-           current_held: list[Prediction]) -> Trial | None:
-    """The trial with the least evidence cost, if it beats the current model by ``penalty``.
-
-    (Held-out prediction must improve over the whole explanation, not at each step: with two
-    effects, either alone can predict worse than the element-wise compensation of both.)
-    """
-    ok = [t for t in trials if not t.reason and t.fit is not None]
-    if not ok:
-        return None
-    now = evidence(current, current_held)
-    best = min(ok, key=lambda t: evidence(t.fit, t.held))
-    cost = evidence(best.fit, best.held) + ctx.penalty
-    if cost >= now:
-        best.reason = f"not better: evidence {cost:.4g} vs {now:.4g}"
-        return None
-    return best
+    return float(sum(p.deviance for p in held) + m.T / scale)
 
 
 def significance_of(f: Fit, a: physics.Applied) -> float:

@@ -533,6 +533,12 @@ class Prediction:
     predicted_damping_ratio: float
     mac: float
     z2: float  # Mahalanobis² of (Re, Im) Δλ under measurement + prediction covariance
+    spread: float = 0.0  # log det(measurement + prediction cov) / det(measurement cov)
+
+    @property
+    def deviance(self) -> float:
+        """z² + log-det spread: the predictive deviance (a vague prediction is not a good one)."""
+        return self.z2 + self.spread
 
     @property
     def frequency_error(self) -> float:
@@ -548,7 +554,8 @@ class Prediction:
                 "predicted_frequency_hz": self.predicted_frequency_hz,
                 "frequency_error": self.frequency_error, "damping_ratio": self.damping_ratio,
                 "predicted_damping_ratio": self.predicted_damping_ratio,
-                "damping_error": self.damping_error, "mac": self.mac, "z2": self.z2}
+                "damping_error": self.damping_error, "mac": self.mac, "z2": self.z2,
+                "deviance": self.deviance}
 
 
 def predict(f: Fit, measurement: Measurement, noise: Noise,
@@ -590,10 +597,13 @@ def predict_modes(model: Model, coefficients, problem: JointProblem, covariance:
         cov = gr @ covariance @ gr.T + meas_cov[jj]
         d = np.array([lam.real - lm.real, lam.imag - lm.imag])
         cov = cov + (1e-12 * np.trace(cov) + 1e-300) * np.eye(2)
-        z2 = float(d @ np.linalg.lstsq(cov, d, rcond=None)[0]) if np.all(np.isfinite(cov)) \
+        finite = bool(np.all(np.isfinite(cov)))
+        z2 = float(d @ np.linalg.lstsq(cov, d, rcond=None)[0]) if finite else np.inf
+        base = meas_cov[jj] + (1e-12 * np.trace(meas_cov[jj]) + 1e-300) * np.eye(2)
+        spread = float(np.linalg.slogdet(cov)[1] - np.linalg.slogdet(base)[1]) if finite \
             else np.inf
         out.append(Prediction(modes[jj], abs(lm) / 2 / np.pi, abs(lam) / 2 / np.pi,
-                              -lm.real / abs(lm), -lam.real / abs(lam), float(mc), z2))
+                              -lm.real / abs(lm), -lam.real / abs(lam), float(mc), z2, spread))
     return out
 
 
