@@ -27,107 +27,13 @@ from scipy import stats
 
 from shm import physics
 from shm.cmcm import Baseline, Measurement, prepare
+from shm.diagnosis_report import Diagnosis, Effect, FitReport
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, eigenvalue_from
 from shm.locate import Suspect, force_residuals, rank_places
-from shm.misfit import Fit, Noise, Prediction, combine, extra_jacobian, fit, held_out, predict
+from shm.misfit import Fit, Prediction, extra_jacobian, fit, held_out, predict
 from shm.model import FAMILIES, Model
-
-IDENTIFIABLE = 0.05  # relative std below which a value counts as identified
-
-
-@dataclass(frozen=True)
-class Effect:
-    """A named effect: where, how large (``value`` ± ``std`` in ``units``)."""
-
-    effect: str
-    location: str
-    dof: str | None
-    value: float
-    units: str
-    std: float
-    element: str | None = None
-    to: str | None = None
-    equivalent: tuple[str, ...] = ()  # other places the data cannot tell from this one
-
-    @property
-    def identifiable(self) -> bool:
-        return bool(np.isfinite(self.std) and self.std < IDENTIFIABLE * abs(self.value))
-
-    def to_dict(self) -> dict[str, Any]:
-        out = {"effect": self.effect, "location": self.location, "dof": self.dof,
-               "value": self.value, "units": self.units, "std": self.std,
-               "identifiable": self.identifiable}
-        out.update({k: v for k, v in (("element", self.element), ("to", self.to)) if v})
-        if self.equivalent:
-            out["equivalent_locations"] = list(self.equivalent)
-        return out
-
-    def text(self) -> str:
-        where = self.location + (f"–{self.to}" if self.to else "")
-        where += f".{self.dof}" if self.dof else ""
-        where += f" (end of {self.element})" if self.element else ""
-        same = f" (indistinguishable from {', '.join(self.equivalent)})" if self.equivalent \
-            else ""
-        return f"{self.effect} at {where}: {self.value:.4g} ± {self.std:.2g} {self.units}{same}"
-
-
-@dataclass(frozen=True)
-class FitReport:
-    """How a model reproduces the measurement: fitted and held-out modes, CMCM residual."""
-
-    fitted: list[Prediction]
-    held_out: list[Prediction]
-    relative_residual: float
-    T: float
-    expected_T: float
-    p_value: float
-
-    @property
-    def held_out_score(self) -> float:
-        return float(sum(p.z2 for p in self.held_out))
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"fitted": [p.to_dict() for p in self.fitted],
-                "held_out": [p.to_dict() for p in self.held_out],
-                "held_out_score": self.held_out_score,
-                "cmcm_relative_residual": self.relative_residual, "T": self.T,
-                "expected_T": self.expected_T, "misfit_ratio": self.T / self.expected_T
-                if self.expected_T else None, "p_value": self.p_value}
-
-
-@dataclass
-class Diagnosis:
-    """The answer. ``verdict``: 'no mismatch beyond noise', 'explained' or 'unexplained'."""
-
-    mismatch: bool
-    explained: bool
-    verdict: str
-    effects: list[Effect]
-    location: list[Suspect]
-    fit_before: FitReport
-    fit_after: FitReport | None
-    alpha_before: dict[str, float]
-    alpha_after: dict[str, float]
-    gamma_before: dict[str, float] = field(default_factory=dict)
-    gamma_after: dict[str, float] = field(default_factory=dict)
-    partial: list[Effect] = field(default_factory=list)  # accepted, but not enough
-    tried: list[dict[str, Any]] = field(default_factory=list)
-    noise: dict[str, str] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-    seconds: float = 0.0
-    model: str = ""
-    temperature: Any = None  # a TemperatureRelation for a series
-    residual_map: dict[str, float] = field(default_factory=dict, repr=False)  # node → score
-
-    def to_dict(self) -> dict[str, Any]:
-        from shm.diagnosis_report import to_dict
-        return to_dict(self)
-
-    def text(self) -> str:
-        from shm.diagnosis_report import text
-        return text(self)
-
+from shm.noise import Noise, combine, eigenvalue_covariance
 
 # ----------------------------------------------------------------------------- entry point
 
@@ -546,7 +452,6 @@ def _stable(f: Fit) -> bool:
 
 def _change(ctx: Context, a: Fit, b: Fit) -> float:
     """Largest change of a predicted eigenvalue between two fits, in measurement σ."""
-    from shm.misfit import eigenvalue_covariance
     pa, pb = predict(a, ctx.measurement, ctx.noise), predict(b, ctx.measurement, ctx.noise)
     cov = eigenvalue_covariance(ctx.measurement.eigenvalues, ctx.noise)
     worst = 0.0

@@ -1,9 +1,111 @@
-"""A :class:`~shm.diagnose.Diagnosis` as text, as one JSON-able object and as a Rerun file."""
+"""The result of :func:`shm.diagnose.diagnose`: :class:`Diagnosis`, as text, as one JSON-able
+object and as a Rerun recording."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
+
+from shm.locate import Suspect
+from shm.misfit import Prediction
+
+IDENTIFIABLE = 0.05  # relative std below which a value counts as identified
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A named effect: where, how large (``value`` ± ``std`` in ``units``)."""
+
+    effect: str
+    location: str
+    dof: str | None
+    value: float
+    units: str
+    std: float
+    element: str | None = None
+    to: str | None = None
+    equivalent: tuple[str, ...] = ()  # other places the data cannot tell from this one
+
+    @property
+    def identifiable(self) -> bool:
+        return bool(np.isfinite(self.std) and self.std < IDENTIFIABLE * abs(self.value))
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {"effect": self.effect, "location": self.location, "dof": self.dof,
+               "value": self.value, "units": self.units, "std": self.std,
+               "identifiable": self.identifiable}
+        out.update({k: v for k, v in (("element", self.element), ("to", self.to)) if v})
+        if self.equivalent:
+            out["equivalent_locations"] = list(self.equivalent)
+        return out
+
+    def text(self) -> str:
+        where = self.location + (f"–{self.to}" if self.to else "")
+        where += f".{self.dof}" if self.dof else ""
+        where += f" (end of {self.element})" if self.element else ""
+        same = f" (indistinguishable from {', '.join(self.equivalent)})" if self.equivalent \
+            else ""
+        return f"{self.effect} at {where}: {self.value:.4g} ± {self.std:.2g} {self.units}{same}"
+
+
+@dataclass(frozen=True)
+class FitReport:
+    """How a model reproduces the measurement: fitted and held-out modes, CMCM residual."""
+
+    fitted: list[Prediction]
+    held_out: list[Prediction]
+    relative_residual: float
+    T: float
+    expected_T: float
+    p_value: float
+
+    @property
+    def held_out_score(self) -> float:
+        return float(sum(p.z2 for p in self.held_out))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"fitted": [p.to_dict() for p in self.fitted],
+                "held_out": [p.to_dict() for p in self.held_out],
+                "held_out_score": self.held_out_score,
+                "cmcm_relative_residual": self.relative_residual, "T": self.T,
+                "expected_T": self.expected_T, "misfit_ratio": self.T / self.expected_T
+                if self.expected_T else None, "p_value": self.p_value}
+
+
+@dataclass
+class Diagnosis:
+    """The answer. ``verdict``: 'no mismatch beyond noise', 'explained' or 'unexplained'."""
+
+    mismatch: bool
+    explained: bool
+    verdict: str
+    effects: list[Effect]
+    location: list[Suspect]
+    fit_before: FitReport
+    fit_after: FitReport | None
+    alpha_before: dict[str, float]
+    alpha_after: dict[str, float]
+    gamma_before: dict[str, float] = field(default_factory=dict)
+    gamma_after: dict[str, float] = field(default_factory=dict)
+    partial: list[Effect] = field(default_factory=list)  # accepted, but not enough
+    tried: list[dict[str, Any]] = field(default_factory=list)
+    noise: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    model: str = ""
+    temperature: Any = None  # a TemperatureRelation for a series
+    residual_map: dict[str, float] = field(default_factory=dict, repr=False)  # node → score
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    def text(self) -> str:
+        return text(self)
+
+
 
 
 def _clean(v: Any) -> Any:
@@ -94,3 +196,80 @@ def text(d) -> str:
     lines += [f"  note: {n}" for n in d.notes]
     lines.append(f"  ({d.seconds:.2f} s)")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- rerun
+
+def _color(v: float) -> list[int]:
+    """0 → blue, 1 → red."""
+    v = float(min(max(v, 0.0), 1.0))
+    return [int(255 * v), int(80 * (1 - abs(2 * v - 1))), int(255 * (1 - v)), 255]
+
+
+def write_rrd(d, model, path: str, application_id: str = "shm-diagnose") -> None:
+    """Measured vs predicted frequencies before/after (on a ``mode`` timeline) and the
+    residual map on the structure (nodes sized and coloured by their modal force residual,
+    named effects and the top suspects marked), plus the text report."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec = rr.RecordingStream(application_id, recording_id=f"diagnose-{d.model}")
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    blueprint = rrb.Blueprint(rrb.Horizontal(
+        rrb.Vertical(rrb.Spatial2DView(name="residual map", origin="/structure"),
+                     rrb.TextDocumentView(name="report", origin="/report")),
+        rrb.Vertical(rrb.TimeSeriesView(name="frequency (Hz)", origin="/frequency_hz"),
+                     rrb.TimeSeriesView(name="frequency error", origin="/frequency_error"),
+                     rrb.TimeSeriesView(name="damping ratio", origin="/damping_ratio"))),
+        collapse_panels=True)
+    rec.save(path, default_blueprint=blueprint)
+    rec.log("report", rr.TextDocument(text(d)), static=True)
+    for name, style in (("measured", ([40, 40, 40, 255], "measured")),
+                        ("before", ([220, 60, 60, 255], "own parameterization")),
+                        ("after", ([40, 160, 60, 255], "with the named effects"))):
+        for group in ("frequency_hz", "frequency_error", "damping_ratio"):
+            rec.log(f"{group}/{name}", rr.SeriesPoints(colors=[style[0]], names=[style[1]],
+                                                      marker_sizes=[4.0]), static=True)
+    reports = {"before": d.fit_before, "after": d.fit_after}
+    for p in d.fit_before.fitted:
+        rec.set_time("mode", sequence=p.measured + 1)
+        rec.log("frequency_hz/measured", rr.Scalars(p.frequency_hz))
+        rec.log("damping_ratio/measured", rr.Scalars(p.damping_ratio))
+    for name, rep in reports.items():
+        if rep is None:
+            continue
+        for p in rep.fitted:
+            rec.set_time("mode", sequence=p.measured + 1)
+            rec.log(f"frequency_hz/{name}", rr.Scalars(p.predicted_frequency_hz))
+            rec.log(f"frequency_error/{name}", rr.Scalars(p.frequency_error))
+            rec.log(f"damping_ratio/{name}", rr.Scalars(p.predicted_damping_ratio))
+    nodes = list(model.nodes)
+    xy = np.array([model.nodes[n] for n in nodes], float)
+    strips = [[model.nodes[a] for a in e.nodes] for e in model.elements.values()
+              if len(e.nodes) == 2]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    span = float(max(np.ptp(xy, axis=0).max(), 1e-9))
+    pad = 0.15 * span
+    rec.log("structure/frame", rr.Boxes2D(mins=[lo - pad], sizes=[hi - lo + 2 * pad],
+                                          colors=[[60, 60, 60, 255]]), static=True)
+    rec.log("structure/elements", rr.LineStrips2D(strips, colors=[[150, 150, 150, 255]],
+                                                  radii=0.004 * span), static=True)
+    score = np.array([d.residual_map.get(n, 0.0) for n in nodes])
+    rel = np.sqrt(score / score.max()) if score.max() > 0 else score
+    rec.log("structure/residual", rr.Points2D(
+        xy, radii=0.01 * span + 0.04 * span * rel, colors=[_color(v) for v in rel],
+        labels=[f"{n}: {s:.3g}" for n, s in zip(nodes, score, strict=True)]), static=True)
+    suspects = [s.id for s in d.location if s.kind == "node" and s.id in model.nodes][:3]
+    if suspects:
+        rec.log("structure/suspects", rr.Points2D(
+            [model.nodes[n] for n in suspects], radii=0.06 * span,
+            colors=[[255, 200, 0, 90]], labels=[f"suspect {k + 1}: {n}"
+                                                 for k, n in enumerate(suspects)]),
+            static=True)
+    named = [(e, n) for e in d.effects for n in (e.location, e.to) if n in model.nodes]
+    if named:
+        rec.log("structure/effects", rr.Points2D(
+            [model.nodes[n] for _, n in named], radii=0.03 * span,
+            colors=[[40, 160, 60, 255]], labels=[e.text() for e, _ in named]), static=True)
+    rec.flush()

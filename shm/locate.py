@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 
 from shm import physics
-from shm.misfit import Fit, Noise, extra_jacobian
+from shm.misfit import Fit, extra_jacobian
 from shm.model import FAMILIES, Model
+from shm.noise import Noise
 
 LABEL = {"stiffness": "stiffness-like (λ⁰)", "damping": "damping-like (λ¹)",
          "mass": "mass-like (λ²)"}

@@ -29,17 +29,15 @@ from shm.joint import JointProblem
 from shm.misfit import (
     PRIOR,
     Misfit,
-    Noise,
     Prediction,
-    _paired,
     exact_weights,
     noise_map,
     predict_modes,
     solve,
-    stated_noise,
     statistics,
 )
 from shm.model import COEFFICIENT, FAMILIES, Model
+from shm.noise import Noise, paired, stated_noise
 
 PARAMETER = "temperature-stiffness"
 
@@ -137,7 +135,7 @@ def series_of(model: Model, estimates: Sequence[ModalEstimate], baseline: Baseli
     keep = np.ones(first.n, bool)
     for k, e in enumerate(estimates[1:], start=2):
         m = Measurement.from_estimate(model, e, f"estimate {k}")
-        lam, phi = _paired(first, m)
+        lam, phi = paired(first, m)
         keep &= ~np.isnan(lam.real)
         meas.append(Measurement.of(np.where(np.isnan(lam), first.eigenvalues, lam),
                                    np.where(np.isnan(lam)[None, :], first.shapes, phi),
@@ -147,7 +145,7 @@ def series_of(model: Model, estimates: Sequence[ModalEstimate], baseline: Baseli
         raise ShmError("no mode is in every estimate of the series", "estimates")
     noises = []
     for e in estimates:
-        order = _paired(first, Measurement.from_estimate(model, e))[0]
+        order = paired(first, Measurement.from_estimate(model, e))[0]
         own = Measurement.from_estimate(model, e)
         cols = [int(np.argmin(np.abs(own.eigenvalues - lam))) for lam in order[idx]]
         noises.append(stated_noise(e, own, shape_noise).select(cols))

@@ -1,0 +1,67 @@
+"""``shm diagnose``: find the physics a model left out (see :mod:`shm.diagnose`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from shm.errors import ShmError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("diagnose", help="locate a model-form mismatch, name the left-out "
+                       "physics, model it and show the fit improve")
+    p.add_argument("--model", required=True, help="model YAML file or built-in name")
+    p.add_argument("--modes", required=True, nargs="+", metavar="EST.json",
+                   help="modal estimates (shm.modal/1): one, several of one state (averaged, "
+                   "scatter = noise) or a series over environment.temperature_c")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the result")
+    p.add_argument("--effects", help="candidate effects to try, comma separated "
+                   "(default: all of support-spring, joint-spring, lumped-mass, "
+                   "rotary-inertia, damper, axial-force, mass-proportional-damping)")
+    p.add_argument("--test-modes", type=int, help="analytical modes used as test vectors")
+    p.add_argument("--family", help="use only analytical modes of this family (bending|axial)")
+    p.add_argument("--significance", type=float, default=1e-3,
+                   help="p-value below which a misfit is beyond noise (default 1e-3)")
+    p.add_argument("--max-effects", type=int, default=3, help="at most this many effects")
+    p.add_argument("--shape-noise", type=float,
+                   help="relative std of a shape entry, when the estimates do not state it")
+    p.set_defaults(func=cmd_diagnose)
+
+
+def cmd_diagnose(args) -> int:
+    from shm.diagnose import diagnose
+    from shm.estimates import read_estimate
+    from shm.model import load_model
+    from shm.physics import GENERATORS
+
+    model = load_model(args.model)
+    estimates = [read_estimate(path) for path in args.modes]
+    effects = None
+    if args.effects:
+        effects = [e.strip() for e in args.effects.split(",") if e.strip()]
+        bad = [e for e in effects if e not in GENERATORS]
+        if bad:
+            raise ShmError(f"unknown effect {bad[0]!r} (use {', '.join(GENERATORS)})",
+                           "--effects")
+    if not 0 < args.significance < 1:
+        raise ShmError("must be in (0, 1)", "--significance")
+    if args.max_effects < 0:
+        raise ShmError("must be ≥ 0", "--max-effects")
+    if args.shape_noise is not None and not args.shape_noise > 0:
+        raise ShmError("must be > 0", "--shape-noise")
+    d = diagnose(model, estimates, effects=effects, significance=args.significance,
+                 max_effects=args.max_effects, shape_noise=args.shape_noise,
+                 n_modes=args.test_modes, family=args.family)
+    if args.rrd:
+        from shm.diagnosis_report import write_rrd
+        try:
+            write_rrd(d, model, args.rrd)
+        except OSError as exc:
+            raise ShmError(f"cannot be written ({exc.strerror or exc})", args.rrd) from None
+    if args.json:
+        print(json.dumps(d.to_dict(), allow_nan=False))
+    else:
+        print(d.text())
+    return 0
