@@ -1,6 +1,6 @@
 """The concealed-physics suite: diagnose every scenario of shm.scenarios.suite() and score it.
 
-    python benchmarks/bench_diagnose.py [--only NAME ...] [--json out.json] [-v]
+    python benchmarks/bench_diagnose.py [--only NAME ...] [--seed-offset N] [--json out.json] [-v]
 
 Prints one row per scenario (truth, verdict, effects found, value error, held-out score before
 → after, seconds) and the headline numbers the issue asks for: the right effect and place,
@@ -10,13 +10,13 @@ scenarios, and whether held-out prediction improved in every accepted explanatio
 
 from __future__ import annotations
 
-import shm  # noqa: F401  (limits BLAS threads before numpy loads)
-
 import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 
+import shm  # noqa: F401  (limits BLAS threads before numpy loads)
 from shm import scenarios
 
 
@@ -32,9 +32,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--only", nargs="*", help="scenario names (default: the whole suite)")
     p.add_argument("--json", help="write every outcome to this JSON file")
+    p.add_argument("--seed-offset", type=int, default=0,
+                   help="add this to every scenario's seed (other noise and deviations)")
     p.add_argument("-v", "--verbose", action="store_true", help="print each diagnosis")
     args = p.parse_args(argv)
-    cases = [s for s in scenarios.suite() if not args.only or s.name in args.only]
+    cases = [replace(s, seed=s.seed + args.seed_offset) for s in scenarios.suite()
+             if not args.only or s.name in args.only]
     outcomes = []
     start = time.perf_counter()
     print(f"{'scenario':<28} {'dofs':<6} {'truth':<44} {'verdict':<12} {'ok':<3} "

@@ -441,3 +441,29 @@ def run(s: Scenario, **options) -> Outcome:
     st = structure(s.structure)
     d = diagnose(st.model, estimates(s), n_modes=st.test_modes, family=st.family, **options)
     return judge(s, d)
+
+
+def concealed_demo(name: str = "beam-clamp-rz", rrd: str | None = None) -> str:
+    """The story of one concealed scenario, as text (for ``shm demo --concealed``).
+
+    Naive update (the false alarm) → diagnosis (located, named, modelled) → fit before and
+    after. ``rrd``: also write the diagnosis's Rerun recording there.
+    """
+    s = next((x for x in suite() if x.name == name), None)
+    if s is None:
+        from shm.errors import ShmError
+        raise ShmError(f"no scenario {name!r} (see shm.scenarios.suite())", "--concealed")
+    o = run(s)
+    d = o.diagnosis
+    truth = "; ".join(f"{e.effect} at {e.location}{'.' + e.dof if e.dof else ''} = {e.value:g}"
+                      for e in s.effects) or "nothing"
+    worst = sorted(d.alpha_before.items(), key=lambda kv: kv[1])[:2]
+    lines = [f"== concealed physics on {structure(s.structure).model.name}: {truth} "
+             "(hidden from the model)",
+             "1. the usual stiffness + damping update reports "
+             + ", ".join(f"{k} {v:+.0%}" for k, v in worst) + " — a false alarm",
+             f"2. diagnosis: {d.verdict}", d.text()]
+    if rrd:
+        from shm.diagnosis_report import write_rrd
+        write_rrd(d, structure(s.structure).model, rrd)
+    return "\n".join(lines)
