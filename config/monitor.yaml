@@ -45,10 +45,14 @@ queue:
   policy: drop-oldest            # when full: drop-oldest (counted as dropped in the state) or
                                  # block (the publisher is slowed through zenoh; nothing dropped)
 
-recovery:                        # zenoh's advanced subscriber (publishers need a cache: shm simulate
-  enabled: true                  #   --cache); no estimate lost in a short router outage; what
-  history: 1000                  #   cannot be recovered is counted (missed). history: cached
-  max_age: 86400                 #   estimates asked of each publisher at start, no older than max_age s
+# zenoh's advanced subscriber: nothing published during a router outage is lost, as long as
+# the publisher's cache (shm simulate --cache, default 10000) and `history` hold it; what cannot
+# be recovered is counted (missed in the state), never silently lost.
+recovery:
+  enabled: true
+  history: 10000                 # estimates asked of each publisher at start, at take-over and
+                                 # after an outage (the most an outage can cost, then missed)
+  max_age: 86400                 # s: older cached estimates are not asked for at start
 
 fleet:                           # several `shm run` processes sharing these structures
   member: null                   # this process's name (or shm run --member NAME); null: owns all

@@ -28,7 +28,7 @@ structures:
 
 recovery:                        # lose nothing published during a short outage
   enabled: true
-  history: 1000
+  history: 10000                 # ≤ the publishers' cache; also the most recovered after an outage
   max_age: 86400
 
 queue:

@@ -5,6 +5,7 @@ clients by certificate, and service configurations behind the router."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -47,6 +48,7 @@ class Router:
         self.config = config or DEPLOY / "zenohd.json5"
         self.proc: subprocess.Popen | None = None
         self.log = tmp / f"router-{self.port}.log"
+        self.up_at = 0.0  # time.time() when the router last came up
 
     @property
     def endpoint(self) -> str:
@@ -64,7 +66,9 @@ class Router:
                                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if b"shm router: up" in self.log.read_bytes()[mark:]:
+            line = re.search(rb"shm router: up .* at ([\d.]+)", self.log.read_bytes()[mark:])
+            if line:
+                self.up_at = float(line.group(1))
                 return self
             if self.proc.poll() is not None:
                 break
@@ -118,10 +122,10 @@ def site_config(tmp: Path, router: Router, structures: dict | None = None,
 
 
 def site_dict(tmp: Path, router: Router, structures: dict | None = None,
-              **top: Any) -> dict[str, Any]:
+              retry: tuple[int, int] = (100, 500), **top: Any) -> dict[str, Any]:
     """:func:`site_config` as the YAML data of a monitor config file."""
     z: dict[str, Any] = {"mode": "client", "connect": [router.endpoint],
-                         "retry": {"initial_ms": 100, "max_ms": 500}}
+                         "retry": {"initial_ms": retry[0], "max_ms": retry[1]}}
     if router.certs:
         c = router.certs
         z["tls"] = {"root_ca": str(c / "ca.pem"), "certificate": str(c / "shm-service.pem"),

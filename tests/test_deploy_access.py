@@ -80,10 +80,10 @@ OBSERVED = {"service": ["shm/*/modal"], "pub_beam": ["shm/*/alerts"],
             "dashboard2": ["shm/*/alerts"]}
 
 
-@pytest.fixture(scope="module")
-def exchange(site):
-    """Every case's put, once; what each observer received."""
-    sessions = {name: client(site, cn) for name, cn in SESSIONS.items()}
+def run_exchange(router) -> tuple[dict[str, set[bytes]], dict[str, int], set[str]]:
+    """Every case's put, once: what each observer received, state replies by asker, and the
+    service tokens a dashboard sees."""
+    sessions = {name: client(router, cn) for name, cn in SESSIONS.items()}
     try:
         seen = {name: [Received(sessions[name], k) for k in keys]
                 for name, keys in OBSERVED.items()}
@@ -97,13 +97,15 @@ def exchange(site):
         allowed = {(c.observer, f"case-{n}".encode()) for n, c in enumerate(PUTS) if c.allowed}
         wait_until(lambda: all(p in got()[o] for o, p in allowed), 10)
         time.sleep(0.5)  # anything forbidden that were to come would be here by now
-        received = got()
-        state = _state_queries(sessions)
-        tokens = _token_views(sessions)
-        yield received, state, tokens
+        return got(), _state_queries(sessions), _token_views(sessions)
     finally:
         for s in sessions.values():
             s.close()
+
+
+@pytest.fixture(scope="module")
+def exchange(site):
+    return run_exchange(site)
 
 
 def _state_queries(sessions) -> dict[str, int]:

@@ -37,7 +37,7 @@ def test_bad_site_options_name_file_and_field(top, field, words):
 
 def test_site_options_and_defaults():
     c = _cfg()
-    assert c.recovery.enabled and c.recovery.history == 1000 and c.queue_policy == "drop-oldest"
+    assert c.recovery.enabled and c.recovery.history == 10_000 and c.queue_policy == "drop-oldest"
     assert c.fleet.member is None and c.zenoh.wait_for_router
     c = _cfg(queue={"policy": "block"}, recovery={"enabled": False, "max_age": None},
              fleet={"member": "edge-1"}, zenoh={"mode": "client", "connect": ["tcp/r:7447"],

@@ -224,6 +224,7 @@ def cmd_router_config(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
+    import time
 
     from shm.monitor.router import load, serve
 
@@ -233,7 +234,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     config = load(args.config, args.listen, args.certs)
 
     def ready(_session) -> None:
-        print(f"shm router: up ({args.config})", file=sys.stderr, flush=True)
+        print(f"shm router: up ({args.config}) at {time.time():.3f}", file=sys.stderr,
+              flush=True)
 
     serve(config, stop, ready)
     return 0

@@ -53,7 +53,8 @@ class RecoveryConfig:
     start and take-over, sample-miss detection and recovery (see :mod:`shm.monitor.intake`)."""
 
     enabled: bool = True
-    history: int = 1000  # cached samples asked of each publisher at start / take-over
+    history: int = 10_000  # samples asked of each publisher's cache: also the most recovered
+    #                        after an outage (beyond: counted as missed)
     max_age: float | None = 86400.0  # s: older cached samples are not asked for
 
 
@@ -315,7 +316,7 @@ def _zenoh(obj: Any, source: str, base: Path, check_files: bool = True) -> Zenoh
 def _recovery(obj: Any, source: str) -> RecoveryConfig:
     r = _Fields(obj, "recovery", source, {"enabled", "history", "max_age"})
     return RecoveryConfig(enabled=r.flag("enabled", True),
-                          history=r.number("history", 1000, lo=0, integer=True),
+                          history=r.number("history", 10_000, lo=0, integer=True),
                           max_age=r.number("max_age", 86400.0, lo=0, open_lo=True,
                                            optional=True) if "max_age" in r.obj else 86400.0)
 

@@ -1,0 +1,234 @@
+"""What a site survives and holds, measured on loopback through the site's router (mutual TLS
+and the access rules of deploy/zenohd.json5, run by ``shm router`` in place of zenohd), with
+``shm run`` service processes:
+
+    python benchmarks/bench_site.py [--outages 2 10 30] [--rate 50] [--estimates 1500]
+
+1. *Outage*: a publisher (advanced, cache 10 000) streams estimates at ``--rate``/s; the router
+   is killed with -9, kept down for each outage length, restarted; estimates lost (not in the
+   store once everything settled) with the advanced subscriber, and without it for the first
+   outage (the control). *Reconnect*: from the router's restart to the first estimate the
+   service stores after it.
+2. *Two processes*: a fleet of two ``shm run`` members (one structure each) and two publishers
+   as fast as zenoh takes them; estimates per second stored by both together.
+3. *Access rules*: every case of tests/test_deploy_access.py, allowed put arrives / forbidden
+   does not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+
+from site_support import LAB, Router, client, make_certs, site_dict  # noqa: E402
+
+from shm.monitor.simulate import Scenario, publish  # noqa: E402
+from shm.monitor.store import Store  # noqa: E402
+
+
+def service(tmp: Path, router: Router, name: str, **top) -> subprocess.Popen:
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(site_dict(tmp, router, **top)))
+    args = [sys.executable, "-m", "shm.cli", "run", "--config", str(path)]
+    if "fleet" in top:
+        args += ["--member", name]
+    log = (tmp / f"{name}.log").open("ab")
+    return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, cwd=tmp,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+
+
+def stored(tmp: Path, structure: str | None = None) -> int:
+    """Estimates in the store (0 while it does not exist yet)."""
+    return _query(tmp, lambda store: store.count(structure))
+
+
+def first_received_after(tmp: Path, sequence: int) -> float | None:
+    """When the service received the first estimate of sequence > ``sequence`` (time.time)."""
+    text = _query(tmp, lambda store: store.db.execute(
+        "SELECT MIN(received) FROM estimates WHERE sequence > ?", (sequence,)).fetchone()[0],
+        None)
+    return None if text is None else datetime.fromisoformat(text.replace("Z", "+00:00")
+                                                           ).timestamp()
+
+
+def missed(session, structure: str = "paper-beam") -> int:
+    """Estimates the service counts as missed (its state)."""
+    for reply in session.get(f"shm/{structure}/state", timeout=5):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())["missed"]
+    return -1
+
+
+def _query(tmp: Path, ask, default: Any = 0) -> Any:
+    try:
+        store = Store(tmp / "store.sqlite", readonly=True)
+    except Exception:
+        return default
+    try:
+        return ask(store)
+    except sqlite3.Error:
+        return default
+    finally:
+        store.db.close()
+
+
+def wait(predicate, timeout: float, step: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step)
+    return False
+
+
+def stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def outage(certs: Path, seconds: float, rate: float, recovery: bool
+           ) -> tuple[int, int, int, float]:
+    """(published, lost, counted as missed, reconnect seconds) for one outage, with the
+    reconnection back-off of deploy/monitor.yaml (200 ms doubling to 2 s)."""
+    tmp = Path(tempfile.mkdtemp(prefix="shm-outage-"))
+    router = Router(tmp, certs).start()
+    proc = service(tmp, router, "service", recovery={"enabled": recovery},
+                   retry=(200, 2000))
+    count = int(rate * (seconds + 8))
+    pub = client(router, "publisher-paper-beam")
+    done, halt, last = threading.Event(), threading.Event(), [-1]
+
+    def on_sent(k: int, *_: object) -> None:
+        last[0] = k
+        if k == count - 1:
+            done.set()
+
+    sender = threading.Thread(target=publish, args=(pub, Scenario(count=count, seed=5)),
+                              kwargs={"rate": rate, "wait": 60, "linger": 600, "stop": halt,
+                                      "on_sent": on_sent})
+    try:
+        sender.start()
+        if not wait(lambda: stored(tmp) >= 2 * rate, 60):
+            raise SystemExit(f"the service stores nothing: {tmp}")
+        router.kill()
+        at_kill = last[0]
+        time.sleep(seconds)
+        router.start()
+        # back in business: the first estimate published after the kill reaches the service
+        wait(lambda: first_received_after(tmp, at_kill) is not None, 60)
+        reconnect = max(0.0, first_received_after(tmp, at_kill) - router.up_at)
+        done.wait(seconds + 60)
+        wait(lambda: stored(tmp) >= count, 60 if recovery else 3)
+        lost = count - stored(tmp)
+        dash = client(router, "dashboard")
+        counted = missed(dash)
+        dash.close()
+    finally:
+        halt.set()
+        sender.join(30)
+        pub.close()
+        stop(proc)
+        router.stop()
+    return count, lost, counted, reconnect
+
+
+def two_processes(certs: Path, n: int) -> tuple[float, dict[str, int]]:
+    """Estimates per second stored by a fleet of two, each publisher as fast as it can."""
+    tmp = Path(tempfile.mkdtemp(prefix="shm-fleet-"))
+    router = Router(tmp, certs).start()
+    structures = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
+    fleet = [service(tmp, router, m, structures=structures, fleet={"settle": 1.0},
+                     queue={"size": 16384, "policy": "block"}) for m in ("a", "b")]
+    scenarios = [Scenario(count=n, seed=7),
+                 Scenario(structure="lab", model="paper-4dof", family=None, count=n, seed=8)]
+    sessions = [client(router, f"publisher-{sc.structure}") for sc in scenarios]
+    try:
+        dash = client(router, "dashboard")
+        from shm.monitor.fleet import owners_view
+
+        wait(lambda: owners_view(dash, "shm", 0.5) == {"lab": ["a"], "paper-beam": ["b"]}, 60)
+        dash.close()
+        threads = [threading.Thread(target=publish, args=(s, sc),
+                                    kwargs={"rate": 0, "wait": 30, "linger": 300})
+                   for s, sc in zip(sessions, scenarios, strict=True)]
+        t0 = time.monotonic()
+        for t in threads:
+            t.start()
+        wait(lambda: stored(tmp) >= 2 * n, 600, 0.02)
+        seconds = time.monotonic() - t0
+        per = {s: stored(tmp, s) for s in structures}
+    finally:
+        for p in fleet:
+            stop(p)
+        for t in threads:
+            t.join(1)
+        for s in sessions:
+            s.close()
+        router.stop()
+    return sum(per.values()) / seconds, per
+
+
+def access_rules(certs: Path) -> list[tuple[str, bool, bool]]:
+    from test_deploy_access import PUTS, run_exchange
+
+    tmp = Path(tempfile.mkdtemp(prefix="shm-acl-"))
+    with Router(tmp, certs) as router:
+        got, state, tokens = run_exchange(router)
+    rows = [(c.rule, c.allowed, f"case-{n}".encode() in got[c.observer])
+            for n, c in enumerate(PUTS)]
+    rows.append(("dashboard queries state", True, state["dashboard"] > 0))
+    rows.append(("publisher queries state", False, state["pub_beam"] > 0))
+    rows.append(("publisher holds a service token", False, "shm/lab/service" in tokens))
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--outages", type=float, nargs="+", default=[2.0, 10.0, 30.0])
+    ap.add_argument("--rate", type=float, default=50.0, help="estimates/s during outages")
+    ap.add_argument("--estimates", type=int, default=1500, help="per structure, fleet run")
+    args = ap.parse_args()
+    certs = make_certs(Path(tempfile.mkdtemp(prefix="shm-certs-")) / "certs")
+    print(f"shm site benchmark ({os.cpu_count()} cores, loopback, mutual TLS + access control,"
+          " Python router standing in for zenohd, shm run processes)")
+    print(f"\nestimates at {args.rate:g}/s; publisher cache 10000, recovery.history 10000")
+    print("\n| router outage (kill -9) | advanced subscriber | published | lost | counted as "
+          "missed | reconnect |")
+    print("|---|---|---|---|---|---|")
+    for k, seconds in enumerate(args.outages):
+        for rec in (True, False) if k == 0 else (True,):
+            n, lost, counted, reconnect = outage(certs, seconds, args.rate, rec)
+            print(f"| {seconds:g} s | {'on' if rec else 'off'} | {n} | {lost} | "
+                  f"{counted if rec else '-'} | {reconnect:.2f} s |", flush=True)
+    rate, per = two_processes(certs, args.estimates)
+    print(f"\ntwo fleet members (a: lab, b: paper-beam), publishers flat out: {rate:.0f} "
+          f"estimates/s stored ({per})")
+    print("\n| access rule | expected | observed |\n|---|---|---|")
+    ok = True
+    for rule, allowed, arrived in access_rules(certs):
+        ok &= allowed == arrived
+        print(f"| {rule} | {'allowed' if allowed else 'denied'} | "
+              f"{'arrived' if arrived else 'did not arrive'} |")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
