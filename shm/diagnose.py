@@ -1,18 +1,24 @@
 """Find the physics a model left out: detect, locate, explain, report.
 
-1. **Detect.** Update the model's own parameterization (stiffness and damping, masses fixed) by
-   CMCM (Eqs. 20–27) and compare the weighted residual T with what the measurement noise
-   explains (:mod:`shm.misfit`): a mismatch is a p-value below ``significance``.
-2. **Locate.** Modal force residuals (λ²M' + λC' + K')φ of the updated model with the measured
-   (expanded) shapes, standardized by their noise and summed per DOF, node and element; per
-   node, which of K, C, M a local term best explains them with (how they scale with λ); and the
-   score statistic of every candidate term at the updated model.
-3. **Explain.** The best-scoring candidates (:mod:`shm.physics`) are fitted as extra
-   parameters; one is accepted when its value is physical, it changes the predicted modes by
-   more than their uncertainty and it predicts held-out modes better (Σz² + ``penalty`` per
-   parameter). Repeated for more than one effect while the misfit stays beyond noise.
-4. **Report.** :class:`Diagnosis`. Effects are named only when the final model leaves no misfit
-   beyond noise; otherwise the verdict is 'unexplained' with the location.
+1. **Detect.** Fit the model's own parameterization (stiffness and damping, masses fixed, as
+   the service does) to the measured modes by CMCM (Eq. 20 with unmeasured entries expanded,
+   :mod:`shm.misfit`) and compare the weighted residual T with what the measurement noise puts
+   there (first-order propagation, :mod:`shm.noise` for the noise itself); also how it predicts
+   each mode left out of the fit. A mismatch is a p-value below ``significance``.
+2. **Locate** (:mod:`shm.locate`). Generic local terms — k, c, m to the ground on every DOF and
+   between every node pair — ranked by the misfit they remove, and which of k, λc, λ²m carries
+   it; the modal force residuals (λ²M' + λC' + K')φ per node; the candidates' score statistics.
+3. **Explain.** Candidates (:mod:`shm.physics`) ranked by the misfit their term removes at the
+   current fit are fitted as extra parameters (a release explicitly, started from its condensed
+   estimate). A trial counts when its value is physical and significant and it changes a
+   predicted mode by more than 2σ; explanations are compared by evidence — the held-out
+   predictive deviance plus T on its χ² scale, ``penalty`` per effect — in a small beam search,
+   effects a later one makes redundant are dropped, and the answer is the smallest explanation
+   leaving no misfit beyond noise that predicts held-out modes better than the element-wise
+   model.
+4. **Report.** :class:`~shm.diagnosis_report.Diagnosis`. Effects are named only when the final
+   model leaves no misfit beyond noise; otherwise the verdict is 'unexplained' with the
+   location (and the terms tried as ``partial``).
 """
 
 from __future__ import annotations
@@ -176,6 +182,10 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
                     alpha0, alpha0, gamma0, gamma0, noise=dict(ctx.noise.source),
                     model=ctx.model.name,
                     residual_map=force_residuals(naive, ctx.base_model, ctx.noise))
+    if naive.misfit.dof < 10:
+        out.notes.append(f"the measured modes leave about {naive.misfit.dof:.0f} degrees of "
+                         "freedom beyond the model's own parameters: little power to detect a "
+                         "mismatch (measure more modes or DOFs)")
     if not mismatch:
         return out
     best = explain(ctx, candidates, State(naive, held0, [], {}), u, reduction, scores,
@@ -294,12 +304,16 @@ def screen(ctx: Context, current: Fit, candidates: list[physics.Candidate]
     Also returns the u (columns), whose directions tell candidates the data cannot separate.
     """
     power = {"stiffness": 0, "damping": 1, "mass": 2}
-    cols = []
-    for c in candidates:
-        blocks = (physics.condensed_block(ctx.base_model, c.release, current.alpha)[0],) \
+    blocks, powers, owner = [], [], []
+    for k, c in enumerate(candidates):
+        bs = (physics.condensed_block(ctx.base_model, c.release, current.alpha)[0],) \
             if c.release is not None else c.blocks
-        cols.append(extra_jacobian(current, blocks, [power[c.family]] * len(blocks)).sum(1))
-    cols = np.column_stack(cols)
+        blocks += bs
+        powers += [power[c.family]] * len(bs)
+        owner += [k] * len(bs)
+    jac = extra_jacobian(current, blocks, powers)
+    cols = np.zeros((jac.shape[0], len(candidates)))
+    np.add.at(cols.T, np.array(owner), jac.T)
     mis = current.misfit
     u = cols - mis.basis @ (mis.basis.T @ cols)
     reduction = (u.T @ mis.residual) ** 2 / np.maximum(np.sum(u**2, axis=0), 1e-300)

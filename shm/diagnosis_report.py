@@ -130,6 +130,7 @@ def to_dict(d) -> dict[str, Any]:
         "fit_after": d.fit_after.to_dict() if d.fit_after else None,
         "alpha_before": d.alpha_before, "alpha_after": d.alpha_after,
         "gamma_before": d.gamma_before, "gamma_after": d.gamma_after,
+        "modal_force_residual": d.residual_map,
         "partial": [e.to_dict() for e in d.partial], "tried": d.tried, "noise": d.noise,
         "notes": d.notes, "seconds": d.seconds,
     }

@@ -199,7 +199,7 @@ def solve(problem: JointProblem, x0: np.ndarray, prior: np.ndarray,
         return cache[key]
 
     sol = so.least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1],
-                           method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
+                           method="lm", x_scale="jac", xtol=1e-8, ftol=1e-8, gtol=1e-8,
                            max_nfev=max_nfev)
     return sol.x
 
