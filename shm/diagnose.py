@@ -177,11 +177,14 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     location = rank_places(naive, ctx.base_model, ctx.fit, refine=8 if mismatch else 0) + [
         Suspect("candidate", candidates[k].name, float(scores[k]),
                 float(reduction[k] / max(naive.misfit.T, 1e-300))) for k in ranked]
+    forces = force_residuals(naive, ctx.base_model, ctx.noise)
+    total = max(sum(forces.values()), 1e-300)
+    location += [Suspect("force-residual", n, v, v / total)
+                 for n, v in sorted(forces.items(), key=lambda kv: -kv[1])[:5]]
     alpha0, gamma0 = _element_coefficients(ctx, naive)
     out = Diagnosis(mismatch, False, "no mismatch beyond noise", [], location, before, None,
                     alpha0, alpha0, gamma0, gamma0, noise=dict(ctx.noise.source),
-                    model=ctx.model.name,
-                    residual_map=force_residuals(naive, ctx.base_model, ctx.noise))
+                    model=ctx.model.name, residual_map=forces)
     if naive.misfit.dof < 10:
         out.notes.append(f"the measured modes leave about {naive.misfit.dof:.0f} degrees of "
                          "freedom beyond the model's own parameters: little power to detect a "

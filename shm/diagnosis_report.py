@@ -186,6 +186,11 @@ def text(d) -> str:
         where = [s for s in d.location if s.kind == "node"][:3]
         lines.append("  located at: " + ", ".join(
             f"{s.id} ({s.share:.0%}{', ' + s.scaling if s.scaling else ''})" for s in where))
+        terms = [s for s in d.location if s.kind == "term"][:2]
+        if terms:
+            lines.append("  best local terms (k, c, m on a DOF or between nodes): " + ", ".join(
+                f"{s.id} (removes {s.share:.0%}; {s.scaling})" if s.scaling else
+                f"{s.id} (removes {s.share:.0%})" for s in terms))
         cands = [s for s in d.location if s.kind == "candidate"][:3]
         if cands:
             lines.append("  strongest candidate terms: " + ", ".join(

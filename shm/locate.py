@@ -32,10 +32,11 @@ LABEL = {"stiffness": "stiffness-like (λ⁰)", "damping": "damping-like (λ¹)"
 class Suspect:
     """A ranked place (node, DOF, element) or candidate term where the misfit lives."""
 
-    kind: str
+    kind: str  # term | node | dof | element | candidate | force-residual
     id: str
-    score: float  # −log₁₀ p of the misfit a local term there removes (capped at 300)
-    share: float  # of the misfit T
+    score: float  # term/node/dof/element: % of the misfit the best local term there removes;
+    #               candidate: its χ²₁ score; force-residual: Σ standardized residual²
+    share: float  # of the misfit T (force-residual: of the residual map)
     scaling: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
