@@ -87,9 +87,12 @@ def run_exchange(router) -> tuple[dict[str, set[bytes]], dict[str, int], set[str
     try:
         seen = {name: [Received(sessions[name], k) for k in keys]
                 for name, keys in OBSERVED.items()}
-        time.sleep(0.5)  # subscriptions known to the router
-        for n, case in enumerate(PUTS):
-            sessions[case.sender].put(case.key, f"case-{n}".encode())
+        # declared publishers, as the parties use: one sends only once it knows a subscriber
+        pubs = [sessions[c.sender].declare_publisher(c.key) for c in PUTS]
+        wait_until(lambda: all(p.matching_status.matching
+                               for p, c in zip(pubs, PUTS, strict=True) if c.allowed), 10)
+        for n, pub in enumerate(pubs):
+            pub.put(f"case-{n}".encode())
 
         def got() -> dict[str, set[bytes]]:
             return {name: set().union(*(r.payloads() for r in rs)) for name, rs in seen.items()}
@@ -150,3 +153,14 @@ def test_only_the_dashboard_and_service_get_state(exchange):
 def test_only_the_service_holds_service_tokens(exchange):
     _, _, tokens = exchange
     assert tokens == {"shm/paper-beam/service"}
+
+
+def test_ca_rotation_with_a_bundle_of_both_cas(tmp_path):
+    """During a change of CA every party trusts both (one PEM after the other): a client with a
+    certificate of the new CA and a router with one of the old still accept each other."""
+    old, new = make_certs(tmp_path / "old"), make_certs(tmp_path / "new")
+    bundle = (new / "ca.pem").read_text() + (old / "ca.pem").read_text()
+    for d in (old, new):
+        (d / "ca.pem").write_text(bundle)
+    with Router(tmp_path, old) as router:
+        client(router, "shm-service", certs=new).close()

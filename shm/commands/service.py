@@ -101,6 +101,12 @@ def _register_site(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=0, help="exit 1 after this many seconds")
     p.set_defaults(func=cmd_watch)
 
+    p = sub.add_parser("state", help="query a structure's state from the service (JSON)",
+                       description="Counters, queue, missed, alarms and element states.")
+    _client_arguments(p)
+    p.add_argument("--structure", default="*", help="structure (default: all)")
+    p.set_defaults(func=cmd_state)
+
     p = sub.add_parser("owners", help="which service process owns which structure",
                        description="The fleet's liveliness view: members and owners.")
     _client_arguments(p)
@@ -176,6 +182,23 @@ def _wait_forever(done) -> bool:
     except KeyboardInterrupt:
         pass
     return True
+
+
+def cmd_state(args: argparse.Namespace) -> int:
+    from shm.monitor.transport import open_session
+
+    connect, prefix = _endpoints(args)
+    session = open_session(_client_zenoh(args, connect))
+    try:
+        states = {str(r.ok.key_expr).split("/")[-2]: json.loads(r.ok.payload.to_bytes())
+                  for r in session.get(f"{prefix or 'shm'}/{args.structure}/state",
+                                       timeout=5) if r.ok is not None}
+    finally:
+        session.close()
+    if not states:
+        raise ShmError("no service answered", f"{prefix or 'shm'}/{args.structure}/state")
+    print(json.dumps(states, indent=1))
+    return 0
 
 
 def cmd_owners(args: argparse.Namespace) -> int:

@@ -78,6 +78,7 @@ def access_control(prefix: str, structures: Iterable[str], services: Sequence[st
             ("subscribe", ["declare_subscriber", "query", *watch], "ingress", [any_est, any_adv]),
             ("estimates", ["put", "reply", "liveliness_token"], "egress", [any_est, any_adv]),
             ("publish", ["put"], "ingress", outputs),
+            ("see-readers", ["declare_subscriber"], "egress", outputs),
             ("state", ["declare_queryable", "reply"], "ingress", state),
             ("state-queries", ["query"], "egress", state),
             ("tokens", ["liveliness_token", *watch], "ingress", tokens),
