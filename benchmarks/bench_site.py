@@ -10,7 +10,8 @@ and the access rules of deploy/zenohd.json5, run by ``shm router`` in place of z
    outage (the control). *Reconnect*: from the router's restart to the first estimate the
    service stores after it.
 2. *Two processes*: a fleet of two ``shm run`` members (one structure each) and two publishers
-   as fast as zenoh takes them; estimates per second stored by both together.
+   as fast as zenoh takes them; estimates per second stored by both together (and by one
+   process watching both, for comparison).
 3. *Access rules*: every case of tests/test_deploy_access.py, allowed put arrives / forbidden
    does not.
 """
@@ -150,21 +151,26 @@ def outage(certs: Path, seconds: float, rate: float, recovery: bool
     return count, lost, counted, reconnect
 
 
-def two_processes(certs: Path, n: int) -> tuple[float, dict[str, int]]:
-    """Estimates per second stored by a fleet of two, each publisher as fast as it can."""
+def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, dict[str, int]]:
+    """Estimates per second stored by ``members`` (one process without a fleet when a single
+    name is given), both structures' publishers as fast as zenoh takes them."""
     tmp = Path(tempfile.mkdtemp(prefix="shm-fleet-"))
     router = Router(tmp, certs).start()
     structures = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
-    fleet = [service(tmp, router, m, structures=structures, fleet={"settle": 1.0},
-                     queue={"size": 16384, "policy": "block"}) for m in ("a", "b")]
+    extra = {"fleet": {"settle": 1.0}} if len(members) > 1 else {}
+    procs = [service(tmp, router, m, structures=structures,
+                     queue={"size": 16384, "policy": "block"}, **extra) for m in members]
     scenarios = [Scenario(count=n, seed=7),
                  Scenario(structure="lab", model="paper-4dof", family=None, count=n, seed=8)]
     sessions = [client(router, f"publisher-{sc.structure}") for sc in scenarios]
+    threads: list[threading.Thread] = []
     try:
         dash = client(router, "dashboard")
         from shm.monitor.fleet import owners_view
 
-        wait(lambda: owners_view(dash, "shm", 0.5) == {"lab": ["a"], "paper-beam": ["b"]}, 60)
+        want = 2 if len(members) > 1 else 0
+        wait(lambda: len({m for o in owners_view(dash, "shm", 0.5).values() for m in o})
+             == want, 60)
         dash.close()
         threads = [threading.Thread(target=publish, args=(s, sc),
                                     kwargs={"rate": 0, "wait": 30, "linger": 300})
@@ -176,7 +182,7 @@ def two_processes(certs: Path, n: int) -> tuple[float, dict[str, int]]:
         seconds = time.monotonic() - t0
         per = {s: stored(tmp, s) for s in structures}
     finally:
-        for p in fleet:
+        for p in procs:
             stop(p)
         for t in threads:
             t.join(1)
@@ -218,9 +224,12 @@ def main() -> int:
             n, lost, counted, reconnect = outage(certs, seconds, args.rate, rec)
             print(f"| {seconds:g} s | {'on' if rec else 'off'} | {n} | {lost} | "
                   f"{counted if rec else '-'} | {reconnect:.2f} s |", flush=True)
-    rate, per = two_processes(certs, args.estimates)
-    print(f"\ntwo fleet members (a: lab, b: paper-beam), publishers flat out: {rate:.0f} "
-          f"estimates/s stored ({per})")
+    print(f"\n| service processes (paper-beam + lab, {args.estimates} estimates each, "
+          "publishers flat out) | estimates/s stored |\n|---|---|")
+    for members in (("solo",), ("a", "b")):
+        rate, _ = fleet_rate(certs, args.estimates, members)
+        label = "one" if len(members) == 1 else "two fleet members (one structure each)"
+        print(f"| {label} | {rate:.0f} |", flush=True)
     print("\n| access rule | expected | observed |\n|---|---|---|")
     ok = True
     for rule, allowed, arrived in access_rules(certs):

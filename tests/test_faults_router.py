@@ -29,7 +29,8 @@ def certs(tmp_path_factory):
     return make_certs(tmp_path_factory.mktemp("certs") / "certs")
 
 
-def _stream_through_outage(tmp, certs, count: int, recovery: bool) -> dict:
+def _stream_through_outage(tmp, certs, count: int, recovery: bool, cache: int = 10_000,
+                           settle: float = 30.0) -> dict:
     """Publish ``count`` estimates at 100/s; kill -9 the router after 100 are processed,
     restart it OUTAGE s later; wait for the service to settle."""
     router = Router(tmp, certs).start()
@@ -43,6 +44,7 @@ def _stream_through_outage(tmp, certs, count: int, recovery: bool) -> dict:
         sender = threading.Thread(target=publish, args=(publisher, Scenario(count=count,
                                                                              seed=31)),
                                   kwargs={"rate": 100, "stop": stop, "linger": 60,
+                                          "cache": cache,
                                           "on_sent": lambda k, *_: k == count - 1 and
                                           sent.set()})
         sender.start()
@@ -56,7 +58,7 @@ def _stream_through_outage(tmp, certs, count: int, recovery: bool) -> dict:
         result["reconnect"] = time.monotonic() - up
         assert sent.wait(30)
         settled = wait_until(lambda: service.pipeline.counters["paper-beam"]["accepted"]
-                             >= count, 30 if recovery else 2)
+                             >= count, settle)
         result["settled"] = settled
         result["missed"] = service.misses.count
         result["dropped"] = service.queue.dropped
@@ -84,9 +86,16 @@ def test_router_killed_and_restarted_mid_stream_loses_nothing(tmp_path, certs):
 
 def test_without_the_advanced_subscriber_the_outage_loses_estimates(tmp_path, certs):
     n = 500
-    r = _stream_through_outage(tmp_path, certs, n, recovery=False)
+    r = _stream_through_outage(tmp_path, certs, n, recovery=False, settle=2)
     lost = n - len(set(r["stored"]))
     assert lost >= 50  # ~OUTAGE × 100/s: the test above is not trivially true
+
+
+def test_an_outage_longer_than_the_publishers_cache_is_counted_as_missed(tmp_path, certs):
+    n = 500
+    r = _stream_through_outage(tmp_path, certs, n, recovery=True, cache=50, settle=3)
+    lost = n - len(set(r["stored"]))
+    assert lost >= 50 and r["missed"] == lost  # not one silently
 
 
 def test_service_started_before_the_router_connects_when_it_comes_up(tmp_path, certs):

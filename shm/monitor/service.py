@@ -190,7 +190,7 @@ class Service:
             if self._intake is not None:
                 self._intake.close()
                 self._intake = None
-            for link in self.links.values():
+            for link in list(self.links.values()):  # the worker may be claiming one
                 link.close_intake()
             if self._worker is not None:
                 self._worker.join(drain_timeout)
