@@ -81,6 +81,12 @@ def _stored(tmp) -> dict[str, list[int]]:
         store.db.close()
 
 
+def _missing(tmp, *services: Service) -> str:
+    """What is not stored (for a failure's message)."""
+    missing = {s: sorted(set(range(N)) - set(q)) for s, q in _stored(tmp).items()}
+    return f"missing {missing}; missed {[x.misses.count for x in services]}"
+
+
 def _accepted(tmp) -> int:
     store = Store(tmp / "store.sqlite", readonly=True)
     try:
@@ -106,7 +112,7 @@ def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stop
         b.stop()  # a takes paper-beam over
         assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
                           {"lab": ["a"], "paper-beam": ["a"]}, 20)
-        assert wait_until(lambda: _accepted(tmp_path) >= 2 * N, 60)
+        assert wait_until(lambda: _accepted(tmp_path) >= 2 * N, 60), _missing(tmp_path, a)
         state = a.state("paper-beam")
     finally:
         if pubs is not None:

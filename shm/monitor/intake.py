@@ -76,6 +76,22 @@ class Intake:
         self._listener = self._sub = None
 
 
+def catch_up(session, key: str, on_sample: Callable[[Any], None], seconds: float) -> None:
+    """Ask every advanced publisher on ``key`` for what it cached in the last ``seconds`` and
+    hand each to ``on_sample`` (asynchronously). A fleet member taking a structure over does
+    this beside its subscriber's own history query, so that what was published while nobody
+    owned the structure arrives even if that query raced with the live stream; duplicates of
+    stored estimates are dropped by the pipeline."""
+    import zenoh
+
+    def on_reply(reply) -> None:
+        if reply.ok is not None:
+            on_sample(reply.ok)
+
+    session.get(f"{key}/@adv/pub/**?_time=[now(-{seconds:g}s)..]", on_reply,
+                accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=10.0)
+
+
 def estimate_publisher(session, key: str, cache: int = PUBLISHER_CACHE):
     """A publisher of estimates on ``key``: BLOCK congestion control and, with ``cache`` > 0,
     zenoh's advanced publisher keeping the last ``cache`` samples for recovery."""

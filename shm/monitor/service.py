@@ -30,7 +30,7 @@ from shm.errors import ShmError
 from shm.monitor.config import MonitorConfig
 from shm.monitor.detect import Detector
 from shm.monitor.fleet import Fleet
-from shm.monitor.intake import Intake, Misses
+from shm.monitor.intake import Intake, Misses, catch_up
 from shm.monitor.links import Link
 from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored
@@ -43,6 +43,7 @@ BATCH = 64
 DRAW_EVERY = 0.5  # s: accepted records are drawn in Rerun in batches at most this old
 DRAW_MOST = 512
 DRAW_YIELD = 0.05  # s: the drawer waits at most this long for the worker to be idle
+CATCH_UP = 600.0  # s: a new owner asks the publishers' caches for what this recent
 
 
 def run_name(now: datetime | None = None) -> str:
@@ -74,6 +75,7 @@ class Service:
         self.drawer: Drawer | None = None
         self._intake: Intake | None = None  # the one wildcard subscriber outside a fleet
         self.started = False
+        self._closing = False
 
     # -- lifecycle ------------------------------------------------------------------------
 
@@ -162,6 +164,8 @@ class Service:
         key = self.cfg.key(structure, "modal")
         self.links[structure] = Link(self.session, self.cfg.key_prefix, structure).open(
             self._answer(structure), intake=lambda: self._subscribe(key))
+        if self.cfg.recovery.enabled:
+            catch_up(self.session, key, self._on_sample, CATCH_UP)
 
     def _give_up(self, structure: str) -> None:
         """Stop intake, finish and commit what is queued, then let the others have it."""
@@ -185,13 +189,16 @@ class Service:
 
     def stop(self, drain_timeout: float = 30.0) -> None:
         """Stop intake, drain the queue, flush store and Rerun, close zenoh (idempotent)."""
+        self._closing = True  # no more fleet claims
         try:
-            self._stopping.set()
+            if self._worker is None:
+                self._stopping.set()  # maybe still waiting for the router: give up
             if self._intake is not None:
                 self._intake.close()
                 self._intake = None
             for link in list(self.links.values()):  # the worker may be claiming one
                 link.close_intake()
+            self._stopping.set()  # only now: the worker drains what the intake handed over
             if self._worker is not None:
                 self._worker.join(drain_timeout)
                 if self._worker.is_alive():
@@ -229,7 +236,7 @@ class Service:
     def _work(self) -> None:
         while True:
             self._worker_idle.set()
-            if self.fleet is not None and not self._stopping.is_set():
+            if self.fleet is not None and not self._closing:
                 try:
                     self._rebalance()
                 except Exception:
