@@ -211,25 +211,19 @@ def _publish_target(args) -> tuple[tuple[str, ...], str, str]:
 def _publish(estimate, connect: tuple[str, ...], prefix: str, mode: str,
              wait_s: float = 10.0) -> None:
     """Put one estimate on ``<prefix>/<structure>/modal`` (congestion control BLOCK) once a
-    subscriber matches the key; none within ``wait_s`` is an error, not a silent loss."""
-    import time
-
-    import zenoh
-
+    subscriber matches the key; none within ``wait_s`` is an error, not a silent loss. (A
+    one-shot process keeps no publisher cache: it is gone before anyone could ask it.)"""
     from shm.monitor.config import ZenohConfig
+    from shm.monitor.intake import estimate_publisher, wait_for_subscriber
     from shm.monitor.transport import open_session
 
     key = f"{prefix}/{estimate.structure}/modal"
     session = open_session(ZenohConfig(mode=mode, connect=connect))
     try:
-        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        deadline = time.monotonic() + wait_s
-        while not pub.matching_status.matching:
-            if time.monotonic() > deadline:
-                raise ShmError(f"no subscriber on {key} at {', '.join(connect)} within "
-                               f"{wait_s:g} s (is the service running?)", "--publish")
-            time.sleep(0.01)
-        pub.put(estimate.to_json().encode())
+        if not wait_for_subscriber(session, key, wait_s):
+            raise ShmError(f"no subscriber on {key} at {', '.join(connect)} within "
+                           f"{wait_s:g} s (is the service running?)", "--publish")
+        estimate_publisher(session, key, cache=0).put(estimate.to_json().encode())
         print(f"published to {key}", file=sys.stderr)
     finally:
         session.close()
