@@ -1,10 +1,16 @@
 """Simulated identification: ``shm.modal/1`` estimates of a truth model that changes over time.
 
 The truth is the structure's model with every element's damping coefficient at ``healthy_gamma``
-and scripted damage steps (an element's α and γ from a given day on). Each estimate is the truth's
-complex modes with noise on frequencies, damping ratios and shapes, optionally on a subset of
-DOFs, with modes missing or spurious ones added at random, and — when asked — malformed messages
-of every kind the service must reject. Simulated time runs at ``interval`` per estimate, as fast
+and scripted damage steps (an element's α and γ from a given day on), optionally with physics the
+model leaves out switched on from a given day (``hidden``, e.g. a clamp's finite rotational
+stiffness) and every element's stiffness following a seasonal temperature series
+(``temperature``, reported in ``environment.temperature_c``); see :mod:`shm.monitor.truth`.
+With ``source='modes'`` each estimate is the truth's complex modes with noise on frequencies,
+damping ratios and shapes (stated as ``std_frequency_hz``, ``std_damping_ratio``, ``std_shape``),
+optionally on a subset of DOFs, with modes missing or spurious ones added at random; with
+``source='recordings'`` it is identified by SSI-COV from simulated ambient records of the truth
+(:func:`shm.identify.source.identified_estimate`, seconds each). Malformed messages of every kind
+the service must reject come when asked. Simulated time runs at ``interval`` per estimate, as fast
 as the publisher sends.
 """
 
@@ -20,10 +26,14 @@ from datetime import UTC, datetime, timedelta
 
 import numpy as np
 
+from shm.errors import ShmError
 from shm.estimates import ModalEstimate, make_estimate
-from shm.modal import Modes, model_modes
+from shm.modal import Modes
 from shm.model import load_model
 from shm.monitor.intake import PUBLISHER_CACHE, estimate_publisher, wait_for_subscriber
+from shm.monitor.truth import Hidden, Temperature, Truth
+
+SOURCES = ("modes", "recordings")
 
 log = logging.getLogger(__name__)
 BAD_KINDS = ("not-json", "not-utf8", "wrong-schema", "missing-field", "non-finite",
@@ -67,6 +77,11 @@ class Scenario:
     oversized_bytes: int = 1_100_000
     seed: int = 0
     first_sequence: int = 0
+    hidden: tuple[Hidden, ...] = ()  # physics the model leaves out, each from its day on
+    temperature: Temperature | None = None  # None: no temperature channel, no dependence
+    source: str = "modes"  # modes (perturbed exact modes) | recordings (identified, slow)
+    record_seconds: float = 120.0  # recordings: length of each ambient record
+    record_noise: float = 2.0  # recordings: sensor noise, % of each channel's RMS
 
     def with_(self, **changes) -> Scenario:
         return replace(self, **changes)
@@ -97,12 +112,18 @@ class Simulator:
     """Generates the messages of a scenario (pure: no I/O)."""
 
     def __init__(self, scenario: Scenario):
+        if scenario.source not in SOURCES:
+            raise ShmError(f"must be one of {', '.join(SOURCES)}, got {scenario.source!r}",
+                           "--source")
         self.s = scenario
         self.model = load_model(scenario.model)
         self.rng = np.random.default_rng(scenario.seed)
-        self._modes: dict[tuple, Modes] = {}
+        self._truth = Truth(self.model, scenario.modes, scenario.family)
+        self._temperatures: dict[int, float] = {}
+        self._t_rng = np.random.default_rng([scenario.seed, 7])  # its own: other draws unchanged
         self.dofs = tuple(scenario.dofs) if scenario.dofs else self.model.dofs
         self.dof_index = self.model.dof_indices(self.dofs, "--dofs")
+        self.unidentified = 0  # recordings in which identification found no mode
 
     def day(self, k: int) -> float:
         return k * self.s.interval.total_seconds() / 86400.0
@@ -121,16 +142,32 @@ class Simulator:
                     gamma[d.element] = d.gamma
         return alpha, gamma
 
+    def hidden(self, k: int) -> tuple[Hidden, ...]:
+        """The hidden effects in force at estimate ``k``."""
+        return tuple(h for h in self.s.hidden if self.day(k) >= h.day)
+
+    def temperature(self, k: int) -> float | None:
+        """The temperature at estimate ``k`` (°C; None without a temperature scenario)."""
+        if self.s.temperature is None:
+            return None
+        if k not in self._temperatures:  # drawn in order, so a repeated k gets the same value
+            for j in range(len(self._temperatures), k + 1):
+                self._temperatures[j] = self.s.temperature.at(self.day(j), self._t_rng)
+        return self._temperatures[k]
+
+    def stiffness_factor(self, k: int) -> float:
+        t = self.temperature(k)
+        return 1.0 if t is None else self.s.temperature.factor(t)
+
     def truth_modes(self, k: int) -> Modes:
         alpha, gamma = self.truth(k)
-        key = (tuple(sorted(alpha.items())), tuple(sorted(gamma.items())))
-        if key not in self._modes:
-            self._modes[key] = model_modes(self.model, self.s.modes, alpha=alpha, gamma=gamma,
-                                           family=self.s.family)
-        return self._modes[key]
+        return self._truth.modes(alpha, gamma, self.hidden(k), self.stiffness_factor(k),
+                                 self.s.temperature)
 
-    def estimate(self, k: int) -> ModalEstimate:
-        """The noisy estimate number ``k``."""
+    def estimate(self, k: int) -> ModalEstimate | None:
+        """The noisy estimate number ``k`` (None: identification found no mode in its record)."""
+        if self.s.source == "recordings":
+            return self.identified(k)
         modes, noise, rng = self.truth_modes(k), self.s.noise, self.rng
         n = len(modes)
         f = modes.frequency_hz * (1 + noise.frequency * rng.standard_normal(n))
@@ -155,15 +192,47 @@ class Simulator:
             std_f, std_z = np.append(std_f, 0.01 * fs), np.append(std_z, 0.2 * zs)
             order = np.argsort(np.abs(lam))
             lam, shapes, std_f, std_z = lam[order], shapes[:, order], std_f[order], std_z[order]
-        return make_estimate(self.s.structure, self.dofs, lam, shapes, time=self.time(k),
-                             sequence=self.s.first_sequence + k,
-                             std_frequency_hz=std_f, std_damping_ratio=std_z)
+        est = make_estimate(self.s.structure, self.dofs, lam, shapes, time=self.time(k),
+                            sequence=self.s.first_sequence + k, environment=self._environment(k),
+                            std_frequency_hz=std_f, std_damping_ratio=std_z)
+        return replace(est, extra={"std_shape": noise.shape})
+
+    def _environment(self, k: int) -> dict[str, float]:
+        t = self.temperature(k)
+        return {} if t is None else {"temperature_c": round(t, 3)}
+
+    def identified(self, k: int) -> ModalEstimate | None:
+        """Estimate ``k`` identified from a simulated ambient record of the truth."""
+        from shm.identify.source import RecordingSettings, identified_estimate
+
+        alpha, gamma = self.truth(k)
+        f = self.stiffness_factor(k)
+        truth = self._truth.model_for(self.hidden(k))
+        alpha = {e: (1 + alpha.get(e, 0.0)) * f - 1 for e in truth.stiffness.names}
+        settings = RecordingSettings(duration_s=self.s.record_seconds,
+                                     noise_percent=self.s.record_noise, modes=self.s.modes,
+                                     family=self.s.family)
+        try:
+            est = identified_estimate(truth, self.dofs, self.s.structure, alpha=alpha,
+                                      gamma=gamma, time=self.time(k),
+                                      sequence=self.s.first_sequence + k,
+                                      seed=self.s.seed * 100_003 + k, settings=settings)
+        except ShmError as exc:
+            self.unidentified += 1
+            log.warning("estimate %d: %s", k, exc)
+            return None
+        return replace(est, environment=self._environment(k))
 
     def messages(self) -> Iterator[tuple[str, bytes, str]]:
-        """(structure key chunk, payload, kind) — kind 'estimate' or one of BAD_KINDS."""
+        """(structure key chunk, payload, kind) — kind 'estimate', 'unidentified' (no
+        payload: identification found no mode) or one of BAD_KINDS."""
         bad = 0
         for k in range(self.s.count):
-            yield self.s.structure, self.estimate(k).to_json().encode(), "estimate"
+            est = self.estimate(k)
+            if est is None:
+                yield self.s.structure, b"", "unidentified"
+                continue
+            yield self.s.structure, est.to_json().encode(), "estimate"
             if self.s.bad_every and (k + 1) % self.s.bad_every == 0:
                 kind = BAD_KINDS[bad % len(BAD_KINDS)]
                 bad += 1
@@ -171,7 +240,10 @@ class Simulator:
 
     def malformed(self, kind: str, k: int = 0) -> tuple[str, bytes]:
         """A message of ``kind`` (one of BAD_KINDS) derived from estimate ``k``."""
-        good = self.estimate(k).to_dict()
+        est = self.estimate(k)
+        if est is None:  # an unidentified record: derive the bad message from the exact modes
+            est = Simulator(self.s.with_(source="modes")).estimate(k)
+        good = est.to_dict()
         good["sequence"] = 10**9 + k  # never collides with a real estimate
         name = self.s.structure
         if kind == "not-json":
@@ -231,7 +303,8 @@ def publish(session, scenario: Scenario, prefix: str = "shm", rate: float = 200.
                 delay = t0 + k / rate - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            pubs[name].put(payload)
+            if payload:
+                pubs[name].put(payload)
             counts[kind] = counts.get(kind, 0) + 1
             if on_sent is not None:
                 on_sent(k, kind, time.perf_counter())
@@ -244,10 +317,21 @@ def publish(session, scenario: Scenario, prefix: str = "shm", rate: float = 200.
 
 
 def describe(scenario: Scenario) -> list[str]:
-    """One line per scripted damage step, with its simulated date."""
-    return [f"day {d.day:g} ({(scenario.start + timedelta(days=d.day)):%Y-%m-%d}): "
-            f"{d.element} α={d.alpha:+.2f}" + ("" if d.gamma is None else f" γ={d.gamma:g}")
-            for d in sorted(scenario.damage, key=lambda d: d.day)]
+    """One line per scripted damage step and hidden effect, with its simulated date, and the
+    temperature scenario."""
+    def date(day: float) -> str:
+        return f"day {day:g} ({(scenario.start + timedelta(days=day)):%Y-%m-%d})"
+
+    steps = [(d.day, f"{date(d.day)}: {d.element} α={d.alpha:+.2f}"
+              + ("" if d.gamma is None else f" γ={d.gamma:g}")) for d in scenario.damage]
+    steps += [(h.day, f"{date(h.day)}: hidden {h.text()}") for h in scenario.hidden]
+    lines = [text for _, text in sorted(steps, key=lambda s: s[0])]
+    t = scenario.temperature
+    if t is not None:
+        lines.append(f"temperature {t.mean:g} ± {t.seasonal:g} °C (period {t.period_days:g} d) "
+                     f"± {t.daily:g} °C daily; stiffness {t.kappa * 100:+.3g} %/°C around "
+                     f"{t.t_ref:g} °C")
+    return lines
 
 
 def first_index_after(scenario: Scenario, day: float) -> int:
