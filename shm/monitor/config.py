@@ -96,6 +96,35 @@ class DetectionConfig:
 
 
 @dataclass(frozen=True)
+class AdvisoryConfig:
+    """Model-form advisories (see :mod:`shm.monitor.advisor`): misfit checks of every estimate
+    against its stated noise, the diagnosis of a persistent misfit, and alarms it explains."""
+
+    enabled: bool = True
+    significance: float = 1e-3  # a misfit check (or the diagnosis) is beyond noise below this p
+    persistence: int = 3  # consecutive checks beyond noise before the diagnosis runs
+    clear_after: int = 10  # checks within noise before an advisory is resolved
+    window: int = 6  # estimates diagnosed together (the latest, since the misfit rose)
+    check_interval: float = 0.05  # s between routine checks of a structure (alarms: at once)
+    rediagnose_every: int = 500  # charted estimates between diagnoses of a standing misfit,
+    #                              and of the latest window (0: only after the baseline period)
+    hold_seconds: float = 30.0  # alarms raised while the misfit is in question wait this long
+    adopt: bool = False  # adopt the augmented model of an explained advisory automatically
+    queue: int = 2  # diagnoses waiting for their worker; more are dropped (counted)
+    process: bool = True  # diagnoses in a child process (else a thread, sharing the GIL)
+    shape_noise: float | None = None  # relative std of a shape entry when estimates state none
+
+
+@dataclass(frozen=True)
+class TemperatureConfig:
+    """Stiffness–temperature compensation (see :mod:`shm.monitor.compensate`)."""
+
+    compensate: bool = True  # learn κ over the baseline period and chart α at T_ref
+    channel: str = "temperature_c"  # the estimates' environment channel
+    min_range_c: float = 2.0  # the baseline period must span this much to learn κ
+
+
+@dataclass(frozen=True)
 class StructureConfig:
     name: str
     model: str  # a model file (relative to the config file) or a built-in model name
@@ -107,6 +136,8 @@ class StructureConfig:
     max_frequency_error: float = 0.15
     expansion: str = "auto"
     detection: DetectionConfig = field(default_factory=DetectionConfig)
+    advisories: AdvisoryConfig = field(default_factory=AdvisoryConfig)
+    temperature: TemperatureConfig = field(default_factory=TemperatureConfig)
 
 
 @dataclass(frozen=True)
@@ -242,16 +273,19 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
     base = base or Path(".")
     top = _Fields(data, "", source, {"zenoh", "key_prefix", "structures", "detection", "store",
                                      "queue", "max_message_bytes", "fit", "rerun", "recovery",
-                                     "fleet"})
+                                     "fleet", "advisories", "temperature"})
     prefix = top.text("key_prefix", "shm")
     if not all(KEY_CHUNK.match(c) for c in prefix.split("/")):
         raise top.fail("key_prefix", f"{prefix!r} is not a zenoh key of plain chunks")
     detection = _detection(top.raw("detection"), "detection", source, DetectionConfig())
+    advisories = _advisories(top.raw("advisories"), "advisories", source, AdvisoryConfig())
+    temperature = _temperature(top.raw("temperature"), "temperature", source,
+                               TemperatureConfig())
     raw_structures = top.raw("structures")
     if not isinstance(raw_structures, Mapping) or not raw_structures:
         raise top.fail("structures", "must map at least one structure name to its settings")
-    structures = {str(n): _structure(str(n), s, source, base, detection)
-                  for n, s in raw_structures.items()}
+    structures = {str(n): _structure(str(n), s, source, base, detection, advisories,
+                                     temperature) for n, s in raw_structures.items()}
     store = _Fields(top.raw("store"), "store", source, {"path", "synchronous"})
     queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy"})
     return MonitorConfig(
@@ -366,15 +400,46 @@ def _detection(obj: Any, where: str, source: str, default: DetectionConfig) -> D
     )
 
 
-def _structure(name: str, obj: Any, source: str, base: Path,
-               detection: DetectionConfig) -> StructureConfig:
+def _advisories(obj: Any, where: str, source: str, default: AdvisoryConfig) -> AdvisoryConfig:
+    a = _Fields(obj, where, source, {"enabled", "significance", "persistence", "clear_after",
+                                     "window", "check_interval", "rediagnose_every",
+                                     "hold_seconds", "adopt", "queue", "process",
+                                     "shape_noise"})
+    d = default
+    shape = a.number("shape_noise", d.shape_noise, lo=0, open_lo=True, optional=True) \
+        if "shape_noise" in a.obj else d.shape_noise
+    return AdvisoryConfig(
+        enabled=a.flag("enabled", d.enabled),
+        significance=a.number("significance", d.significance, lo=0, hi=0.5, open_lo=True),
+        persistence=a.number("persistence", d.persistence, lo=1, integer=True),
+        clear_after=a.number("clear_after", d.clear_after, lo=1, integer=True),
+        window=a.number("window", d.window, lo=1, hi=100, integer=True),
+        check_interval=a.number("check_interval", d.check_interval, lo=0),
+        rediagnose_every=a.number("rediagnose_every", d.rediagnose_every, lo=0, integer=True),
+        hold_seconds=a.number("hold_seconds", d.hold_seconds, lo=0),
+        adopt=a.flag("adopt", d.adopt),
+        queue=a.number("queue", d.queue, lo=1, integer=True),
+        process=a.flag("process", d.process), shape_noise=shape)
+
+
+def _temperature(obj: Any, where: str, source: str,
+                 default: TemperatureConfig) -> TemperatureConfig:
+    t = _Fields(obj, where, source, {"compensate", "channel", "min_range_c"})
+    return TemperatureConfig(compensate=t.flag("compensate", default.compensate),
+                             channel=t.text("channel", default.channel),
+                             min_range_c=t.number("min_range_c", default.min_range_c, lo=0))
+
+
+def _structure(name: str, obj: Any, source: str, base: Path, detection: DetectionConfig,
+               advisories: AdvisoryConfig = AdvisoryConfig(),
+               temperature: TemperatureConfig = TemperatureConfig()) -> StructureConfig:
     where = f"structures.{name}"
     if not KEY_CHUNK.match(name) or "." in name:
         raise ShmError("a structure name must be one zenoh key chunk (letters, digits, _ -)",
                        source, where)
     s = _Fields(obj, where, source, {"model", "family", "test_modes", "modes", "min_modes",
                                      "mac_min", "max_frequency_error", "expansion",
-                                     "detection"})
+                                     "detection", "advisories", "temperature"})
     model = s.text("model", None)
     if Path(model).suffix:  # a file, not a built-in name
         model = _path(model, base)
@@ -401,11 +466,16 @@ def _structure(name: str, obj: Any, source: str, base: Path,
     min_modes = s.number("min_modes", min(2, len(modes)), lo=1, hi=len(modes), integer=True)
     det = _detection(s.raw("detection"), f"{where}.detection", source, detection) \
         if s.has("detection") else detection
+    adv = _advisories(s.raw("advisories"), f"{where}.advisories", source, advisories) \
+        if s.has("advisories") else advisories
+    temp = _temperature(s.raw("temperature"), f"{where}.temperature", source, temperature) \
+        if s.has("temperature") else temperature
     return StructureConfig(
         name=name, model=model, family=family, test_modes=test_modes, modes=modes,
         min_modes=min_modes, mac_min=s.number("mac_min", 0.9, lo=0, hi=1, open_lo=True),
         max_frequency_error=s.number("max_frequency_error", 0.15, lo=0, open_lo=True),
         expansion=s.text("expansion", "auto", EXPANSIONS), detection=det,
+        advisories=adv, temperature=temp,
     )
 
 

@@ -182,6 +182,7 @@ class Detector:
     cfg: DetectionConfig
     charts: dict[tuple[str, str], Chart] = field(default_factory=dict)
     used: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)  # state of the stages around it
 
     def __post_init__(self) -> None:
         for e in self.elements:
@@ -228,8 +229,10 @@ class Detector:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"used": self.used,
-                "charts": [c.to_dict() for c in self.charts.values()]}
+        out = {"used": self.used, "charts": [c.to_dict() for c in self.charts.values()]}
+        if self.extra:
+            out["extra"] = self.extra
+        return out
 
     @classmethod
     def restore(cls, structure: str, elements: Iterable[str], cfg: DetectionConfig,
@@ -238,6 +241,7 @@ class Detector:
         det = cls(structure, tuple(elements), cfg)
         if data:
             det.used = int(data.get("used", 0))
+            det.extra = dict(data.get("extra", {}))
             for d in data.get("charts", []):
                 key = (d["element"], d["parameter"])
                 if key in det.charts:

@@ -52,9 +52,16 @@ def export_csv(store: Store, structure: str | None = None) -> str:
 
 
 def export_json(store: Store, structure: str | None = None) -> str:
-    return json.dumps({"estimates": list(store.records(structure)),
-                       "alerts": store.alerts(structure),
-                       "rejected": store.rejected(structure)}, indent=1)
+    out = {"estimates": list(store.records(structure)), "alerts": store.alerts(structure),
+           "rejected": store.rejected(structure)}
+    if _has_table(store, "advisories"):  # stores written before advisories have none
+        out["advisories"] = store.advisories(structure)
+    return json.dumps(out, indent=1)
+
+
+def _has_table(store: Store, name: str) -> bool:
+    return store.db.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?",
+                            (name,)).fetchone() is not None
 
 
 def structures_for(store: Store, cfg: MonitorConfig | None) -> dict[str, Monitored]:
@@ -99,6 +106,11 @@ def rebuild_rrd(store: Store, path: str, cfg: MonitorConfig | None = None,
         if structure not in structures:
             raise ShmError(f"no stored estimates of {structure!r}", "--structure")
         structures = {structure: structures[structure]}
-    records = (r for r in store.records(structure) if r["structure"] in structures)
+    decided: dict[tuple, list[dict[str, Any]]] = {}  # the alerts table: held, then raised
+    for a in store.alerts(structure):                  # (released) or suppressed
+        decided.setdefault((a["structure"], a["sequence"], a["time"]), []).append(a)
+    records = ({**r, "alerts": decided.get((r["structure"], r["sequence"], r["time"]),
+                                           r.get("alerts", []))}
+               for r in store.records(structure) if r["structure"] in structures)
     counts = {s: count_points(store, s) for s in structures}
     return rebuild(structures, records, path, counts)

@@ -1,25 +1,33 @@
-"""One message through the stages: decode → validate → dedupe → pair → update → detect.
+"""One message through the stages: decode → validate → dedupe → pair → update → temperature
+compensation → detect → advisory gate.
 
-:class:`Pipeline` holds the structures, their detectors and the counters; it does no I/O except
-asking the store whether an estimate was already recorded. The worker turns its outcomes into a
-store batch, then publishes and draws them.
+:class:`Pipeline` holds the structures, their detectors, temperature compensators, advisors
+and the counters; it does no I/O except asking the store whether an estimate was already
+recorded. The worker turns its outcomes into a store batch, then publishes and draws them; it
+also calls :meth:`Pipeline.advise` to apply finished misfit checks and diagnoses (computed on
+their own worker threads, :mod:`shm.monitor.checks`).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time as _time
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from typing import Any
 
-from shm.estimates import format_time
+from shm.estimates import ModalEstimate, format_time
+from shm.monitor.advisor import Advice, Advisor, Entry
+from shm.monitor.checks import InlineWorker, Worker, augmented, run_check, run_diagnosis
+from shm.monitor.compensate import Compensator, at_reference
 from shm.monitor.config import MonitorConfig
 from shm.monitor.detect import Alert, Detector
 from shm.monitor.stages import (
     Monitored,
+    PairOutcome,
     Rejected,
     UpdateOutcome,
     decode,
@@ -51,8 +59,10 @@ class Accepted:
     time: str
     record: dict[str, Any]
     payload: str
-    alerts: list[Alert] = field(default_factory=list)
+    alerts: list[Alert] = field(default_factory=list)  # to publish now
     received: float = 0.0
+    kept: list[dict[str, Any]] = field(default_factory=list)  # recorded only: held, withdrawn
+    advisories: list[dict[str, Any]] = field(default_factory=list)  # inline pipelines only
 
     @property
     def status(self) -> str:
@@ -62,7 +72,8 @@ class Accepted:
         return {"structure": self.structure, "sequence": self.sequence, "time": self.time,
                 "received": self.record["received"], "status": self.status,
                 "reason": self.record["reason"], "record": self.record,
-                "payload": self.payload, "alerts": [a.to_dict() for a in self.alerts]}
+                "payload": self.payload,
+                "alerts": [a.to_dict() for a in self.alerts] + self.kept}
 
 
 @dataclass
@@ -100,9 +111,11 @@ class Pipeline:
     def __init__(self, cfg: MonitorConfig, structures: Mapping[str, Monitored],
                  seen: Callable[[str, int, str], bool],
                  detectors: Mapping[str, Detector] | None = None,
-                 counters: Mapping[str, Mapping[str, int]] | None = None):
+                 counters: Mapping[str, Mapping[str, int]] | None = None,
+                 workers: tuple[Worker, Any] | None = None):
         self.cfg = cfg
         self.structures = dict(structures)
+        self.originals = dict(structures)  # as configured: adoption builds on these
         self.seen = seen
         self.detectors = dict(detectors or {})
         for name, m in self.structures.items():
@@ -114,12 +127,56 @@ class Pipeline:
         self.unknown = Counter()  # rejections whose key names no configured structure
         self._pending: set[tuple[str, int, str]] = set()  # accepted, not yet committed
         self._last: dict[str, UpdateOutcome] = {}  # last usable update: warm start
+        self.workers = workers  # None: checks and diagnoses run inline, in process()
+        self.inline = workers is None and any(m.cfg.advisories.enabled
+                                              for m in self.structures.values())
+        if self.inline:
+            self.workers = (InlineWorker("inline-checks", run_check),
+                            InlineWorker("inline-diagnosis", run_diagnosis))
+        self.wake: Callable[[], None] = lambda: None  # a result is waiting for advise()
+        if self.workers:
+            for w in self.workers:
+                w.on_result = lambda: self.wake()
+        self.compensators: dict[str, Compensator] = {}
+        self.advisors: dict[str, Advisor] = {}
+        for name in self.structures:
+            self._attach(name)
+
+    def _attach(self, name: str) -> None:
+        """Compensator and advisor of ``name``, continuing from its detector's stored extras."""
+        m, det = self.originals[name], self.detectors[name]
+        cfg = m.cfg
+        self.compensators[name] = Compensator.restore(
+            cfg.temperature, cfg.detection.baseline_estimates, det.extra.get("temperature"))
+        state = det.extra.get("advisor") or {}
+        if state.get("adopted"):
+            try:
+                m = augmented(m, state["adopted"])
+            except Exception:
+                log.exception("%s: the adopted model cannot be rebuilt; back to the configured "
+                              "model", name)
+                state = {**state, "adopted": []}
+        self.structures[name] = m
+        self.advisors[name] = Advisor(m, cfg.advisories, cfg.detection, self._submit_check,
+                                      self._submit_diagnosis, state, self.originals[name])
+
+    def _submit_check(self, job) -> bool:
+        return self.workers is not None and self.workers[0].submit(job)
+
+    def _submit_diagnosis(self, job) -> bool:
+        return self.workers is not None and self.workers[1].submit(job)
+
+    def close(self) -> None:
+        """Stop the check and diagnosis workers (a running diagnosis is waited for ≤ 5 s)."""
+        for w in self.workers or ():
+            w.close()
 
     def adopt(self, structure: str, detector: Detector, counters: Mapping[str, int]) -> None:
         """Continue ``structure`` from stored state (a fleet member taking it over)."""
         self.detectors[structure] = detector
         self.counters[structure] = Counter(counters)
         self._last.pop(structure, None)
+        self._attach(structure)
 
     def committed(self) -> None:
         """The last batch is in the store: forget its keys."""
@@ -150,7 +207,21 @@ class Pipeline:
         else:
             counts["accepted"] += 1
             counts[out.status] += 1
+            if self.inline:
+                self._advise_inline(out)
         return out
+
+    def _advise_inline(self, out: Accepted) -> None:
+        """Without workers: apply this estimate's check (and diagnosis) at once."""
+        for _, advice in self.advise():
+            fields = Alert.__dataclass_fields__
+            out.alerts += [Alert(**{k: a[k] for k in fields}) for a in advice.publish]
+            done = {(a["element"], a["parameter"], a["kind"], a["sequence"])
+                    for a in advice.publish + advice.suppressed}
+            out.kept = [k for k in out.kept if (k["element"], k["parameter"], k["kind"],
+                                                k["sequence"]) not in done]
+            out.kept += advice.suppressed
+            out.advisories += advice.advisories
 
     def _stages(self, msg: Message, structure: str | None) -> Outcome:
         if structure is None:
@@ -182,49 +253,124 @@ class Pipeline:
             "residual": result.residual, "expansion": result.expansion, "fit": result.fit,
             "seconds": result.seconds,
         }
-        alerts = self._detect(monitored, record, pairing.missing)
-        return Accepted(structure, sequence, time, record, _text(msg.payload), alerts,
-                        msg.received)
+        channel = monitored.cfg.temperature.channel
+        if channel in estimate.environment:
+            record["temperature_c"] = float(estimate.environment[channel])
+        out = Accepted(structure, sequence, time, record, _text(msg.payload), [],
+                       msg.received)
+        self._detect(monitored, out, pairing, estimate)
+        return out
 
-    def _detect(self, monitored: Monitored, record: dict[str, Any],
-                missing: tuple[int, ...]) -> list[Alert]:
-        det = self.detectors[monitored.name]
+    def _detect(self, monitored: Monitored, out: Accepted, pairing: PairOutcome,
+                estimate: ModalEstimate) -> None:
+        """Compensate, chart, and let the advisor gate the alerts (into ``out``)."""
+        name, record = monitored.name, out.record
+        det, comp, adv = self.detectors[name], self.compensators[name], self.advisors[name]
         alerts: list[Alert] = []
+        held: list[Alert] = []
+        gone: list[Alert] = []
+        missing = pairing.missing
         if record["status"] != "updated":
             note = "not charted: unusable"
         elif missing:
             note = (f"not charted: mode(s) {list(missing)} did not pair; the charts are "
                     f"learned on modes {list(monitored.cfg.modes)}")
         else:
-            alerts = det.observe({"alpha": record["alpha"], "gamma": record["gamma"]},
-                                 record["time"], record["sequence"])
-            note = None
+            learning = det.learning
+            feed, note = comp.observe(record.get("temperature_c"),
+                                      {"alpha": record["alpha"], "gamma": record["gamma"]},
+                                      record["time"], record["sequence"])
+            for h in feed:
+                alerts += det.observe(adv.chart(h.coefficients), h.time, h.sequence)
+            alerts, held, gone = adv.gate(alerts)
+            paired = estimate.modes if len(pairing.measured) == len(estimate.modes) else \
+                tuple(estimate.modes[i] for i in pairing.measured)
+            entry = replace(estimate, modes=paired)
+            if comp.in_use:
+                entry = at_reference(entry, comp.relation, comp.cfg.channel)
+            adv.observe(Entry(record["sequence"], record["time"], entry),
+                        learning and not det.learning)
         record["detection"] = {"charted": note is None, "note": note,
                                "learning": det.learning, "estimates_charted": det.used}
+        if comp.mode != "off":
+            record["detection"]["temperature"] = {
+                "in_use": comp.in_use, "alpha_offset": comp.alpha_offset(
+                    record.get("temperature_c"))} if comp.mode == "learned" else \
+                {"learning": f"{len(comp.held)}/{comp.needed}"}
         record["charts"] = det.chart_values()
-        record["alarms"] = [list(a) for a in det.active()]
-        record["alerts"] = [a.to_dict() for a in alerts]
-        for a in alerts:
+        record["alarms"] = [list(a) for a in det.active() if a not in adv.suppressed]
+        out.alerts = alerts
+        out.kept = [{**a.to_dict(), "state": "held"} for a in held] + \
+            [{**a.to_dict(), "state": "withdrawn"} for a in gone]
+        record["alerts"] = [a.to_dict() for a in alerts] + out.kept
+        for a in alerts + held:
             log.warning("%s %s %s %s alarm %s at %s (sequence %d): EWMA %.4g beyond %.4g",
                         a.structure, a.element, a.parameter, a.kind, a.state, a.time,
                         a.sequence, a.value, a.threshold)
-        return alerts
+
+    # -- advisories -----------------------------------------------------------------------
+
+    def advise(self, final: bool = False) -> list[tuple[str, Advice]]:
+        """Apply finished checks and diagnoses and expire held alarms (``final``: all of them,
+        the service is stopping): what to record and publish, per structure."""
+        if not self.workers:
+            return []
+        outs: dict[str, Advice] = {}
+        checks, diagnoses = self.workers
+        for r in checks.take():
+            if r.structure in self.advisors:
+                outs.setdefault(r.structure, Advice()).extend(
+                    self.advisors[r.structure].checked(r, self.detectors[r.structure]))
+        for r in diagnoses.take():
+            s = r.job.structure
+            if s not in self.advisors:
+                continue
+            out = self.advisors[s].diagnosed(r, self.detectors[s])
+            if out.adopt:
+                self._adopt_model(s, out)
+            outs.setdefault(s, Advice()).extend(out)
+        for s, adv in self.advisors.items():
+            if adv.held:
+                outs.setdefault(s, Advice()).extend(adv.expire(math.inf if final else None))
+        return [(s, o) for s, o in outs.items() if o]
+
+    def _adopt_model(self, structure: str, out: Advice) -> None:
+        """An explained advisory's augmented model becomes the structure's baseline."""
+        adv, new = self.advisors[structure], out.augmented
+        self.structures[structure] = new
+        old = self.detectors[structure]
+        self.detectors[structure] = Detector(structure, new.elements, new.cfg.detection)
+        self.detectors[structure].extra = dict(old.extra)
+        self._last.pop(structure, None)
+        adv.adopted_model(out.adopt, new)
+        log.warning("%s: adopted the augmented model (%s); the charts re-learn their baseline",
+                    structure, ", ".join(f"{e['effect']} at {e['location']}"
+                                         for e in out.adopt))
 
     # -- state ----------------------------------------------------------------------------
 
     def state(self, structure: str, dropped: int = 0) -> dict[str, Any]:
         """Every element's current state, as the queryable answers it."""
-        det = self.detectors[structure]
-        return {"structure": structure, "time": iso(_time.time()),
-                "counters": dict(self.counters[structure]), "dropped": dropped,
-                "learning": det.learning, "estimates_charted": det.used,
-                "elements": det.state(),
-                "active_alarms": [{"element": e, "parameter": p, "kind": k}
-                                  for e, p, k in det.active()]}
+        det, adv = self.detectors[structure], self.advisors[structure]
+        out = {"structure": structure, "time": iso(_time.time()),
+               "counters": dict(self.counters[structure]), "dropped": dropped,
+               "learning": det.learning, "estimates_charted": det.used,
+               "elements": det.state(),
+               "active_alarms": [{"element": e, "parameter": p, "kind": k}
+                                 for e, p, k in det.active() if (e, p, k) not in
+                                 adv.suppressed],
+               "advisories": adv.state(),
+               "temperature": self.compensators[structure].state()}
+        if self.workers:
+            out["advisories"]["workers"] = {w.name: w.counters() for w in self.workers}
+        return out
 
     def snapshot(self, structure: str) -> tuple[dict, dict]:
-        """(detector state, counters) to store with the batch."""
-        return self.detectors[structure].to_dict(), dict(self.counters[structure])
+        """(detector state — with the compensator's and advisor's —, counters) to store."""
+        det = self.detectors[structure]
+        det.extra = {"temperature": self.compensators[structure].to_dict(),
+                     "advisor": self.advisors[structure].to_dict()}
+        return det.to_dict(), dict(self.counters[structure])
 
 
 def _text(payload: bytes) -> str:

@@ -10,7 +10,8 @@ open keeps the process from exiting).
 
 Keys (``p`` the prefix, ``s`` a structure): subscribes ``p/*/modal`` (in a fleet: ``p/s/modal``
 of each structure it owns, see :mod:`shm.monitor.fleet`); publishes ``p/s/alerts``,
-``p/s/rejected``, ``p/s/updates``; answers ``p/s/state``; holds liveliness ``p/s/service``.
+``p/s/advisories`` (:mod:`shm.monitor.advisor`), ``p/s/rejected``, ``p/s/updates``; answers
+``p/s/state``; holds liveliness ``p/s/service``.
 Estimates come through zenoh's advanced subscriber when ``recovery`` is on
 (:mod:`shm.monitor.intake`): nothing published during a short outage of the router is lost.
 """
@@ -27,7 +28,9 @@ from datetime import UTC, datetime
 from typing import Any
 
 from shm.errors import ShmError
+from shm.monitor.checks import start_workers
 from shm.monitor.config import MonitorConfig
+from shm.monitor.deliver import deliver
 from shm.monitor.detect import Detector
 from shm.monitor.fleet import Fleet
 from shm.monitor.intake import Intake, Misses, catch_up
@@ -113,7 +116,12 @@ class Service:
             counters[name] = counts
             if state:
                 log.info("%s: continuing from %d stored estimates", name, self.store.count(name))
-        return Pipeline(self.cfg, self.structures, self.store.seen, detectors, counters)
+        workers = self.pipeline.workers if self.pipeline is not None else \
+            start_workers([m.cfg.advisories for m in self.structures.values()])
+        pipeline = Pipeline(self.cfg, self.structures, self.store.seen, detectors, counters,
+                            workers)
+        pipeline.wake = self._wake
+        return pipeline
 
     def _replay_history(self, chunk: int = 2000) -> None:
         batch = []
@@ -205,6 +213,8 @@ class Service:
                     log.error("worker still busy after %.0f s; %d messages not processed",
                               drain_timeout, len(self.queue))
             self.queue.close()
+            if self.pipeline is not None:
+                self.pipeline.close()
             self._worker_idle.set()
             self._close_links()
             if self.drawer is not None:
@@ -249,8 +259,25 @@ class Service:
                 except Exception:  # never let the worker die
                     log.exception("worker round failed")
                 self._done(len(items))
-            elif self._stopping.is_set():
+            final = not items and self._stopping.is_set()
+            self._advise(final)
+            if final:
                 return
+
+    def _advise(self, final: bool = False) -> None:
+        """Apply finished misfit checks and diagnoses (:mod:`shm.monitor.advisor`); ``final``:
+        alarms still held go out."""
+        try:
+            for s, advice in self.pipeline.advise(final):
+                deliver(s, advice, self.store, self._put, self.viz, self.pipeline.snapshot(s))
+                self._refresh_state(s)
+        except Exception:
+            log.exception("applying advisories failed")
+
+    def _wake(self) -> None:
+        """A check or diagnosis finished: let the worker apply it now."""
+        with self.queue._cv:
+            self.queue._cv.notify_all()
 
     def _done(self, n: int) -> None:
         with self._idle:

@@ -55,6 +55,17 @@ CREATE TABLE IF NOT EXISTS rejected (
     reason TEXT NOT NULL,
     size INTEGER NOT NULL
 );
+CREATE TABLE IF NOT EXISTS advisories (
+    id INTEGER PRIMARY KEY,
+    structure TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    verdict TEXT,
+    time TEXT,
+    first_sequence INTEGER,
+    last_sequence INTEGER,
+    published INTEGER NOT NULL,
+    advisory TEXT NOT NULL
+);
 CREATE TABLE IF NOT EXISTS state (
     structure TEXT PRIMARY KEY,
     detector TEXT,
@@ -66,14 +77,19 @@ MAX_REASON = 500
 
 @dataclass
 class Batch:
-    """What one worker round writes: estimates (each with its alerts), rejections, states."""
+    """What one worker round writes: estimates (each with its alerts), rejections, states —
+    or, applying an advisory, alert decisions (alerts of stored estimates: released after being
+    held, or suppressed) and advisories."""
 
     estimates: list[dict[str, Any]] = field(default_factory=list)  # keys: see Store.write
     rejected: list[dict[str, Any]] = field(default_factory=list)
     states: dict[str, tuple[dict | None, dict]] = field(default_factory=dict)
+    alerts: list[dict[str, Any]] = field(default_factory=list)
+    advisories: list[dict[str, Any]] = field(default_factory=list)
 
     def __bool__(self) -> bool:
-        return bool(self.estimates or self.rejected or self.states)
+        return bool(self.estimates or self.rejected or self.states or self.alerts
+                    or self.advisories)
 
 
 class Store:
@@ -119,11 +135,19 @@ class Store:
                 if rowid is None:
                     continue
                 for a in e.get("alerts", []):
-                    self.db.execute(
-                        "INSERT INTO alerts (estimate_id, structure, element, parameter, kind, "
-                        "severity, state, time, sequence, alert) VALUES (?,?,?,?,?,?,?,?,?,?)",
-                        (rowid, a["structure"], a["element"], a["parameter"], a["kind"],
-                         a["severity"], a["state"], a["time"], a["sequence"], json.dumps(a)))
+                    self._alert(rowid, a)
+            for a in batch.alerts:
+                row = self.db.execute("SELECT id FROM estimates WHERE structure=? AND "
+                                      "sequence=? AND time=?",
+                                      (a["structure"], a["sequence"], a["time"])).fetchone()
+                self._alert(row[0] if row else None, a)
+            for v in batch.advisories:
+                seq = v.get("sequence") or [None, None]
+                self.db.execute(
+                    "INSERT INTO advisories (structure, kind, verdict, time, first_sequence, "
+                    "last_sequence, published, advisory) VALUES (?,?,?,?,?,?,?,?)",
+                    (v["structure"], v.get("kind", "advisory"), v.get("verdict"), v.get("time"),
+                     seq[0], seq[-1], int(bool(v.get("publish"))), json.dumps(v)))
             self.db.executemany(
                 "INSERT INTO rejected (structure, key, received, reason, size) "
                 "VALUES (?,?,?,?,?)",
@@ -137,6 +161,13 @@ class Store:
                     (structure, None if detector is None else json.dumps(detector),
                      json.dumps(counters)))
         return ids
+
+    def _alert(self, estimate_id: int | None, a: dict[str, Any]) -> None:
+        self.db.execute(
+            "INSERT INTO alerts (estimate_id, structure, element, parameter, kind, "
+            "severity, state, time, sequence, alert) VALUES (?,?,?,?,?,?,?,?,?,?)",
+            (estimate_id, a["structure"], a["element"], a["parameter"], a["kind"],
+             a["severity"], a["state"], a["time"], a["sequence"], json.dumps(a)))
 
     def close(self) -> None:
         """Checkpoint the WAL into the database file and close."""
@@ -173,6 +204,16 @@ class Store:
             sql, args = sql + " WHERE structure=?", (structure,)
         return [json.loads(a) for (a,) in self.db.execute(sql + " ORDER BY time, id", args)]
 
+    def advisories(self, structure: str | None = None, published: bool | None = None
+                   ) -> list[dict[str, Any]]:
+        """Recorded diagnoses and advisories in order (``published``: only those, or not)."""
+        sql, args = "SELECT advisory FROM advisories WHERE 1=1", []
+        if structure:
+            sql, args = sql + " AND structure=?", [structure]
+        if published is not None:
+            sql, args = sql + " AND published=?", args + [int(published)]
+        return [json.loads(a) for (a,) in self.db.execute(sql + " ORDER BY id", args)]
+
     def rejected(self, structure: str | None = None) -> list[dict[str, Any]]:
         sql = "SELECT structure, key, received, reason, size FROM rejected"
         args: tuple = ()
@@ -187,6 +228,12 @@ class Store:
             return self.db.execute("SELECT COUNT(*) FROM estimates WHERE structure=?",
                                    (structure,)).fetchone()[0]
         return self.db.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
+
+    def payloads(self, structure: str, first: int, last: int) -> list[str]:
+        """The received estimates with sequences ``first``…``last``, in order."""
+        return [p for (p,) in self.db.execute(
+            "SELECT payload FROM estimates WHERE structure=? AND sequence BETWEEN ? AND ? "
+            "ORDER BY sequence, id", (structure, first, last))]
 
     def keys(self, structure: str) -> list[tuple[int, str]]:
         """(sequence, time) of every stored estimate of ``structure``."""

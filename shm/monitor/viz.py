@@ -11,6 +11,8 @@ Entity paths (``s`` the structure, ``e`` an element)::
     /s/fit/residual, /s/fit/modes           CMCM relative residual; [paired, unpaired, missing]
     /s/input/counts                  Scalars [accepted, unusable, rejected, duplicates, dropped]
     /s/map                                      LineStrips2D coloured by α (red: stiffness lost)
+    /s/advisories                               TextLog: model-form advisories, adoptions
+    /s/advisories/misfit                        Scalars [before, after]: diagnosis misfit/noise
 
 The same :class:`RerunSink` draws live batches and rebuilds a recording from the store.
 """
@@ -266,8 +268,36 @@ class RerunSink:
         text = (f"{a['element']} {a['parameter']} {a['kind']} alarm {a['state']} "
                 f"({a['severity']}): EWMA {a['value']:+.4g}, limit {a['threshold']:+.4g}, "
                 f"baseline {a['baseline_mean']:+.4g}, sequence {a['sequence']}")
+        if a["state"] == "held":
+            text += " (held: the model's misfit is being checked)"
+        elif a.get("explained_by") is not None:
+            text += f" (explained by advisory {a['explained_by']}: {a.get('effects', '')})"
+        elif a.get("held_ms") is not None:
+            text += f" (after {a['held_ms']:.0f} ms held)"
         self.rec.set_time(TIMELINE, timestamp=_time64(a["time"]))
         self.rec.log(f"/{a['structure']}/alarms", rr.TextLog(text, level=level))
+
+    def alerts(self, alerts: Sequence[Mapping[str, Any]]) -> None:
+        """Alarm decisions made after their estimate was drawn (released or suppressed)."""
+        if not self.enabled:
+            return
+        for a in alerts:
+            if a["structure"] in self.structures:
+                self._alert(a)
+
+    def advisory(self, body: Mapping[str, Any]) -> None:
+        """A published advisory (or its resolution, or an adoption) as an event."""
+        s = body["structure"]
+        if not self.enabled or s not in self.structures or not body.get("time"):
+            return
+        rr = self.rr
+        self.rec.set_time(TIMELINE, timestamp=_time64(body["time"]))
+        self.rec.log(f"/{s}/advisories", rr.TextLog(advisory_text(body), level="WARN"))
+        before, after = body.get("fit_before"), body.get("fit_after")
+        if before:
+            self.rec.log(f"/{s}/advisories/misfit", rr.Scalars(
+                [_nan(before.get("misfit_ratio")),
+                 _nan((after or {}).get("misfit_ratio"))]))
 
     def counts(self, structure: str, time: str | None, counters: Mapping[str, int]) -> None:
         """Cumulative input counts of a structure at measurement time ``time``."""
@@ -286,6 +316,37 @@ class RerunSink:
             log.warning("Rerun: %s", exc)
         finally:
             self.rec.disconnect()
+
+
+def advisory_text(body: Mapping[str, Any]) -> str:
+    """One paragraph for an advisory body (see :mod:`shm.monitor.advisor`)."""
+    kind, verdict = body.get("kind"), body.get("verdict")
+    if kind == "resolved":
+        return f"advisory {body.get('previous')} resolved: {body.get('note', '')}"
+    seq = body.get("sequence") or ["?", "?"]
+    head = (f"advisory {body['id']} ({body.get('trigger')}, estimates {seq[0]}–{seq[-1]}): "
+            f"model-form {verdict}")
+    parts = [head]
+    for e in body.get("effects", []):
+        where = e["location"] + (f".{e['dof']}" if e.get("dof") else "")
+        parts.append(f"{e['effect']} at {where}: {e['value']:.4g} ± {e['std']:.2g} "
+                     f"{e['units']}")
+    fb, fa = body.get("fit_before") or {}, body.get("fit_after") or {}
+    if fb.get("misfit_ratio") is not None:
+        parts.append(f"misfit {fb['misfit_ratio']:.3g}× noise"
+                     + (f" → {fa['misfit_ratio']:.3g}×" if fa.get("misfit_ratio") is not None
+                        else ""))
+    moved = [f"{e} α {v['before']:+.1%}→{v['after']:+.1%}"
+             for e, v in (body.get("attributed") or {}).get("alpha", {}).items()
+             if v.get("before") is not None and v.get("after") is not None]
+    if moved:
+        parts.append("attributed: " + ", ".join(moved[:6]))
+    if body.get("suppressed_alarms"):
+        parts.append("alarms explained (not raised): " + ", ".join(
+            f"{a['element']} {a['parameter']} {a['kind']}" for a in body["suppressed_alarms"]))
+    if body.get("adopted"):
+        parts.append("augmented model adopted: the charts re-learn their baseline")
+    return "; ".join(parts)
 
 
 def rebuild(structures: Mapping[str, Monitored], records: Iterable[Mapping[str, Any]],

@@ -1,0 +1,304 @@
+"""The advisories' computations, off the service's worker thread: misfit checks and diagnoses.
+
+- :class:`MisfitCheck`: the diagnosis's *detect* step on one estimate — the model's own
+  stiffness+damping fit (masses fixed, the service's CMCM test vectors), its weighted misfit T
+  against what the estimate's stated noise explains (:func:`shm.misfit.fit`): a p-value and the
+  ratio T/E[T] (about 1 under noise alone). 7 ms on the paper's beam with complete shapes.
+- :func:`run_diagnosis`: :func:`shm.diagnose.diagnose` on a window of recent estimates.
+- :class:`Worker`: a thread with a bounded queue; ``submit`` never blocks (a full queue drops
+  the job, counted); results wait in an outbox the service's worker empties.
+- :func:`augmented`: the structure with an advisory's effects built into its model (adoption).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from shm import physics
+from shm.cmcm import prepare
+from shm.diagnosis_report import Diagnosis, Effect
+from shm.errors import ShmError
+from shm.estimates import ModalEstimate
+from shm.misfit import fit
+from shm.modal import model_modes
+from shm.model import FAMILIES, Model
+from shm.monitor.stages import Monitored
+from shm.noise import combine
+
+log = logging.getLogger(__name__)
+
+
+class MisfitCheck:
+    """Is one estimate's misfit with the model's own parameterization beyond its noise?"""
+
+    def __init__(self, monitored: Monitored, shape_noise: float | None = None):
+        self.model = monitored.model
+        self.base_model = physics.restrict(monitored.model, ("stiffness", "damping"))
+        self.baseline = prepare(self.base_model, test_vectors=monitored.baseline.test_vectors)
+        self.own = {f: set(self.base_model.family(f).names) for f in FAMILIES}
+        self.shape_noise = shape_noise
+
+    def run(self, estimate: ModalEstimate) -> tuple[float, float]:
+        """(p-value, T/E[T]) of the fit to ``estimate``."""
+        meas, noise, _ = combine(self.model, [estimate], self.shape_noise)
+        f = fit(self.base_model, self.baseline, meas, noise, tuple(FAMILIES), self.own)
+        return float(f.misfit.p_value), float(f.misfit.ratio)
+
+
+@dataclass(frozen=True)
+class CheckJob:
+    structure: str
+    generation: int  # the structure's model generation: results of an older one are stale
+    sequence: int
+    estimate: ModalEstimate
+    check: MisfitCheck
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    structure: str
+    generation: int
+    sequence: int
+    p_value: float
+    ratio: float
+    seconds: float
+    error: str | None = None
+
+
+def run_check(job: CheckJob) -> CheckResult:
+    start = time.perf_counter()
+    try:
+        p, ratio = job.check.run(job.estimate)
+        error = None
+    except Exception as exc:  # a check that cannot run says nothing: within noise
+        p, ratio, error = 1.0, float("nan"), f"{type(exc).__name__}: {exc}"
+    return CheckResult(job.structure, job.generation, job.sequence, p, ratio,
+                       time.perf_counter() - start, error)
+
+
+@dataclass(frozen=True)
+class DiagnosisJob:
+    structure: str
+    generation: int
+    id: int
+    trigger: str  # misfit | alarm | commissioning | periodic
+    estimates: tuple[ModalEstimate, ...]
+    monitored: Monitored  # as watched now
+    original: Monitored  # as configured (an augmented model is built on it)
+    adopted: tuple[dict, ...]  # effects adopted so far
+    significance: float
+    shape_noise: float | None
+    charted: int  # the structure's charted estimates when it was submitted
+    submitted: float  # time.monotonic()
+
+    @property
+    def sequences(self) -> list[int]:
+        return [-1 if e.sequence is None else e.sequence for e in self.estimates]
+
+
+@dataclass(frozen=True)
+class DiagnosisResult:
+    job: DiagnosisJob
+    diagnosis: Diagnosis | None
+    error: str | None
+    seconds: float
+    augmented: Monitored | None = None  # explained: the structure with the effects built in
+    delta: dict[str, dict[str, float]] | None = None  # the service's α, γ: own − augmented
+
+
+def run_diagnosis(job: DiagnosisJob) -> DiagnosisResult:
+    """Diagnose the window; when explained, also build the augmented structure and measure
+    what the effects put on each element's α and γ *as the service updates them* (the
+    diagnosis's own fit weights the equations by their noise and carries a prior, so its
+    element coefficients differ from the service's under a misfit)."""
+    from shm.diagnose import diagnose
+
+    start = time.perf_counter()
+    aug = delta = None
+    try:
+        m = job.monitored
+        d = diagnose(m.model, list(job.estimates), baseline=m.baseline,
+                     significance=job.significance, shape_noise=job.shape_noise)
+        error = None
+        effects = [e.to_dict() for e in d.effects if e.effect in ADOPTABLE]
+        if d.explained and effects:
+            aug = augmented(job.original, [*job.adopted, *effects])
+            delta = coefficient_change(m, aug, job.estimates)
+    except Exception as exc:
+        log.exception("diagnosis of %s failed", job.structure)
+        d, error = None, f"{type(exc).__name__}: {exc}"
+    return DiagnosisResult(job, d, error, time.perf_counter() - start, aug, delta)
+
+
+def failed_diagnosis(job: DiagnosisJob, why: str) -> DiagnosisResult:
+    return DiagnosisResult(job, None, why, 0.0)
+
+
+def coefficient_change(own: Monitored, other: Monitored, estimates: Sequence[ModalEstimate]
+                       ) -> dict[str, dict[str, float]]:
+    """Mean α and γ the service's update gives with ``own`` minus with ``other``, over the
+    estimates both can use."""
+    from shm.cmcm import Measurement
+    from shm.monitor.stages import pair, run_update
+
+    sums: dict[str, dict[str, float]] = {"alpha": {}, "gamma": {}}
+    n = 0
+    last: dict[int, Any] = {}
+    for est in estimates:
+        results = []
+        for k, m in enumerate((own, other)):
+            meas = Measurement.from_estimate(m.model, est)
+            r = run_update(m, meas, pair(meas, est.dofs, m), False, last.get(k))
+            if r.usable:
+                last[k] = r
+            results.append(r)
+        if not all(r.usable for r in results):
+            continue
+        n += 1
+        for p in sums:
+            a, b = getattr(results[0], p), getattr(results[1], p)
+            for e in set(a) & set(b):
+                sums[p][e] = sums[p].get(e, 0.0) + a[e] - b[e]
+    return {p: {e: v / n for e, v in sums[p].items()} for p in sums} if n else \
+        {"alpha": {}, "gamma": {}}
+
+
+class Worker:
+    """One thread working through a bounded queue of jobs; results wait in ``take()``."""
+
+    def __init__(self, name: str, handler: Callable[[Any], Any], size: int):
+        self.name, self.handler = name, handler
+        self._jobs: queue.Queue = queue.Queue(maxsize=size)
+        self._done: deque = deque()
+        self._stop = threading.Event()
+        self.submitted = self.dropped = self.finished = 0
+        self.running = False
+        self.on_result: Callable[[], None] = lambda: None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Any) -> bool:
+        """Queue ``job``; False (and counted as dropped) when the queue is full or closed."""
+        if self._stop.is_set():
+            self.dropped += 1
+            return False
+        try:
+            self._jobs.put_nowait(job)
+        except queue.Full:
+            self.dropped += 1
+            return False
+        self.submitted += 1
+        return True
+
+    def take(self) -> list[Any]:
+        out = []
+        while self._done:
+            out.append(self._done.popleft())
+        return out
+
+    @property
+    def waiting(self) -> int:
+        return self._jobs.qsize()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                job = self._jobs.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.running = True
+            try:
+                self._done.append(self.handler(job))
+            except Exception:
+                log.exception("%s: job failed", self.name)
+            finally:
+                self.running = False
+                self.finished += 1
+            self.on_result()
+
+    def close(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+
+    def counters(self) -> dict[str, int]:
+        return {"submitted": self.submitted, "dropped": self.dropped,
+                "finished": self.finished, "waiting": self.waiting}
+
+
+class InlineWorker:
+    """The :class:`Worker` interface, computing at ``submit`` (a pipeline without threads)."""
+
+    def __init__(self, name: str, handler: Callable[[Any], Any]):
+        self.name, self.handler = name, handler
+        self._done: list[Any] = []
+        self.submitted = self.finished = 0
+        self.on_result: Callable[[], None] = lambda: None
+
+    def submit(self, job: Any) -> bool:
+        self.submitted += 1
+        self._done.append(self.handler(job))
+        self.finished += 1
+        return True
+
+    def take(self) -> list[Any]:
+        out, self._done = self._done, []
+        return out
+
+    def close(self, timeout: float = 0.0) -> None:
+        pass
+
+    def counters(self) -> dict[str, int]:
+        return {"submitted": self.submitted, "finished": self.finished}
+
+
+def start_workers(advised: Sequence[Any]) -> tuple[Worker, Any] | None:
+    """The check thread and the diagnosis worker (a child process unless configured not to)
+    for structures with these advisory settings (None when none has advisories on)."""
+    from shm.monitor.offload import ProcessWorker
+
+    advised = [a for a in advised if a.enabled]
+    if not advised:
+        return None
+    size = max(a.queue for a in advised)
+    diagnoses = ProcessWorker("shm-diagnosis", "shm.monitor.checks:run_diagnosis", size,
+                              failed_diagnosis) if any(a.process for a in advised) \
+        else Worker("shm-diagnosis", run_diagnosis, size)
+    return Worker("shm-checks", run_check, 64), diagnoses
+
+
+# ----------------------------------------------------------------------------- adoption
+
+ADOPTABLE = tuple(e for e in physics.EFFECTS if e != "temperature-stiffness")
+
+
+def augmented_model(model: Model, effects: Sequence[Effect | dict]) -> Model:
+    """``model`` with the named effects built in at their values (as fixed physics)."""
+    from shm.monitor.truth import Hidden, truth_model
+
+    hidden = []
+    for e in effects:
+        d = e.to_dict() if isinstance(e, Effect) else dict(e)
+        if d["effect"] not in ADOPTABLE:
+            continue
+        hidden.append(Hidden(0.0, d["effect"], d["location"], float(d["value"]), d.get("dof"),
+                             d.get("element"), d.get("to")))
+    return truth_model(model, tuple(hidden))
+
+
+def augmented(monitored: Monitored, effects: Sequence[Effect | dict]) -> Monitored:
+    """The structure watched with the augmented model: new CMCM baseline and reference modes."""
+    cfg = monitored.cfg
+    model = augmented_model(monitored.model, effects)
+    if model is monitored.model:
+        raise ShmError("no effect of the advisory can be built into the model", cfg.name)
+    baseline = prepare(model, n_modes=cfg.test_modes, family=cfg.family)
+    modes = model_modes(model, cfg.test_modes, family=cfg.family)
+    reference = modes.select([m - 1 for m in cfg.modes])
+    return Monitored(cfg, model, baseline, reference)
