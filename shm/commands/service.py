@@ -54,13 +54,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--linger", type=float, default=0.0,
                    help="seconds to keep the cache after the last estimate")
     p.add_argument("--wait", type=float, default=5.0, help="seconds to wait for a subscriber")
+    p.add_argument("--source", default="modes", choices=("modes", "recordings"),
+                   help="modes: perturbed exact modes; recordings: identified by SSI-COV from "
+                   "simulated ambient records of the truth (seconds each)")
+    p.add_argument("--record-seconds", type=float, default=120.0,
+                   help="recordings: length of each ambient record")
+    p.add_argument("--record-noise", type=float, default=2.0,
+                   help="recordings: sensor noise, %% of each channel's RMS")
+    p.add_argument("--hidden", action="append", default=[],
+                   metavar="DAY:EFFECT:LOCATION[.DOF]:VALUE",
+                   help="physics the model leaves out from DAY on, e.g. "
+                   "12:support-spring:n0.rz:2e6 (repeatable)")
+    p.add_argument("--temperature-swing", type=float, default=None, metavar="PERCENT",
+                   help="a seasonal temperature series (environment.temperature_c) making "
+                   "every element's stiffness swing by ±PERCENT")
+    p.add_argument("--season-days", type=float, default=365.0,
+                   help="period of the seasonal temperature cycle")
     _tls_arguments(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("demo", help="service + simulator on loopback: damage found on the beam",
                        description="Runs a damage scenario on the paper's beam over simulated "
                        "months in under a minute; prints a summary and writes demo.rrd.")
-    p.add_argument("--rrd", default="demo.rrd", help="Rerun file to write ('' for none)")
+    p.add_argument("--rrd", default=None, help="Rerun file to write ('' for none; default "
+                   "demo.rrd, or concealed.rrd with --concealed)")
+    p.add_argument("--concealed", action="store_true",
+                   help="the beam's clamp loosens (physics the model lacks): naive update, "
+                   "diagnosis, advisory, fit before and after")
+    p.add_argument("--no-adopt", action="store_true",
+                   help="--concealed: do not adopt the augmented model")
     p.add_argument("--store", help="keep the history in this SQLite file (default: temporary)")
     p.add_argument("--days", type=float, default=140.0)
     p.add_argument("--rate", type=float, default=400.0, help="estimates per second")
@@ -328,6 +350,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from shm.monitor.simulate import Noise as SimNoise
     from shm.monitor.simulate import Scenario, beam_damage, parse_damage, publish, subset_dofs
     from shm.monitor.transport import open_session
+    from shm.monitor.truth import Temperature, parse_hidden
 
     connect, cfg_prefix = _endpoints(args)
     prefix = args.prefix or cfg_prefix
@@ -338,13 +361,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     damage = () if args.healthy else tuple(parse_damage(d) for d in args.damage) \
         if args.damage else beam_damage()
     dofs = None if args.dofs == "all" else subset_dofs(load_model(model).dofs, args.dofs)
+    for name in ("record_seconds", "season_days"):
+        if getattr(args, name) <= 0:
+            raise ShmError("must be > 0", f"--{name.replace('_', '-')}")
+    temperature = None if args.temperature_swing is None else \
+        Temperature.swing(args.temperature_swing, period_days=args.season_days)
     scenario = Scenario(structure=args.structure, model=model, modes=args.modes,
                         interval=timedelta(hours=args.interval_hours), count=args.count,
                         damage=damage, dofs=dofs, p_missing=args.missing,
                         p_spurious=args.spurious, bad_every=args.bad_every, seed=args.seed,
                         first_sequence=args.first_sequence,
                         noise=SimNoise(args.noise_frequency, args.noise_damping,
-                                       args.noise_shape))
+                                       args.noise_shape),
+                        hidden=tuple(parse_hidden(h) for h in args.hidden),
+                        temperature=temperature, source=args.source,
+                        record_seconds=args.record_seconds, record_noise=args.record_noise)
     session = open_session(_client_zenoh(args, connect))
     try:
         counts = publish(session, scenario, prefix or "shm", rate=args.rate, cache=args.cache,
@@ -363,15 +394,36 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from shm.monitor.simulate import subset_dofs
 
     if not args.verbose:  # the summary table reports the alarms
-        logging.getLogger("shm.monitor.pipeline").setLevel(logging.ERROR)
+        for name in ("shm.monitor.pipeline", "shm.monitor.deliver"):
+            logging.getLogger(name).setLevel(logging.ERROR)
+    if args.concealed:
+        return _demo_concealed(args)
+    rrd = "demo.rrd" if args.rrd is None else args.rrd
     dofs = None if args.dofs == "all" else subset_dofs(load_model("paper-beam").dofs, args.dofs)
     scenario = demo_scenario(days=args.days, seed=args.seed, dofs=dofs)
-    result = run_demo(rrd=args.rrd or None, store=args.store, rate=args.rate,
+    result = run_demo(rrd=rrd or None, store=args.store, rate=args.rate,
                       scenario=scenario)
     if args.json:
         print(json.dumps(result.to_dict(), indent=1))
     else:
         print(summary_table(result))
+    return 0
+
+
+def _demo_concealed(args: argparse.Namespace) -> int:
+    from shm.monitor.concealed import concealed_scenario, run_concealed, story
+
+    rrd = "concealed.rrd" if args.rrd is None else args.rrd
+    days = 30.0 if args.days == 140.0 else args.days  # the damage demo's default is long
+    if days <= 13:
+        raise ShmError("the clamp loosens on day 12: give more days", "--days")
+    result = run_concealed(rrd=rrd or None, rate=min(args.rate, 100.0),
+                           adopt=not args.no_adopt, store=args.store,
+                           scenario=concealed_scenario(days, args.seed + 2))
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=1))
+    else:
+        print(story(result))
     return 0
 
 

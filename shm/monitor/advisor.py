@@ -121,6 +121,7 @@ class Advisor:
         self.last_check = -math.inf
         self.beyond = self.within = 0
         self.last_within = -1  # sequence of the last check within noise
+        self.onset = -1  # sequence of the first check beyond noise of the current run
         self.last_p: float | None = None
         self.last_ratio: float | None = None
         self.generation = 0
@@ -228,6 +229,8 @@ class Advisor:
         beyond = r.p_value < self.cfg.significance
         if beyond:
             self.counters["checks_beyond"] += 1
+            if self.beyond == 0:
+                self.onset = r.sequence
             self.beyond, self.within = self.beyond + 1, 0
         else:
             self.beyond, self.within, self.last_within = 0, self.within + 1, r.sequence
@@ -235,7 +238,10 @@ class Advisor:
         if not beyond:  # the elements' own coefficients explain the data: genuine
             out.publish += [self._release(h, {"p_value": r.p_value}) for h in mine]
             self.held = [h for h in self.held if h not in mine]
-        since = [e for e in self.window if e.sequence > self.last_within]
+        # the window: estimates from the first check of this run beyond noise on (those
+        # between the last check within noise and it are in doubt: a mixed window averages
+        # two states)
+        since = [e for e in self.window if e.sequence >= self.onset]
         if beyond and mine and self.pending is None:
             self._diagnose("alarm", since[-self.cfg.window:])
         elif beyond and self.beyond >= self.cfg.persistence and self._due():
@@ -425,7 +431,7 @@ class Advisor:
             "estimates": len(seqs), "verdict": "failed" if d is None else d.verdict,
             "mismatch": bool(d and d.mismatch), "explained": bool(d and d.explained),
             "effects": [] if d is None else [e.to_dict() for e in d.effects],
-            "location": [] if d is None else [s.to_dict() for s in d.location[:6]],
+            "location": [] if d is None else [s.to_dict() for s in d.location[:15]],
             "fit_before": None if d is None else _fit(d.fit_before),
             "fit_after": None if d is None or d.fit_after is None else _fit(d.fit_after),
             "attributed": {p: {e: {"before": (d.alpha_before if p == "alpha" else

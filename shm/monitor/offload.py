@@ -73,6 +73,12 @@ class ProcessWorker:
         self._jobs.put((self._next, job))
         return True
 
+    def warm(self) -> None:
+        """Start the child now (it takes about a second to import what it needs)."""
+        with self._lock:
+            if not self._closed and self._proc is None:
+                self._proc = self._start()
+
     def take(self) -> list[Any]:
         out = []
         while self._done:

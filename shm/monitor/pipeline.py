@@ -282,6 +282,8 @@ class Pipeline:
                                       record["time"], record["sequence"])
             for h in feed:
                 alerts += det.observe(adv.chart(h.coefficients), h.time, h.sequence)
+            if adv.charted == det.cfg.baseline_estimates // 2 and self.workers:
+                getattr(self.workers[1], "warm", lambda: None)()  # ready for commissioning
             alerts, held, gone = adv.gate(alerts)
             paired = estimate.modes if len(pairing.measured) == len(estimate.modes) else \
                 tuple(estimate.modes[i] for i in pairing.measured)
