@@ -11,7 +11,8 @@ zenoh:
   #                              # certificates: deploy/make-certs.sh; a site: deploy/monitor.yaml
   wait_for_router: true          # client mode: start before the router, connect once it is up
   retry: {initial_ms: 200, max_ms: 2000}   # reconnection back-off after the router went away
-key_prefix: shm                  # subscribes shm/*/modal; publishes shm/<s>/alerts|rejected|updates
+key_prefix: shm                  # subscribes shm/*/modal; publishes shm/<s>/alerts|advisories|
+                                 # rejected|updates
 
 structures:
   paper-beam:
@@ -24,6 +25,7 @@ structures:
     max_frequency_error: 0.15    # ... and |Δf|/f at most this
     expansion: auto              # complete | guyan | serep | dynamic | auto (dynamic on subsets)
     # detection: {...}           # per-structure overrides of the detection settings below
+    # advisories: {adopt: true}  # ... of the advisories, and temperature: {...}
 
 detection:
   baseline_estimates: 100        # charted estimates that learn each chart's mean and scatter
@@ -35,6 +37,39 @@ detection:
   clear_after: 5                 # estimates back inside before it is cleared
   limits: {alpha_min: -0.2, gamma_max: 0.1}   # absolute limits (critical alarms)
   # element_limits: {e10: {alpha_min: -0.3}}
+
+# Model-form advisories (shm/monitor/advisor.py): every estimate's misfit with the model's own
+# stiffness+damping fit is checked against the noise the estimate states (std_frequency_hz,
+# std_damping_ratio, std_shape); when it stays beyond noise the service diagnoses recent
+# estimates (as shm diagnose does) and publishes shm/<structure>/advisories — which physics the
+# model leaves out, where and how large, the fit before and after — instead of the element
+# alarms it explains (those are recorded as suppressed, never published). Alarms raised while
+# the misfit is in question wait for the check (about 10 ms) or the diagnosis (about 1 s).
+advisories:
+  enabled: true
+  significance: 0.001            # a check (and the diagnosis) is beyond noise below this p
+  persistence: 3                 # checks beyond noise in a row before the diagnosis runs
+  clear_after: 10                # checks within noise in a row resolve a standing advisory
+  window: 6                      # estimates diagnosed together: the latest, since the misfit rose
+  check_interval: 0.05           # s between routine checks (an estimate raising an alarm: at once)
+  rediagnose_every: 500          # estimates between diagnoses of a standing misfit, and of the
+                                 # latest window (0: only at the end of the baseline period)
+  hold_seconds: 30               # alarms held for a diagnosis go out after this at the latest
+  adopt: false                   # true: an explained advisory's augmented model becomes the
+                                 # structure's baseline (recorded; the charts re-learn on it)
+  queue: 2                       # diagnoses waiting for their worker; more are dropped (counted)
+  process: true                  # diagnoses in a child process (false: a thread of this one)
+  shape_noise: null              # relative std of a shape entry for estimates stating none
+                                 # (null: 0.002)
+
+# Stiffness–temperature compensation (shm/monitor/compensate.py): over the baseline period the
+# service learns one κ (K(T) = (1 + κ(T − T_ref))·K) from the estimates' temperature channel and
+# charts every α brought to T_ref, so a seasonal stiffness swing raises no alarm and a loss
+# hidden inside it still does. A stream without the channel is charted as it comes.
+temperature:
+  compensate: true
+  channel: temperature_c         # environment channel of the estimates (°C)
+  min_range_c: 2.0               # the baseline period must span this much to learn κ
 
 store:
   path: ../monitor-store/monitor.sqlite

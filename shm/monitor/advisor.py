@@ -14,14 +14,16 @@ Per structure, on the service's worker thread (the computations run on their own
    ``persistence`` consecutive checks beyond noise, for a held alarm beyond noise, at the end of
    the baseline period (commissioning) and every ``rediagnose_every`` charted estimates.
 4. **Advise.** A mismatch is published on ``<prefix>/<structure>/advisories`` when its verdict
-   or effects changed. When explained, the elements whose α or γ the effects account for
-   (as the service's own update sees them, with and without the effects) are *attributed*:
-   from then on their charts see α − c, c = Δ − Δ₀ + c₀ with Δ what the effects put on α now,
-   Δ₀ what they put there in the baseline period (Δ when the window reaches back into it) and
-   c₀ the correction the charts learned with; held alarms on them whose corrected EWMA is back
-   inside its limit are suppressed — recorded with the advisory, never published. With
-   ``adopt`` the augmented model becomes the structure's baseline instead (the charts re-learn).
-   Checks within noise ``clear_after`` times in a row resolve the advisory.
+   or effects changed. When explained, Δ — what the effects put on each element's α and γ as
+   the service's own update sees them (the window updated with and without them) — is taken
+   out of the charts: they see α − c, c = Δ − Δ₀ + c₀ with Δ₀ what the effects put there in
+   the baseline period (Δ when the window reaches back into it) and c₀ the correction the
+   charts learned with; the elements with |Δ| beyond the dead band are reported as
+   *attributed*. Held alarms whose corrected EWMA is back inside its limit (give or take 3
+   standard errors of Δ) are suppressed — recorded with the advisory, never published; the
+   others go out, annotated with the advisory. With ``adopt`` the augmented model becomes the
+   structure's baseline instead (the charts re-learn). Checks within noise ``clear_after``
+   times in a row resolve the advisory.
 """
 
 from __future__ import annotations
@@ -30,11 +32,19 @@ import math
 import time
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
-from shm.diagnosis_report import Diagnosis
-from shm.estimates import ModalEstimate, format_time
+from shm.monitor.advice import (
+    PARAMETERS,
+    Advice,
+    Entry,
+    HeldAlert,
+    advisory_body,
+    alert_key,
+    combine,
+    effects_text,
+    zero,
+)
 from shm.monitor.checks import (
     ADOPTABLE,
     CheckJob,
@@ -44,52 +54,10 @@ from shm.monitor.checks import (
     MisfitCheck,
 )
 from shm.monitor.config import AdvisoryConfig, DetectionConfig
-from shm.monitor.detect import Alert, Detector
+from shm.monitor.detect import DIRECTION, Alert, Detector
 from shm.monitor.stages import Monitored
 
-PARAMETERS = ("alpha", "gamma")
-
-
-@dataclass(frozen=True)
-class Entry:
-    """A charted estimate the diagnosis may use: paired modes only, at T_ref."""
-
-    sequence: int
-    time: str
-    estimate: ModalEstimate
-
-
-@dataclass
-class HeldAlert:
-    alert: Alert
-    since: float  # time.monotonic() when held
-
-
-@dataclass
-class Advice:
-    """What applying a worker's result decided: alerts to publish now, alerts suppressed,
-    advisory rows to record (``publish`` set on the ones to put on the advisories key), and an
-    augmented model to adopt."""
-
-    publish: list[dict[str, Any]] = field(default_factory=list)
-    suppressed: list[dict[str, Any]] = field(default_factory=list)
-    advisories: list[dict[str, Any]] = field(default_factory=list)
-    adopt: list[dict[str, Any]] | None = None
-    augmented: Monitored | None = None
-
-    def extend(self, other: Advice) -> None:
-        self.publish += other.publish
-        self.suppressed += other.suppressed
-        self.advisories += other.advisories
-        if other.adopt:
-            self.adopt, self.augmented = other.adopt, other.augmented
-
-    def __bool__(self) -> bool:
-        return bool(self.publish or self.suppressed or self.advisories or self.adopt)
-
-
-def _zero() -> dict[str, dict[str, float]]:
-    return {p: {} for p in PARAMETERS}
+__all__ = ["Advice", "Advisor", "Entry"]
 
 
 class Advisor:
@@ -104,8 +72,8 @@ class Advisor:
         self.submit_check, self.submit_diagnosis = submit_check, submit_diagnosis
         self.counters: Counter = Counter()
         # persistent (stored with the detector)
-        self.offset = _zero()  # c: taken off the coefficients before charting
-        self.at_learn, self.n_learn = _zero(), _zero()  # Δ₀, c₀
+        self.offset = zero()  # c: taken off the coefficients before charting
+        self.at_learn, self.n_learn = zero(), zero()  # Δ₀, c₀
         self.current: dict[str, Any] | None = None  # the standing advisory (summary)
         self.adopted: list[dict[str, Any]] = []
         self.suppressed: set[tuple[str, str, str]] = set()
@@ -134,6 +102,7 @@ class Advisor:
         self.generation += 1
         self.window.clear()
         self.checking, self.beyond, self.within = False, 0, 0
+        self.last_p = self.last_ratio = None  # checks of the model watched before
 
     # -- the charts ------------------------------------------------------------------------
 
@@ -278,31 +247,40 @@ class Advisor:
         d = r.diagnosis
         last = max(r.job.sequences)
         if d is None or not d.mismatch:  # held alarms of the window's estimates go out
-            row = self._body(r, d, {}, [], "diagnosis")
+            row = advisory_body(self.name, r, d, {}, [], "diagnosis", self.charted)
             out.advisories.append(row)
             done = [h for h in self.held if h.alert.sequence <= last]
             out.publish += [self._release(h, {"diagnosis": row["id"]}) for h in done]
             self.held = [h for h in self.held if h not in done]
+            self._again()
             return out
-        delta = r.delta if d.explained and r.delta is not None else _zero()
+        delta = r.delta if d.explained and r.delta is not None else zero()
         attributed = {p: {e: v for e, v in delta[p].items() if abs(v) >= self._band(p)}
-                      for p in PARAMETERS}
+                      for p in PARAMETERS}  # reported; the charts take all of Δ
         adopt = d.explained and self.cfg.adopt and r.augmented is not None
-        offset, at_learn = self._target(det, attributed, min(r.job.sequences))
+        offset, at_learn = self._target(det, delta, min(r.job.sequences))
+        spread = r.delta_std or zero()
         suppressed, released = [], []
         for h in self.held:
-            if d.explained and self._explains(h.alert, offset, det):
+            if d.explained and self._explains(h.alert, offset, det, spread,
+                                              len(r.job.estimates)):
                 suppressed.append(h)
             elif h.alert.sequence <= last or adopt:
                 released.append(h)
         self.held = [h for h in self.held if h not in suppressed and h not in released]
-        body = self._body(r, d, attributed, suppressed, "advisory")
+        body = advisory_body(self.name, r, d, attributed, suppressed, "advisory",
+                             self.charted)
         body["adopted"] = bool(adopt)
         out.suppressed += [self._suppress(h, body) for h in suppressed]
-        out.publish += [self._release(h, {"advisory": body["id"]}) for h in released]
-        body["released_alarms"] = [_key(h.alert) for h in released]
+        note = {"advisory": body["id"]}
+        if d.explained:  # not explained by the correction, but the model is known wrong
+            note["note"] = (f"raised while advisory {body['id']} ({effects_text(body)}) stands: "
+                            "the model-form error also affects this element's estimates")
+        out.publish += [self._release(h, note) for h in released]
+        body["released_alarms"] = [alert_key(h.alert) for h in released]
         if d.explained and not adopt:
             self._apply(det, offset, at_learn)
+        self._again()
         body["publish"] = adopt or self._changed(body)
         if body["publish"]:
             self.counters["advisories"] += 1
@@ -312,6 +290,13 @@ class Advisor:
             out.adopt = [e for e in body["effects"] if e["effect"] in ADOPTABLE]
             out.augmented = r.augmented
         return out
+
+    def _again(self) -> None:
+        """Alarms of estimates after the last window still held, the misfit still beyond
+        noise: diagnose the newest window."""
+        if self.held and self.beyond > 0:
+            self._diagnose("alarm", [e for e in self.window
+                                     if e.sequence >= self.onset][-self.cfg.window:])
 
     def expire(self, now: float | None = None) -> Advice:
         """Held alarms past ``hold_seconds`` go out."""
@@ -326,7 +311,7 @@ class Advisor:
     def adopted_model(self, effects: list[dict[str, Any]], monitored: Monitored) -> None:
         """The augmented model is now the baseline: offsets gone, a fresh start."""
         self.adopted += effects
-        self.offset, self.at_learn, self.n_learn = _zero(), _zero(), _zero()
+        self.offset, self.at_learn, self.n_learn = zero(), zero(), zero()
         self.suppressed.clear()
         self.learned_seq = None
         self.rebind(monitored)
@@ -337,14 +322,41 @@ class Advisor:
         return self.detection.min_change_alpha if p == "alpha" else \
             self.detection.min_change_gamma
 
-    def _explains(self, a: Alert, offset: dict[str, dict[str, float]],
-                  det: Detector) -> bool:
-        """Is the alarm's chart back inside its limit once the new correction is applied?"""
+    def _ewma_change(self, det: Detector, element: str, parameter: str,
+                     change: float) -> float:
+        """How much of ``change`` the chart's EWMA holds: the EWMA weights λ(1 − λ)ᵏ of the
+        recent estimates that show it (closer to μ + change than to μ); the estimates before
+        the window count as showing it when all in the window do."""
+        chart = det.charts.get((element, parameter))
+        lam, mu = self.detection.ewma_lambda, chart.mean
+        c_old = self.offset[parameter].get(element, 0.0)
+        total, w, every = 0.0, 1.0, True
+        for entry in reversed(self.window):
+            raw = (entry.values or {}).get(parameter, {}).get(element)
+            if raw is None:
+                continue
+            x = raw - c_old
+            if abs(x - mu - change) < abs(x - mu):
+                total += lam * w
+            else:
+                every = False
+            w *= 1 - lam
+        return change * (total + (w if every else 0.0))
+
+    def _explains(self, a: Alert, offset: dict[str, dict[str, float]], det: Detector,
+                  spread: dict[str, dict[str, float]], n: int) -> bool:
+        """Is the alarm's chart back inside its limit once the new correction is applied,
+        give or take 3 standard errors of the correction (at least the chart's own σ/√n: the
+        scatter over a few estimates says little)?"""
         chart = det.charts.get((a.element, a.parameter))
         if a.element not in offset[a.parameter] or chart is None or chart.ewma is None:
             return False
         change = offset[a.parameter][a.element] - self.offset[a.parameter].get(a.element, 0.0)
-        value = chart.ewma - change
+        std = spread[a.parameter].get(a.element, 0.0)
+        std = max(std if math.isfinite(std) else 0.0, (chart.sigma or 0.0) / math.sqrt(n))
+        tol = min(3 * std, abs(change))
+        value = chart.ewma - self._ewma_change(det, a.element, a.parameter, change)
+        value -= DIRECTION[a.parameter] * tol  # towards the inside
         limit = chart.control_limit(det.cfg) if a.kind == "statistical" else \
             chart.absolute_limit(det.cfg)
         return not chart.beyond(value, limit)
@@ -358,7 +370,7 @@ class Advisor:
         if self.learned_seq is not None and first <= self.learned_seq and \
                 not any(at_learn.values()):  # the effect was there when the charts learned
             at_learn = delta
-        return _combine(delta, at_learn, self.n_learn), at_learn
+        return combine(delta, at_learn, self.n_learn), at_learn
 
     def _apply(self, det: Detector, offset: dict[str, dict[str, float]],
                at_learn: dict[str, dict[str, float]]) -> None:
@@ -373,13 +385,13 @@ class Advisor:
             self._shift(det, offset)
 
     def _shift(self, det: Detector, offset: dict[str, dict[str, float]]) -> None:
-        """Charts continue as if they had seen the values corrected by ``offset`` all along."""
+        """Charts continue as if the estimates that show the change had been corrected."""
         for p in PARAMETERS:
             for e in set(offset[p]) | set(self.offset[p]):
                 change = offset[p].get(e, 0.0) - self.offset[p].get(e, 0.0)
                 chart = det.charts.get((e, p))
                 if chart is not None and chart.ewma is not None:
-                    chart.ewma -= change
+                    chart.ewma -= self._ewma_change(det, e, p, change)
         self.offset = offset
 
     def learned(self) -> None:
@@ -387,7 +399,7 @@ class Advisor:
         standing explained effect put into their baseline (Δ₀)."""
         self.n_learn = {p: dict(self.offset[p]) for p in PARAMETERS}
         self.at_learn = {p: dict(self.offset[p]) for p in PARAMETERS} \
-            if self.current and self.current.get("verdict") == "explained" else _zero()
+            if self.current and self.current.get("verdict") == "explained" else zero()
 
     def _changed(self, body: dict[str, Any]) -> bool:
         """A new verdict, other effects or values that moved beyond their uncertainty."""
@@ -413,40 +425,12 @@ class Advisor:
                 "note": f"misfit within noise in {self.within} checks in a row"}
         self.next_id += 1
         self.current = None
-        self.offset = _combine(_zero(), self.at_learn, self.n_learn)  # the effect is gone
+        self.offset = combine(zero(), self.at_learn, self.n_learn)  # the effect is gone
         return body
 
     def _time(self, sequence: int) -> str | None:
         return next((e.time for e in reversed(self.window) if e.sequence == sequence),
                     self.window[-1].time if self.window else None)
-
-    def _body(self, r: DiagnosisResult, d: Diagnosis | None,
-              attributed: dict[str, dict[str, float]], suppressed: list[HeldAlert],
-              kind: str) -> dict[str, Any]:
-        job = r.job
-        seqs = job.sequences
-        body: dict[str, Any] = {
-            "structure": self.name, "id": job.id, "kind": kind, "trigger": job.trigger,
-            "time": format_time(job.estimates[-1].time), "sequence": [min(seqs), max(seqs)],
-            "estimates": len(seqs), "verdict": "failed" if d is None else d.verdict,
-            "mismatch": bool(d and d.mismatch), "explained": bool(d and d.explained),
-            "effects": [] if d is None else [e.to_dict() for e in d.effects],
-            "location": [] if d is None else [s.to_dict() for s in d.location[:15]],
-            "fit_before": None if d is None else _fit(d.fit_before),
-            "fit_after": None if d is None or d.fit_after is None else _fit(d.fit_after),
-            "attributed": {p: {e: {"before": (d.alpha_before if p == "alpha" else
-                                              d.gamma_before).get(e),
-                                   "after": (d.alpha_after if p == "alpha" else
-                                             d.gamma_after).get(e),
-                                   "service_change": v}
-                               for e, v in attributed.get(p, {}).items()} for p in PARAMETERS}
-            if d is not None else {},
-            "suppressed_alarms": [_key(h.alert) for h in suppressed],
-            "diagnosis_seconds": round(r.seconds, 3),
-            "latency_estimates": self.charted - job.charted,
-            "notes": [r.error] if d is None else list(d.notes), "publish": False,
-        }
-        return _clean(body)
 
     def _release(self, h: HeldAlert, why: dict[str, Any]) -> dict[str, Any]:
         self.counters["released"] += 1
@@ -457,10 +441,8 @@ class Advisor:
         a = h.alert
         self.suppressed.add((a.element, a.parameter, a.kind))
         self.counters["suppressed"] += 1
-        effects = "; ".join(f"{e['effect']} at {e['location']}"
-                            + (f".{e['dof']}" if e.get("dof") else "") for e in body["effects"])
         return {**a.to_dict(), "state": "suppressed", "explained_by": body["id"],
-                "effects": effects}
+                "effects": effects_text(body)}
 
     # -- state -----------------------------------------------------------------------------
 
@@ -488,37 +470,7 @@ class Advisor:
                 "misfit": {"p_value": self.last_p, "ratio": self.last_ratio,
                            "beyond": self.beyond, "within": self.within},
                 "held": len(self.held), "pending": None if self.pending is None else
-                self.pending.id, "attributed": {p: sorted(self.offset[p]) for p in PARAMETERS},
+                self.pending.id,
+                "attributed": {p: sorted(e for e, v in self.offset[p].items()
+                                         if abs(v) >= self._band(p)) for p in PARAMETERS},
                 "adopted": self.adopted, "counters": dict(self.counters)}
-
-
-def _combine(delta: dict, at_learn: dict, n_learn: dict) -> dict[str, dict[str, float]]:
-    """c = Δ − Δ₀ + c₀, per parameter and element (zeros left out)."""
-    out = _zero()
-    for p in PARAMETERS:
-        for e in set(delta[p]) | set(at_learn[p]) | set(n_learn[p]):
-            v = delta[p].get(e, 0.0) - at_learn[p].get(e, 0.0) + n_learn[p].get(e, 0.0)
-            if v:
-                out[p][e] = v
-    return out
-
-
-def _key(a: Alert) -> dict[str, Any]:
-    return {"element": a.element, "parameter": a.parameter, "kind": a.kind,
-            "sequence": a.sequence, "time": a.time}
-
-
-def _fit(report) -> dict[str, Any]:
-    return {"cmcm_relative_residual": report.relative_residual,
-            "misfit_ratio": report.T / report.expected_T if report.expected_T else None,
-            "p_value": report.p_value, "held_out_score": report.held_out_score,
-            "modes": [{"mode": p.measured + 1, "frequency_hz": p.frequency_hz,
-                       "frequency_error": p.frequency_error,
-                       "damping_error": p.damping_error, "mac": p.mac}
-                      for p in report.fitted]}
-
-
-def _clean(v: Any) -> Any:
-    from shm.diagnosis_report import _clean as clean
-
-    return clean(v)

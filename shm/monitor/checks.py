@@ -21,6 +21,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from shm import physics
 from shm.cmcm import prepare
 from shm.diagnosis_report import Diagnosis, Effect
@@ -111,6 +113,7 @@ class DiagnosisResult:
     seconds: float
     augmented: Monitored | None = None  # explained: the structure with the effects built in
     delta: dict[str, dict[str, float]] | None = None  # the service's α, γ: own − augmented
+    delta_std: dict[str, dict[str, float]] | None = None  # their standard errors
 
 
 def run_diagnosis(job: DiagnosisJob) -> DiagnosisResult:
@@ -121,7 +124,7 @@ def run_diagnosis(job: DiagnosisJob) -> DiagnosisResult:
     from shm.diagnose import diagnose
 
     start = time.perf_counter()
-    aug = delta = None
+    aug = delta = delta_std = None
     try:
         m = job.monitored
         d = diagnose(m.model, list(job.estimates), baseline=m.baseline,
@@ -130,11 +133,11 @@ def run_diagnosis(job: DiagnosisJob) -> DiagnosisResult:
         effects = [e.to_dict() for e in d.effects if e.effect in ADOPTABLE]
         if d.explained and effects:
             aug = augmented(job.original, [*job.adopted, *effects])
-            delta = coefficient_change(m, aug, job.estimates)
+            delta, delta_std = coefficient_change(m, aug, job.estimates)
     except Exception as exc:
         log.exception("diagnosis of %s failed", job.structure)
         d, error = None, f"{type(exc).__name__}: {exc}"
-    return DiagnosisResult(job, d, error, time.perf_counter() - start, aug, delta)
+    return DiagnosisResult(job, d, error, time.perf_counter() - start, aug, delta, delta_std)
 
 
 def failed_diagnosis(job: DiagnosisJob, why: str) -> DiagnosisResult:
@@ -142,14 +145,13 @@ def failed_diagnosis(job: DiagnosisJob, why: str) -> DiagnosisResult:
 
 
 def coefficient_change(own: Monitored, other: Monitored, estimates: Sequence[ModalEstimate]
-                       ) -> dict[str, dict[str, float]]:
+                       ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
     """Mean α and γ the service's update gives with ``own`` minus with ``other``, over the
-    estimates both can use."""
+    estimates both can use, and the standard errors of those means (inf from one estimate)."""
     from shm.cmcm import Measurement
     from shm.monitor.stages import pair, run_update
 
-    sums: dict[str, dict[str, float]] = {"alpha": {}, "gamma": {}}
-    n = 0
+    diffs: dict[str, dict[str, list[float]]] = {"alpha": {}, "gamma": {}}
     last: dict[int, Any] = {}
     for est in estimates:
         results = []
@@ -161,13 +163,14 @@ def coefficient_change(own: Monitored, other: Monitored, estimates: Sequence[Mod
             results.append(r)
         if not all(r.usable for r in results):
             continue
-        n += 1
-        for p in sums:
+        for p in diffs:
             a, b = getattr(results[0], p), getattr(results[1], p)
             for e in set(a) & set(b):
-                sums[p][e] = sums[p].get(e, 0.0) + a[e] - b[e]
-    return {p: {e: v / n for e, v in sums[p].items()} for p in sums} if n else \
-        {"alpha": {}, "gamma": {}}
+                diffs[p].setdefault(e, []).append(a[e] - b[e])
+    mean = {p: {e: float(np.mean(v)) for e, v in diffs[p].items()} for p in diffs}
+    std = {p: {e: float(np.std(v, ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("inf")
+               for e, v in diffs[p].items()} for p in diffs}
+    return mean, std
 
 
 class Worker:
@@ -279,8 +282,12 @@ ADOPTABLE = tuple(e for e in physics.EFFECTS if e != "temperature-stiffness")
 
 
 def augmented_model(model: Model, effects: Sequence[Effect | dict]) -> Model:
-    """``model`` with the named effects built in at their values (as fixed physics)."""
+    """``model`` with the named effects built in at their values, each stiffness or damping
+    effect also as a parameter of its own — its relative change, named like the diagnosis's
+    candidate (``adopted:support-spring:n0.rz``) — which the service's update then estimates
+    beside the elements' α and γ (masses stay fixed, as the update leaves them)."""
     from shm.monitor.truth import Hidden, truth_model
+    from shm.scenarios import Concealed, _candidate
 
     hidden = []
     for e in effects:
@@ -289,7 +296,27 @@ def augmented_model(model: Model, effects: Sequence[Effect | dict]) -> Model:
             continue
         hidden.append(Hidden(0.0, d["effect"], d["location"], float(d["value"]), d.get("dof"),
                              d.get("element"), d.get("to")))
-    return truth_model(model, tuple(hidden))
+    out = truth_model(model, tuple(hidden))
+    for h in hidden:
+        c = _candidate(model, Concealed(h.effect, h.location, h.value, h.dof, h.element, h.to))
+        if c.family in ("stiffness", "damping"):
+            out = physics.with_parameter(out, c.family, f"adopted:{c.name}",
+                                         _relative(out, c, h.value))
+    return out
+
+
+def _relative(model: Model, c: physics.Candidate, value: float) -> list:
+    """The effect's term at ``value`` as the blocks of a relative parameter."""
+    from shm import elements as el
+
+    if c.release is None:
+        return [physics.Block(b.dofs, b.mats * value, b.group, b.weight, b.size)
+                for b in c.blocks]
+    r = model.dof_position[physics.released_dof(c.release, c.element)]
+    if c.release.to_ground:
+        return [physics._unit_block([r], [[value]])]
+    at = model.dof_position[f"{c.release.node}.{c.release.dof}"]
+    return [physics._unit_block([at, r], value * el.two_node_spring(np.ones(1))[0])]
 
 
 def augmented(monitored: Monitored, effects: Sequence[Effect | dict]) -> Monitored:

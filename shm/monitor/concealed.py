@@ -235,10 +235,12 @@ def story(result: ConcealedResult) -> str:
                  f"{len(d['published_alerts'])}")
     after = d["after_adoption"]
     if after:
+        check = "no misfit check yet" if after["misfit_ratio"] is None else \
+            (f"last misfit check {after['misfit_ratio']:.2f}× noise "
+             f"(p = {after['misfit_p_value']:.2g})")
         lines.append("5. modelled: the augmented model (the clamp's rotation released onto the "
                      "spring) is the baseline now; the charts re-learn "
-                     f"({after['estimates_charted']} charted); last misfit check "
-                     f"{after['misfit_ratio']:.2f}× noise (p = {after['misfit_p_value']:.2g})")
+                     f"({after['estimates_charted']} charted); {check}")
     if d["rrd"]:
         pics = f", {d['diagnosis_rrd']} (frequencies before/after, residual map)" \
             if d["diagnosis_rrd"] else ""

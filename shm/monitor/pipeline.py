@@ -282,15 +282,17 @@ class Pipeline:
                                       record["time"], record["sequence"])
             for h in feed:
                 alerts += det.observe(adv.chart(h.coefficients), h.time, h.sequence)
-            if adv.charted == det.cfg.baseline_estimates // 2 and self.workers:
-                getattr(self.workers[1], "warm", lambda: None)()  # ready for commissioning
+            if adv.charted == 1 and self.workers:  # the diagnosis process takes ~1 s to start
+                getattr(self.workers[1], "warm", lambda: None)()
             alerts, held, gone = adv.gate(alerts)
             paired = estimate.modes if len(pairing.measured) == len(estimate.modes) else \
                 tuple(estimate.modes[i] for i in pairing.measured)
             entry = replace(estimate, modes=paired)
             if comp.in_use:
                 entry = at_reference(entry, comp.relation, comp.cfg.channel)
-            adv.observe(Entry(record["sequence"], record["time"], entry),
+            values = {k: dict(v) for k, v in feed[-1].coefficients.items()} \
+                if feed and feed[-1].sequence == record["sequence"] else None
+            adv.observe(Entry(record["sequence"], record["time"], entry, values),
                         learning and not det.learning)
         record["detection"] = {"charted": note is None, "note": note,
                                "learning": det.learning, "estimates_charted": det.used}
