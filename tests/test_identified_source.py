@@ -1,11 +1,17 @@
-"""Estimates identified from simulated ambient records pair with the model and feed CMCM."""
+"""Estimates identified from simulated ambient records pair with the model and feed CMCM, and
+``shm simulate --source recordings`` publishes them to the service."""
+
+import json
 
 import numpy as np
+from monitor_support import Collector, running, service_config
 
+from shm.cli import main
 from shm.cmcm import Measurement, prepare, update
 from shm.identify.source import RecordingSettings, identified_estimate
 from shm.modal import model_modes, pair_modes
 from shm.model import load_model
+from shm.monitor.transport import free_port
 
 
 def test_identified_estimate_of_the_damaged_beam_updates_to_the_damage():
@@ -27,3 +33,23 @@ def test_identified_estimate_of_the_damaged_beam_updates_to_the_damage():
     others = [abs(v) for k, v in result.alpha.items() if k not in ("e4", "e10")]
     assert max(others) < 0.06
     assert np.isfinite(result.x).all()
+
+
+def test_shm_simulate_from_recordings_feeds_the_service(tmp_path, capsys):
+    """``shm simulate --source recordings``: identified estimates the service accepts."""
+    port = free_port()
+    cfg = service_config(tmp_path, port, structures={
+        "paper-beam": {"model": "paper-beam", "modes": [1, 2, 3]}})
+    with running(tmp_path, cfg) as (service, client, cfg):
+        updates = Collector(client, cfg.key("paper-beam", "updates"))
+        assert main(["simulate", "--connect", f"tcp/127.0.0.1:{port}", "--source",
+                     "recordings", "--dofs", "uy", "--modes", "3", "--count", "3",
+                     "--record-seconds", "60", "--rate", "0", "--damage", "0:e4:-0.25:1"]) == 0
+        assert json.loads(capsys.readouterr().out.splitlines()[-1]) == {
+            "published": {"estimate": 3}}
+        assert updates.wait(3, 30)
+        state = service.state("paper-beam")
+    assert state["counters"]["updated"] == 3 and state["counters"].get("rejected", 0) == 0
+    assert all(u["status"] == "updated" and u["charted"] for u in updates.items)
+    # identified, not exact: e4's loss seen through identification errors
+    assert all(-0.35 < u["alpha"]["e4"] < -0.15 for u in updates.items)
