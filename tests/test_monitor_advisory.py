@@ -107,7 +107,7 @@ def test_adopted_model_continues_detection_and_survives_a_restart(tmp_path):
     alerts, advisories, state, cfg = run_scenario(tmp_path, loosening(day=12.0, count=420),
                                                   advisories={"adopt": True})
     assert [a for a in alerts if a["state"] == "raised"] == []
-    assert len(advisories) == 1, [(v["id"], v["kind"], v["trigger"], v["verdict"], v.get("notes"), v.get("fit_before")) for v in advisories]
+    assert len(advisories) == 1, [(v["id"], v["trigger"], v["verdict"]) for v in advisories]
     (adv,) = advisories
     assert adv["adopted"] and adv["effects"][0]["effect"] == "support-spring"
     adopted = state["advisories"]["adopted"]

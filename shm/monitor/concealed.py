@@ -104,6 +104,8 @@ class ConcealedResult:
             (effect["value"] - CLAMP.value) / CLAMP.value,
             "advisory_latency_estimates": None if adv is None else
             adv["sequence"][1] + adv.get("latency_estimates", 0) - self.onset,
+            "advisory_diagnosed_estimates": None if adv is None else
+            adv["sequence"][1] - self.onset + 1,
             "published_alerts": self.alerts, "published_advisories": len(self.advisories),
             "after_adoption": self.after_adoption(),
             "counters": self.state.get("counters", {}),
@@ -229,8 +231,12 @@ def story(result: ConcealedResult) -> str:
         for k, v in sorted(moved.items(), key=lambda kv: kv[1]["before"])[:4]))
     explained = ", ".join(f"{a['element']} {a['parameter']} {a['kind']}"
                           for a in adv["suppressed_alarms"]) or "none"
-    lines.append(f"4. advisory {adv['id']} published on {d['structure']}/advisories, "
-                 f"{d['advisory_latency_estimates']} estimates after the onset; alarms "
+    rate = d["estimates"] / max(d["seconds"], 1e-9)
+    lines.append(f"4. advisory {adv['id']} published on {d['structure']}/advisories, from the "
+                 f"first {d['advisory_diagnosed_estimates']} estimates after the onset; out "
+                 f"{d['advisory_latency_estimates']} estimates after it because the demo "
+                 f"publishes {rate:.0f} estimates/s while the diagnosis runs in its own process "
+                 f"(at one estimate every 2 h it is out before the next); alarms "
                  f"explained and not raised: {explained}; alerts published: "
                  f"{len(d['published_alerts'])}")
     after = d["after_adoption"]
