@@ -16,21 +16,19 @@ have. The story, from what the service recorded and published:
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from shm.monitor.config import MonitorConfig, config_from_dict
-from shm.monitor.demo import _wait_connected
+from shm.monitor.demo import serve_scenario
 from shm.monitor.service import Service
-from shm.monitor.simulate import Scenario, first_index_after, publish
+from shm.monitor.simulate import Scenario, first_index_after
 from shm.monitor.store import Store
-from shm.monitor.transport import free_port, loopback, open_session
+from shm.monitor.transport import free_port
 from shm.monitor.truth import Hidden
 
 CLAMP = Hidden(12.0, "support-spring", "n0", 2e6, "rz")
@@ -124,35 +122,10 @@ def run_concealed(rrd: str | None = "concealed.rrd", rate: float = 100.0, adopt:
     store = store or str(Path(tmp) / "store.sqlite")
     port = free_port()
     cfg = concealed_config(port, store, rrd, adopt)
-    got: dict[str, list] = {"alerts": [], "advisories": []}
-    lock = threading.Lock()
-
-    def collect(leaf: str):
-        def on(sample) -> None:
-            with lock:
-                got[leaf].append(json.loads(sample.payload.to_bytes()))
-        return on
-
     start = time.perf_counter()
-    service = Service(cfg)
-    client = None
-    try:
-        service.start()
-        client = open_session(loopback(port, listen=False))
-        subs = [client.declare_subscriber(cfg.key("*", leaf), collect(leaf))
-                for leaf in got]
-        _wait_connected(client, cfg.key(scenario.structure, "service"))
-        publish(client, scenario, cfg.key_prefix, rate=rate)
-        service.wait_idle(timeout=120)
-        _wait_advised(service, scenario.structure, 60.0)
-        time.sleep(0.2)
-        state = service.state(scenario.structure)
-        for s in subs:
-            s.undeclare()
-    finally:
-        if client is not None:
-            client.close()
-        service.stop()
+    run = serve_scenario(cfg, port, scenario, rate, ("alerts", "advisories"),
+                         settle=lambda service: _wait_advised(service, scenario.structure, 60.0))
+    got, state = run.got, run.state
     db = Store(store, readonly=True)
     try:
         records, stored = list(db.records(scenario.structure)), db.alerts(scenario.structure)

@@ -14,6 +14,7 @@ import shutil
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
@@ -89,30 +90,58 @@ def run_demo(rrd: str | None = "demo.rrd", store: str | None = None, rate: float
         store = str(Path(tmp) / "demo.sqlite")
     port = free_port()
     cfg = demo_config(port, store, rrd, expansion)
-    alerts: list[dict[str, Any]] = []
-    rejected = [0]
+    start = time.perf_counter()
+    try:
+        run = serve_scenario(cfg, port, scenario, rate, ("alerts", "rejected"))
+    finally:
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+    alerts = run.got["alerts"]
+    days = [d.day for d in sorted(scenario.damage, key=lambda d: d.day)]
+    index = [scenario.first_sequence + first_index_after(scenario, d) for d in days]
+    alerts.sort(key=lambda a: (a["time"], a["sequence"]))
+    return DemoResult(scenario, alerts, len(run.got["rejected"]), run.state, run.published,
+                      time.perf_counter() - start, rrd, index)
+
+
+@dataclass
+class LoopbackRun:
+    """What a scenario run through a service on loopback left: the JSON messages received on
+    each subscribed leaf, the structure's final state and the number of estimates published."""
+
+    got: dict[str, list[dict[str, Any]]]
+    state: dict[str, Any]
+    published: int
+
+
+def serve_scenario(cfg: MonitorConfig, port: int, scenario: Scenario, rate: float,
+                   leaves: tuple[str, ...],
+                   settle: Callable[[Service], None] | None = None) -> LoopbackRun:
+    """Start a service with ``cfg`` (listening on loopback ``port``), publish ``scenario`` to
+    it at ``rate`` from a client session and collect what arrives on ``<prefix>/*/<leaf>``;
+    ``settle`` waits for what the service still has to finish once it is idle. The service is
+    stopped on return."""
+    got: dict[str, list[dict[str, Any]]] = {leaf: [] for leaf in leaves}
     lock = threading.Lock()
 
-    def on_alert(sample) -> None:
-        with lock:
-            alerts.append(json.loads(sample.payload.to_bytes()))
+    def collect(leaf: str):
+        def on(sample) -> None:
+            with lock:
+                got[leaf].append(json.loads(sample.payload.to_bytes()))
+        return on
 
-    def on_rejected(_sample) -> None:
-        with lock:
-            rejected[0] += 1
-
-    start = time.perf_counter()
     service = Service(cfg)
     client = None
     try:
         service.start()
         client = open_session(loopback(port, listen=False))
-        subs = [client.declare_subscriber(cfg.key("*", "alerts"), on_alert),
-                client.declare_subscriber(cfg.key("*", "rejected"), on_rejected)]
+        subs = [client.declare_subscriber(cfg.key("*", leaf), collect(leaf)) for leaf in leaves]
         _wait_connected(client, cfg.key(scenario.structure, "service"))
         published = publish(client, scenario, cfg.key_prefix, rate=rate)
         service.wait_idle(timeout=120)
-        time.sleep(0.1)  # the last alerts on their way
+        if settle is not None:
+            settle(service)
+        time.sleep(0.2)  # the last messages on their way
         state = service.state(scenario.structure)
         for s in subs:
             s.undeclare()
@@ -120,13 +149,7 @@ def run_demo(rrd: str | None = "demo.rrd", store: str | None = None, rate: float
         if client is not None:
             client.close()
         service.stop()
-        if tmp:
-            shutil.rmtree(tmp, ignore_errors=True)
-    days = [d.day for d in sorted(scenario.damage, key=lambda d: d.day)]
-    index = [scenario.first_sequence + first_index_after(scenario, d) for d in days]
-    alerts.sort(key=lambda a: (a["time"], a["sequence"]))
-    return DemoResult(scenario, alerts, rejected[0], state, published,
-                      time.perf_counter() - start, rrd, index)
+    return LoopbackRun(got, state, published)
 
 
 def _wait_connected(session, token_key: str, timeout: float = 5.0) -> None:
