@@ -41,11 +41,20 @@ def advised(service, structure: str = "paper-beam", timeout: float = 30.0) -> No
         time.sleep(0.1)
 
 
-def run_scenario(tmp, scenario: Scenario, rate: float = 100.0, **top):
+def run_scenario(tmp, scenario: Scenario, rate: float = 100.0, pause_at: int | None = None,
+                 **top):
+    """Publish ``scenario`` to a service; with ``pause_at`` the publisher waits after that
+    estimate until an advisory is out, as a real site's hours between estimates allow."""
     with running(tmp, **top) as (service, client, cfg):
         alerts = Collector(client, cfg.key("*", "alerts"))
         advisories = Collector(client, cfg.key("*", "advisories"))
-        publish(client, scenario, cfg.key_prefix, rate=rate)
+
+        def pause(k: int, _kind: str, _t: float) -> None:
+            deadline = time.monotonic() + 60
+            while k == pause_at and not advisories.items and time.monotonic() < deadline:
+                time.sleep(0.05)
+
+        publish(client, scenario, cfg.key_prefix, rate=rate, on_sent=pause)
         assert service.wait_idle(60)
         advised(service)
         time.sleep(0.3)
@@ -104,8 +113,9 @@ def test_a_loosening_clamp_is_advised_and_raises_no_stiffness_alarm(tmp_path):
 
 
 def test_adopted_model_continues_detection_and_survives_a_restart(tmp_path):
-    alerts, advisories, state, cfg = run_scenario(tmp_path, loosening(day=12.0, count=420),
-                                                  advisories={"adopt": True})
+    sc = loosening(day=12.0, count=420)
+    alerts, advisories, state, cfg = run_scenario(
+        tmp_path, sc, pause_at=first_index_after(sc, 12.0) + 20, advisories={"adopt": True})
     assert [a for a in alerts if a["state"] == "raised"] == []
     assert len(advisories) == 1, [(v["id"], v["trigger"], v["verdict"]) for v in advisories]
     (adv,) = advisories

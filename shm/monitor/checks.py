@@ -210,6 +210,11 @@ class Worker:
     def waiting(self) -> int:
         return self._jobs.qsize()
 
+    @property
+    def idle(self) -> bool:
+        """Every accepted job finished and its result taken."""
+        return self.finished >= self.submitted and not self._done
+
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
@@ -253,6 +258,10 @@ class InlineWorker:
     def take(self) -> list[Any]:
         out, self._done = self._done, []
         return out
+
+    @property
+    def idle(self) -> bool:
+        return not self._done
 
     def close(self, timeout: float = 0.0) -> None:
         pass

@@ -25,7 +25,6 @@ from typing import Any
 
 from shm.monitor.config import MonitorConfig, config_from_dict
 from shm.monitor.demo import serve_scenario
-from shm.monitor.service import Service
 from shm.monitor.simulate import Scenario, first_index_after
 from shm.monitor.store import Store
 from shm.monitor.transport import free_port
@@ -123,8 +122,7 @@ def run_concealed(rrd: str | None = "concealed.rrd", rate: float = 100.0, adopt:
     port = free_port()
     cfg = concealed_config(port, store, rrd, adopt)
     start = time.perf_counter()
-    run = serve_scenario(cfg, port, scenario, rate, ("alerts", "advisories"),
-                         settle=lambda service: _wait_advised(service, scenario.structure, 60.0))
+    run = serve_scenario(cfg, port, scenario, rate, ("alerts", "advisories"), lockstep=True)
     got, state = run.got, run.state
     db = Store(store, readonly=True)
     try:
@@ -140,16 +138,6 @@ def run_concealed(rrd: str | None = "concealed.rrd", rate: float = 100.0, adopt:
         db.db.close()
         shutil.rmtree(tmp, ignore_errors=True)
     return out
-
-
-def _wait_advised(service: Service, structure: str, timeout: float) -> None:
-    """Until no diagnosis is pending or held alarm waiting (or ``timeout``)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        adv = service.state(structure).get("advisories", {})
-        if adv.get("pending") is None and not adv.get("held"):
-            return
-        time.sleep(0.1)
 
 
 def _diagnosis_pictures(payloads: list[str], rrd: str) -> str:
@@ -204,12 +192,8 @@ def story(result: ConcealedResult) -> str:
         for k, v in sorted(moved.items(), key=lambda kv: kv[1]["before"])[:4]))
     explained = ", ".join(f"{a['element']} {a['parameter']} {a['kind']}"
                           for a in adv["suppressed_alarms"]) or "none"
-    rate = d["estimates"] / max(d["seconds"], 1e-9)
-    lines.append(f"4. advisory {adv['id']} published on {d['structure']}/advisories, from the "
-                 f"first {d['advisory_diagnosed_estimates']} estimates after the onset; out "
-                 f"{d['advisory_latency_estimates']} estimates after it because the demo "
-                 f"publishes {rate:.0f} estimates/s while the diagnosis runs in its own process "
-                 f"(at one estimate every 2 h it is out before the next); alarms "
+    lines.append(f"4. advisory {adv['id']} published on {d['structure']}/advisories, "
+                 f"{d['advisory_latency_estimates']} estimates after the onset; alarms "
                  f"explained and not raised: {explained}; alerts published: "
                  f"{len(d['published_alerts'])}")
     after = d["after_adoption"]

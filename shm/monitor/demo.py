@@ -10,11 +10,11 @@ occasional missing and spurious modes, and a malformed message now and then.
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
@@ -41,6 +41,8 @@ def demo_config(port: int, store: str, rrd: str | None, expansion: str = "auto"
                            detection=DetectionConfig())
     return MonitorConfig(structures={"paper-beam": beam}, zenoh=loopback(port), store=store,
                          queue_size=8192, rerun=RerunConfig(file=rrd, history=False))
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -115,12 +117,12 @@ class LoopbackRun:
 
 
 def serve_scenario(cfg: MonitorConfig, port: int, scenario: Scenario, rate: float,
-                   leaves: tuple[str, ...],
-                   settle: Callable[[Service], None] | None = None) -> LoopbackRun:
+                   leaves: tuple[str, ...], lockstep: bool = False) -> LoopbackRun:
     """Start a service with ``cfg`` (listening on loopback ``port``), publish ``scenario`` to
-    it at ``rate`` from a client session and collect what arrives on ``<prefix>/*/<leaf>``;
-    ``settle`` waits for what the service still has to finish once it is idle. The service is
-    stopped on return."""
+    it at ``rate`` from a client session and collect what arrives on ``<prefix>/*/<leaf>``.
+    ``lockstep``: each estimate is published once the service has settled the previous one
+    (checks and diagnoses included), as the hours between a site's estimates allow. The
+    service is stopped on return."""
     got: dict[str, list[dict[str, Any]]] = {leaf: [] for leaf in leaves}
     lock = threading.Lock()
 
@@ -137,10 +139,17 @@ def serve_scenario(cfg: MonitorConfig, port: int, scenario: Scenario, rate: floa
         client = open_session(loopback(port, listen=False))
         subs = [client.declare_subscriber(cfg.key("*", leaf), collect(leaf)) for leaf in leaves]
         _wait_connected(client, cfg.key(scenario.structure, "service"))
-        published = publish(client, scenario, cfg.key_prefix, rate=rate)
+        sent = [0]
+
+        def pace(_k: int, kind: str, _t: float) -> None:
+            sent[0] += kind != "unidentified"
+            if lockstep and not service.wait_settled(sent[0], 60.0):
+                log.warning("the service did not settle estimate %d within 60 s", sent[0])
+
+        published = publish(client, scenario, cfg.key_prefix, rate=rate, on_sent=pace)
         service.wait_idle(timeout=120)
-        if settle is not None:
-            settle(service)
+        if lockstep:
+            service.wait_settled(sent[0], 60.0)
         time.sleep(0.2)  # the last messages on their way
         state = service.state(scenario.structure)
         for s in subs:

@@ -89,6 +89,11 @@ class ProcessWorker:
     def waiting(self) -> int:
         return len(self._inflight)
 
+    @property
+    def idle(self) -> bool:
+        """Nothing in flight and every result taken."""
+        return not self._inflight and not self._done
+
     def counters(self) -> dict[str, int]:
         return {"submitted": self.submitted, "dropped": self.dropped,
                 "finished": self.finished, "waiting": self.waiting,
@@ -126,10 +131,10 @@ class ProcessWorker:
                 key, result = read_frame(proc.stdout)
             except (EOFError, OSError, ValueError, pickle.UnpicklingError):
                 break
+            self._done.append(result)  # before leaving _inflight: never idle in between
+            self.finished += 1
             with self._lock:
                 self._inflight.pop(key, None)
-            self._done.append(result)
-            self.finished += 1
             self.on_result()
         proc.wait()
         with self._lock:

@@ -70,6 +70,7 @@ class Service:
         self.processed = 0
         self.store_errors = 0
         self._idle = threading.Condition()
+        self._advice_lock = threading.Lock()  # held while finished checks/diagnoses apply
         self._stopping = threading.Event()
         self._worker_idle = threading.Event()  # the Rerun drawer works while this is set
         self._state: dict[str, bytes] = {}
@@ -267,12 +268,14 @@ class Service:
     def _advise(self, final: bool = False) -> None:
         """Apply finished misfit checks and diagnoses (:mod:`shm.monitor.advisor`); ``final``:
         alarms still held go out."""
-        try:
-            for s, advice in self.pipeline.advise(final):
-                deliver(s, advice, self.store, self._put, self.viz, self.pipeline.snapshot(s))
-                self._refresh_state(s)
-        except Exception:
-            log.exception("applying advisories failed")
+        with self._advice_lock:
+            try:
+                for s, advice in self.pipeline.advise(final):
+                    deliver(s, advice, self.store, self._put, self.viz,
+                            self.pipeline.snapshot(s))
+                    self._refresh_state(s)
+            except Exception:
+                log.exception("applying advisories failed")
 
     def _wake(self) -> None:
         """A check or diagnosis finished: let the worker apply it now."""
@@ -371,6 +374,22 @@ class Service:
                     return False
                 self._idle.wait(left)
         return True
+
+    def wait_settled(self, n: int, timeout: float) -> bool:
+        """Block until ``n`` messages have been processed and every misfit check and diagnosis
+        they started has finished and been applied — the state a site is in during the hours
+        between two estimates (used to pace simulations in lockstep)."""
+        deadline = time.monotonic() + timeout
+        if not self.wait_processed(n, timeout):
+            return False
+        while time.monotonic() < deadline:
+            with self._advice_lock:
+                workers = self.pipeline.workers or ()
+                if all(w.idle for w in workers) and all(
+                        a.pending is None for a in self.pipeline.advisors.values()):
+                    return True
+            time.sleep(0.01)
+        return False
 
     def wait_idle(self, timeout: float, quiet: float = 0.3) -> bool:
         """Block until nothing has arrived or been processed for ``quiet`` seconds."""
