@@ -98,6 +98,29 @@ def beam_case() -> None:
         print_accuracy(result, lam, phi)
 
 
+def file_times(rec, per_hour: float) -> None:
+    """Write and read the record in each file format (UFF needs pyuff)."""
+    import importlib.util
+    import tempfile
+    from pathlib import Path
+
+    from shm.recordings import read_recording, write_recording
+
+    formats = ["csv", "npz"] + (["uff"] if importlib.util.find_spec("pyuff") else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        for fmt in formats:
+            path = Path(tmp) / f"rec.{fmt}"
+            t0 = time.perf_counter()
+            write_recording(path, rec)
+            t_w = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            read_recording(path)
+            t_r = time.perf_counter() - t0
+            print(f"{fmt.upper():4s} file: write {t_w * per_hour:6.2f} s, read "
+                  f"{t_r * per_hour:6.2f} s per hour of data; "
+                  f"{path.stat().st_size * per_hour / 1e6:6.1f} MB per hour")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0, help="record length (default 1 h)")
@@ -124,6 +147,7 @@ def main() -> None:
     print(f"simulation:                       {t_sim * per_hour:7.2f} s per hour of data")
     print(f"identification (no uncertainty):  {t_id * per_hour:7.2f} s per hour of data")
     print(f"identification (40 bootstraps):   {t_boot * per_hour:7.2f} s per hour of data")
+    file_times(rec, per_hour)
     lam, phi = exact_modes(K, C, M)
     f0 = np.abs(lam) / (2 * math.pi)
     print(f"{len(result.modes)} modes identified, {len(lam)} exist "

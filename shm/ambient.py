@@ -33,7 +33,13 @@ import scipy.sparse as sp
 from scipy import signal
 
 from shm.errors import ShmError
-from shm.recordings import Recording, channel_indices, write_csv, write_npz
+from shm.recordings import (
+    UFF_SUFFIXES,
+    Recording,
+    channel_indices,
+    write_csv,
+    write_recording,
+)
 
 CHUNK_SAMPLES = 65_536  # internal samples held in memory at once
 MAX_POWERS_ELEMENTS = 4_000_000  # bound on the cached powers of A in the block recursion
@@ -452,16 +458,18 @@ class SimulationSummary:
 
 def simulate_to_file(model: AmbientModel, duration: float, path: str | Path,
                      noise_percent: float = 0.0, seed: int | None = None) -> SimulationSummary:
-    """Simulate straight into a file: CSV is streamed chunk by chunk, NPZ is written at the end."""
+    """Simulate straight into a file: CSV is streamed chunk by chunk, NPZ and UFF are written
+    at the end."""
     path = Path(path)
     n_samples = sample_count(duration, model.sample_rate)
     chunks = simulate_chunks(model, n_samples, noise_percent, seed)
     suffix = path.suffix.lower()
     if suffix == ".csv":
         write_csv(path, model.channels, model.sample_rate, chunks)
-    elif suffix == ".npz":
-        write_npz(path, Recording(model.channels, model.sample_rate, np.vstack(list(chunks))))
+    elif suffix in (".npz", *UFF_SUFFIXES):
+        write_recording(path, Recording(model.channels, model.sample_rate,
+                                        np.vstack(list(chunks))))
     else:
-        raise ShmError("unknown recording format (expected .csv or .npz)", str(path))
+        raise ShmError("unknown recording format (expected .csv, .npz or .uff)", str(path))
     return SimulationSummary(path, n_samples, model.channels, model.sample_rate,
                              model.output_rms())

@@ -1,7 +1,8 @@
 """Acceleration recordings and the files they travel in.
 
 Files: CSV with a header ``time,<dof>,...`` (seconds, m/s²), NPZ (``channels``, ``sample_rate``,
-``data``) and the whitespace-separated ``.asc`` columns of the Heritage Court Tower records.
+``data``), UFF 58 time responses (``.uff``/``.unv``, :mod:`shm.uff`) and the whitespace-separated
+``.asc`` columns of the Heritage Court Tower records.
 Simulated recordings come from :mod:`shm.ambient` (its names are also reachable from here).
 """
 
@@ -31,6 +32,7 @@ def __getattr__(name: str):
 
 
 UNITS = "m/s^2"
+UFF_SUFFIXES = (".uff", ".unv")
 
 
 @dataclass(frozen=True)
@@ -219,7 +221,7 @@ def read_asc(path: str | Path, channels: Sequence[str] | None = None,
 
 def read_recording(path: str | Path, channels: Sequence[str] | None = None,
                    sample_rate: float | None = None) -> Recording:
-    """Read a ``.csv``, ``.npz`` or ``.asc`` recording (by suffix)."""
+    """Read a ``.csv``, ``.npz``, ``.uff``/``.unv`` or ``.asc`` recording (by suffix)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".asc":
@@ -230,15 +232,21 @@ def read_recording(path: str | Path, channels: Sequence[str] | None = None,
         return read_csv(path)
     if suffix == ".npz":
         return read_npz(path)
-    raise ShmError("unknown recording format (expected .csv, .npz or .asc)", str(path))
+    if suffix in UFF_SUFFIXES:
+        from shm.uff import read_uff
+        return read_uff(path)
+    raise ShmError("unknown recording format (expected .csv, .npz, .uff or .asc)", str(path))
 
 
 def write_recording(path: str | Path, recording: Recording) -> None:
-    """Write a recording as ``.csv`` or ``.npz`` (by suffix)."""
+    """Write a recording as ``.csv``, ``.npz`` or ``.uff``/``.unv`` (by suffix)."""
     suffix = Path(path).suffix.lower()
     if suffix == ".csv":
         write_csv(path, recording.channels, recording.sample_rate, [recording.data])
     elif suffix == ".npz":
         write_npz(path, recording)
+    elif suffix in UFF_SUFFIXES:
+        from shm.uff import write_uff
+        write_uff(path, recording)
     else:
-        raise ShmError("unknown recording format (expected .csv or .npz)", str(path))
+        raise ShmError("unknown recording format (expected .csv, .npz or .uff)", str(path))

@@ -15,7 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate-recordings",
                        help="simulate ambient acceleration records of a truth model")
     p.add_argument("model", help="truth model: YAML file or built-in name (e.g. paper-beam)")
-    p.add_argument("-o", "--output", required=True, help="output file (.csv or .npz)")
+    p.add_argument("-o", "--output", required=True,
+                   help="output file (.csv, .npz or .uff: UFF 58, needs pyuff)")
     p.add_argument("--duration", type=float, default=600.0, help="seconds (default 600)")
     p.add_argument("--sample-rate", type=float, default=100.0, help="Hz (default 100)")
     p.add_argument("--dofs", nargs="+", metavar="DOF",
@@ -41,8 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("identify", help="identify complex modes from acceleration records")
     p.add_argument("recordings", nargs="+", metavar="RECORDING",
-                   help=".csv, .npz or .asc file; several files are setups of one survey, "
-                        "merged through the channels they share")
+                   help=".csv, .npz, .uff/.unv (UFF 58) or .asc file; several files are "
+                        "setups of one survey, merged through the channels they share")
     p.add_argument("--dofs", nargs="+", metavar="CHANNEL", help="use only these channels")
     p.add_argument("--references", nargs="+", metavar="CHANNEL",
                    help="reference channels of the covariances (default: all)")
