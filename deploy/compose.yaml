@@ -28,7 +28,7 @@ services:
       - >-
         test -f /certs/ca.pem ||
         /opt/shm/deploy/make-certs.sh /certs --host router --service shm-service
-        --publisher paper-beam --publisher lab --dashboard dashboard;
+        --publisher paper-beam --publisher lab --dashboard dashboard --operator operator;
         chgrp -R 10001 /certs && chmod 750 /certs && chmod 640 /certs/*-key.pem
     volumes: ["certs:/certs"]
 

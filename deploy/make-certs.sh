@@ -2,22 +2,23 @@
 # A private certificate authority and the certificates of one site, for zenoh's mutual TLS.
 #
 #   deploy/make-certs.sh DIR [--days N] [--host NAME]... [--service CN]... \
-#                        [--publisher STRUCTURE]... [--dashboard CN]...
+#                        [--publisher STRUCTURE]... [--dashboard CN]... [--operator CN]...
 #
 # Writes into DIR (created, mode 700):
 #   ca.pem, ca-key.pem           the site's CA (keep ca-key.pem offline once the site is set up)
 #   router.pem, router-key.pem   the zenohd router: SAN DNS:localhost, IP:127.0.0.1 and each --host
 #   <cn>.pem, <cn>-key.pem       one client certificate per --service CN (default shm-service),
-#                                per --publisher S (CN publisher-S) and per --dashboard CN
+#                                per --publisher S (CN publisher-S), per --dashboard CN and
+#                                per --operator CN
 # The router's access control names clients by these common names (deploy/zenohd.json5).
 # An existing CA in DIR is reused, so the script also issues new or renewed certificates
 # (rotation: deploy/OPERATIONS.md). Keys are EC P-256; certificates valid --days (default 825).
 set -euo pipefail
 
-usage() { sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
 [ $# -ge 1 ] || usage
 dir=$1; shift
-days=825; hosts=(); services=(); publishers=(); dashboards=()
+days=825; hosts=(); services=(); publishers=(); dashboards=(); operators=()
 while [ $# -gt 0 ]; do
     case $1 in
         --days) days=$2; shift 2 ;;
@@ -25,6 +26,7 @@ while [ $# -gt 0 ]; do
         --service) services+=("$2"); shift 2 ;;
         --publisher) publishers+=("$2"); shift 2 ;;
         --dashboard) dashboards+=("$2"); shift 2 ;;
+        --operator) operators+=("$2"); shift 2 ;;
         -h|--help) usage ;;
         *) echo "make-certs.sh: unknown argument $1" >&2; exit 2 ;;
     esac
@@ -32,7 +34,7 @@ done
 [ ${#services[@]} -gt 0 ] || services=(shm-service)
 command -v openssl >/dev/null || { echo "make-certs.sh: openssl not found" >&2; exit 1; }
 chunk='^[A-Za-z0-9_.-]+$'
-for name in "${services[@]}" "${publishers[@]}" "${dashboards[@]}"; do
+for name in "${services[@]}" "${publishers[@]}" "${dashboards[@]}" "${operators[@]}"; do
     [[ $name =~ $chunk ]] || { echo "make-certs.sh: '$name' is not a plain name" >&2; exit 2; }
 done
 
@@ -71,5 +73,5 @@ done
 issue router zenohd "$san"
 for cn in "${services[@]}"; do issue "$cn" "$cn" "DNS:$cn"; done
 for s in "${publishers[@]}"; do issue "publisher-$s" "publisher-$s" "DNS:publisher-$s"; done
-for cn in "${dashboards[@]}"; do issue "$cn" "$cn" "DNS:$cn"; done
+for cn in "${dashboards[@]}" "${operators[@]}"; do issue "$cn" "$cn" "DNS:$cn"; done
 chmod 644 ./*.pem; chmod 600 ./*-key.pem

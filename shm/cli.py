@@ -17,6 +17,7 @@ COMMANDS = [
     "shm.commands.engine",  # paper, update, modes
     "shm.commands.identification",  # simulate-recordings, identify
     "shm.commands.service",  # run, simulate, demo, history
+    "shm.commands.site",  # watch, state, rebaseline, owners, backup, router-config, router
     "shm.commands.diagnosis",  # diagnose
 ]
 

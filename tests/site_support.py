@@ -31,7 +31,8 @@ def make_certs(out: Path, *extra: str) -> Path:
     if shutil.which("openssl") is None:
         pytest.skip("openssl is not installed")
     args = [str(DEPLOY / "make-certs.sh"), str(out), "--service", "shm-service",
-            "--dashboard", "dashboard", "--dashboard", "intruder", *extra]
+            "--dashboard", "dashboard", "--dashboard", "intruder", "--operator", "operator",
+            *extra]
     for s in SITE_PUBLISHERS:
         args += ["--publisher", s]
     subprocess.run(args, check=True, capture_output=True, timeout=60)

@@ -66,6 +66,8 @@ PUTS = [
     Case("service puts an update", "service", "shm/paper-beam/updates", "dashboard", True),
     Case("dashboard puts an alert", "dashboard", "shm/paper-beam/alerts", "dashboard2", False),
     Case("dashboard puts an estimate", "dashboard", "shm/paper-beam/modal", "service", False),
+    Case("operator puts an alert", "operator", "shm/paper-beam/alerts", "dashboard", False),
+    Case("operator puts an estimate", "operator", "shm/paper-beam/modal", "service", False),
     Case("unknown client puts an estimate", "intruder", "shm/paper-beam/modal", "service", False),
     Case("dashboard subscribes to estimates", "pub_beam", "shm/paper-beam/modal", "dashboard",
          False),
@@ -73,7 +75,7 @@ PUTS = [
 ]
 SESSIONS = {"service": "shm-service", "pub_beam": "publisher-paper-beam",
             "pub_lab": "publisher-lab", "dashboard": "dashboard", "dashboard2": "dashboard",
-            "intruder": "intruder"}
+            "intruder": "intruder", "operator": "operator"}
 OBSERVED = {"service": ["shm/*/modal"], "pub_beam": ["shm/*/alerts"],
             "dashboard": ["shm/*/alerts", "shm/*/advisories", "shm/*/rejected",
                           "shm/*/updates", "shm/*/modal"],
@@ -100,7 +102,7 @@ def run_exchange(router) -> tuple[dict[str, set[bytes]], dict[str, int], set[str
         allowed = {(c.observer, f"case-{n}".encode()) for n, c in enumerate(PUTS) if c.allowed}
         wait_until(lambda: all(p in got()[o] for o, p in allowed), 10)
         time.sleep(0.5)  # anything forbidden that were to come would be here by now
-        return got(), _state_queries(sessions), _token_views(sessions)
+        return got(), _queries(sessions), _token_views(sessions)
     finally:
         for s in sessions.values():
             s.close()
@@ -111,17 +113,22 @@ def exchange(site):
     return run_exchange(site)
 
 
-def _state_queries(sessions) -> dict[str, int]:
-    """Replies to a state query, by who asks (the service answers shm/paper-beam/state)."""
-    q = sessions["service"].declare_queryable(
-        "shm/paper-beam/state", lambda query: query.reply("shm/paper-beam/state", b"{}"))
+ASKERS = ("dashboard", "operator", "pub_beam", "intruder")
+
+
+def _queries(sessions) -> dict[str, dict[str, int]]:
+    """Replies by who asks, to a state query and to a control request (the service answers
+    both on shm/paper-beam)."""
+    keys = {"state": "shm/paper-beam/state", "control": "shm/paper-beam/control/rebaseline"}
+    qs = [sessions["service"].declare_queryable(k, lambda query, k=k: query.reply(k, b"{}"))
+          for k in keys.values()]
     try:
         time.sleep(0.3)
-        return {who: sum(r.ok is not None for r in sessions[who].get("shm/paper-beam/state",
-                                                                       timeout=2))
-                for who in ("dashboard", "pub_beam", "intruder")}
+        return {leaf: {who: sum(r.ok is not None for r in sessions[who].get(k, timeout=2))
+                       for who in ASKERS} for leaf, k in keys.items()}
     finally:
-        q.undeclare()
+        for q in qs:
+            q.undeclare()
 
 
 def _token_views(sessions) -> set[str]:
@@ -145,9 +152,14 @@ def test_access_rule(exchange, n):
     assert (f"case-{n}".encode() in got[case.observer]) == case.allowed
 
 
-def test_only_the_dashboard_and_service_get_state(exchange):
-    _, state, _ = exchange
-    assert state == {"dashboard": 1, "pub_beam": 0, "intruder": 0}
+def test_only_dashboards_and_operators_get_state(exchange):
+    _, replies, _ = exchange
+    assert replies["state"] == {"dashboard": 1, "operator": 1, "pub_beam": 0, "intruder": 0}
+
+
+def test_only_an_operator_reaches_the_control_queryable(exchange):
+    _, replies, _ = exchange
+    assert replies["control"] == {"dashboard": 0, "operator": 1, "pub_beam": 0, "intruder": 0}
 
 
 def test_only_the_service_holds_service_tokens(exchange):
@@ -164,3 +176,20 @@ def test_ca_rotation_with_a_bundle_of_both_cas(tmp_path):
         (d / "ca.pem").write_text(bundle)
     with Router(tmp_path, old) as router:
         client(router, "shm-service", certs=new).close()
+
+
+def test_without_access_control_every_denied_case_gets_through(tmp_path):
+    """The control: the same exchange through a router without the rules — every case the
+    rules deny arrives, so the denials above are the rules' doing, not the test's."""
+    cfg = load_config(DEPLOY / "monitor.yaml", check_files=False)
+    open_router = router_config(cfg.key_prefix, cfg.structures)
+    open_router["access_control"]["enabled"] = False
+    path = tmp_path / "open.json5"
+    path.write_text(render(open_router, "monitor.yaml"))
+    certs = make_certs(tmp_path / "certs")
+    with Router(tmp_path, certs, config=path) as router:
+        got, replies, _ = run_exchange(router)
+    denied = [n for n, c in enumerate(PUTS) if not c.allowed]
+    assert denied and all(f"case-{n}".encode() in got[PUTS[n].observer] for n in denied)
+    assert all(v == 1 for leaf in replies.values() for v in leaf.values())
+

@@ -316,6 +316,16 @@ class Advisor:
         self.learned_seq = None
         self.rebind(monitored)
 
+    def rebaselined(self) -> list[HeldAlert]:
+        """The operator restarted the charts' baseline: offsets and explained alarms belong
+        to the old one. Returns the alarms that were held (they are withdrawn, not raised)."""
+        held, self.held = self.held, []
+        self.offset, self.at_learn, self.n_learn = zero(), zero(), zero()
+        self.suppressed.clear()
+        self.learned_seq = None
+        self.rebind(self.monitored)
+        return held
+
     # -- helpers ---------------------------------------------------------------------------
 
     def _band(self, p: str) -> float:

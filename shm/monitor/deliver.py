@@ -14,6 +14,7 @@ from typing import Any
 
 from shm.monitor.advisor import Advice
 from shm.monitor.store import Batch, Store
+from shm.monitor.viz import advisory_text
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +40,7 @@ def deliver(structure: str, advice: Advice, store: Store,
     published = [public(v) for v in advice.advisories if v.get("publish")]
     for v in published:
         put(structure, "advisories", v)
-        log.warning("%s: advisory %s: %s", structure, v.get("id"), v.get("verdict"))
+        log.warning("%s: %s", structure, advisory_text(v))
     if viz is not None:
         try:
             viz.alerts(advice.publish + advice.suppressed)

@@ -2,7 +2,8 @@
 queryable, the liveliness token and — in a fleet — its own estimate subscriber.
 
 Keys (``p`` the prefix, ``s`` the structure): publishes ``p/s/alerts``, ``p/s/rejected``,
-``p/s/updates``; answers ``p/s/state``; holds liveliness ``p/s/service``.
+``p/s/updates``; answers ``p/s/state`` and operator requests on ``p/s/control/rebaseline``
+(:mod:`shm.monitor.control`); holds liveliness ``p/s/service``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
+from shm.monitor.control import REBASELINE
 from shm.monitor.intake import Intake
 
 log = logging.getLogger(__name__)
@@ -30,13 +32,16 @@ class Link:
         return f"{self.prefix}/{self.structure}/{leaf}"
 
     def open(self, answer: Callable[[Any], None],
-             intake: Callable[[], Intake] | None = None) -> Link:
+             intake: Callable[[], Intake] | None = None,
+             control: Callable[[Any], None] | None = None) -> Link:
         import zenoh
 
         z, block = self.session, zenoh.CongestionControl.BLOCK
         for leaf in OUTPUTS:
             self.publishers[leaf] = z.declare_publisher(self.key(leaf), congestion_control=block)
         self._entities.append(z.declare_queryable(self.key("state"), answer))
+        if control is not None:
+            self._entities.append(z.declare_queryable(self.key(REBASELINE), control))
         self._entities.append(z.liveliness().declare_token(self.key("service")))
         if intake is not None:
             self.intake = intake()

@@ -24,7 +24,7 @@ from shm.monitor.advisor import Advice, Advisor, Entry
 from shm.monitor.checks import InlineWorker, Worker, augmented, run_check, run_diagnosis
 from shm.monitor.compensate import Compensator, at_reference
 from shm.monitor.config import MonitorConfig
-from shm.monitor.detect import Alert, Detector
+from shm.monitor.detect import KINDS, Alert, Detector
 from shm.monitor.stages import (
     Monitored,
     PairOutcome,
@@ -127,6 +127,7 @@ class Pipeline:
         self.unknown = Counter()  # rejections whose key names no configured structure
         self._pending: set[tuple[str, int, str]] = set()  # accepted, not yet committed
         self._last: dict[str, UpdateOutcome] = {}  # last usable update: warm start
+        self._last_seen: dict[str, tuple[str, int]] = {}  # (time, sequence) last accepted
         self.workers = workers  # None: checks and diagnoses run inline, in process()
         self.inline = workers is None and any(m.cfg.advisories.enabled
                                               for m in self.structures.values())
@@ -207,6 +208,7 @@ class Pipeline:
         else:
             counts["accepted"] += 1
             counts[out.status] += 1
+            self._last_seen[structure] = (out.time, out.sequence)
             if self.inline:
                 self._advise_inline(out)
         return out
@@ -341,6 +343,7 @@ class Pipeline:
     def _adopt_model(self, structure: str, out: Advice) -> None:
         """An explained advisory's augmented model becomes the structure's baseline."""
         adv, new = self.advisors[structure], out.augmented
+        out.publish += self._cleared(structure, "adopted model")
         self.structures[structure] = new
         old = self.detectors[structure]
         self.detectors[structure] = Detector(structure, new.elements, new.cfg.detection)
@@ -350,6 +353,51 @@ class Pipeline:
         log.warning("%s: adopted the augmented model (%s); the charts re-learn their baseline",
                     structure, ", ".join(f"{e['effect']} at {e['location']}"
                                          for e in out.adopt))
+
+    def rebaseline(self, structure: str, reason: str, by: str | None = None) -> Advice:
+        """Restart ``structure``'s charts (after a repair, a retrofit, a sensor change): every
+        active alarm is cleared, held ones withdrawn, and the next
+        ``detection.baseline_estimates`` usable estimates are learned as the new normal. The
+        temperature relation and an adopted model are kept. What to record and publish."""
+        old, adv = self.detectors[structure], self.advisors[structure]
+        when, seq = self._now(structure)
+        cleared = self._cleared(structure, "rebaseline")
+        withdrawn = [{**h.alert.to_dict(), "state": "withdrawn", "reason": "rebaseline"}
+                     for h in adv.rebaselined()]
+        self.detectors[structure] = Detector(structure, old.elements, old.cfg)
+        self.detectors[structure].extra = dict(old.extra)
+        self.counters[structure]["rebaselines"] += 1
+        body = {"structure": structure, "kind": "rebaseline", "time": when,
+                "sequence": [seq, seq], "reason": reason, "by": by,
+                "cleared_alarms": [{k: a[k] for k in ("element", "parameter", "kind")}
+                                   for a in cleared],
+                "withdrawn_alarms": len(withdrawn),
+                "baseline_estimates": old.cfg.baseline_estimates, "publish": True}
+        log.warning("%s: rebaseline (%s): %d alarms cleared; the charts learn again from the "
+                    "next %d estimates", structure, reason, len(cleared),
+                    old.cfg.baseline_estimates)
+        return Advice(publish=cleared, suppressed=withdrawn, advisories=[body])
+
+    def resume_at(self, structure: str, time: str, sequence: int) -> None:
+        """The last estimate accepted before a restart (see :meth:`_now`)."""
+        self._last_seen[structure] = (time, sequence)
+
+    def _now(self, structure: str) -> tuple[str, int]:
+        """(time, sequence) of the structure's last accepted estimate: where events that no
+        estimate carries (a rebaseline, an adoption) stand on the measurement timeline."""
+        return self._last_seen.get(structure) or (iso(_time.time()), -1)
+
+    def _cleared(self, structure: str, reason: str) -> list[dict[str, Any]]:
+        """A ``cleared`` alert, with ``reason``, for every published alarm still raised —
+        before its charts restart, so that no raised alarm is left without its end."""
+        det, adv = self.detectors[structure], self.advisors[structure]
+        when, seq = self._now(structure)
+        return [{**Alert(structure, e, p, k, KINDS[k], "cleared", float(c.ewma), float(c.last),
+                         float(c.control_limit(det.cfg) if k == "statistical" else
+                               c.absolute_limit(det.cfg)), float(c.mean), when,
+                         seq).to_dict(), "reason": reason}
+                for (e, p), c in det.charts.items() for k, a in c.alarms.items()
+                if a.active and (e, p, k) not in adv.suppressed]
 
     # -- state ----------------------------------------------------------------------------
 

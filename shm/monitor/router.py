@@ -11,7 +11,9 @@ Access control (default deny; subjects are the common names of the clients' cert
   ``alerts``, ``advisories``, ``rejected`` and ``updates``, answer ``state`` and hold the
   ``service``, ``owner`` and ``@fleet`` liveliness tokens — nobody else may;
 * a dashboard (``--dashboard`` names) may only subscribe to those outputs, query ``state`` and
-  watch the liveliness tokens: it can put nothing.
+  watch the liveliness tokens: it can put nothing;
+* an operator (``--operator`` names, default ``operator``) may query ``state`` and send control
+  requests (``p/<s>/control/**``: ``shm rebaseline``), which only the service answers.
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ class _Acl:
 
 
 def access_control(prefix: str, structures: Iterable[str], services: Sequence[str],
-                   dashboards: Sequence[str]) -> dict[str, Any]:
+                   dashboards: Sequence[str], operators: Sequence[str] = ()) -> dict[str, Any]:
     """The router's ``access_control`` section (see the module docstring)."""
     p, acl = prefix, _Acl()
     any_est, any_adv = f"{p}/*/modal", f"{p}/*/modal/@adv/**"
@@ -71,6 +73,7 @@ def access_control(prefix: str, structures: Iterable[str], services: Sequence[st
         ])
     outputs = [f"{p}/*/{leaf}" for leaf in OUTPUT_LEAVES]
     state = [f"{p}/*/state"]
+    control = [f"{p}/*/control/**"]
     tokens = [f"{p}/*/service", f"{p}/*/owner/*", f"{p}/@fleet/*"]
     watch = ["declare_liveliness_subscriber", "liveliness_query"]
     if services:
@@ -81,6 +84,8 @@ def access_control(prefix: str, structures: Iterable[str], services: Sequence[st
             ("see-readers", ["declare_subscriber"], "egress", outputs),
             ("state", ["declare_queryable", "reply"], "ingress", state),
             ("state-queries", ["query"], "egress", state),
+            ("control", ["declare_queryable", "reply"], "ingress", control),
+            ("control-queries", ["query"], "egress", control),
             ("tokens", ["liveliness_token", *watch], "ingress", tokens),
             ("see-tokens", ["liveliness_token"], "egress", tokens),
         ])
@@ -93,13 +98,19 @@ def access_control(prefix: str, structures: Iterable[str], services: Sequence[st
             ("watch", watch, "ingress", tokens),
             ("see-tokens", ["liveliness_token"], "egress", tokens),
         ])
+    if operators:
+        acl.role("operator", operators, [
+            ("query", ["query"], "ingress", state + control),
+            ("replies", ["reply"], "egress", state + control),
+        ])
     return acl.to_dict()
 
 
 def router_config(prefix: str, structures: Iterable[str], certs: str = "/etc/shm/certs",
                   listen: Sequence[str] = ("tls/0.0.0.0:7447",),
                   services: Sequence[str] = ("shm-service",),
-                  dashboards: Sequence[str] = ("dashboard",)) -> dict[str, Any]:
+                  dashboards: Sequence[str] = ("dashboard",),
+                  operators: Sequence[str] = ("operator",)) -> dict[str, Any]:
     """A zenohd configuration: router mode, TLS with client certificates, no multicast
     scouting, and :func:`access_control`."""
     tls = {k: f"{certs.rstrip('/')}/{v}" for k, v in TLS_FILES.items()}
@@ -107,7 +118,8 @@ def router_config(prefix: str, structures: Iterable[str], certs: str = "/etc/shm
     return {"mode": "router", "listen": {"endpoints": list(listen)},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"link": {"tls": tls}},
-            "access_control": access_control(prefix, structures, services, dashboards)}
+            "access_control": access_control(prefix, structures, services, dashboards,
+                                             operators)}
 
 
 def render(config: dict[str, Any], source: str) -> str:

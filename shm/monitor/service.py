@@ -11,8 +11,8 @@ open keeps the process from exiting).
 Keys (``p`` the prefix, ``s`` a structure): subscribes ``p/*/modal`` (in a fleet: ``p/s/modal``
 of each structure it owns, see :mod:`shm.monitor.fleet`); publishes ``p/s/alerts``,
 ``p/s/advisories`` (:mod:`shm.monitor.advisor`), ``p/s/rejected``, ``p/s/updates``; answers
-``p/s/state``; holds liveliness ``p/s/service``.
-Estimates come through zenoh's advanced subscriber when ``recovery`` is on
+``p/s/state`` and ``p/s/control/rebaseline`` (:mod:`shm.monitor.control`); holds liveliness
+``p/s/service``. Estimates come through zenoh's advanced subscriber when ``recovery`` is on
 (:mod:`shm.monitor.intake`): nothing published during a short outage of the router is lost.
 """
 
@@ -23,6 +23,7 @@ import logging
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Any
@@ -30,8 +31,10 @@ from typing import Any
 from shm.errors import ShmError
 from shm.monitor.checks import start_workers
 from shm.monitor.config import MonitorConfig
-from shm.monitor.deliver import deliver
+from shm.monitor.control import REBASELINE, parse_rebaseline
+from shm.monitor.deliver import deliver, public
 from shm.monitor.detect import Detector
+from shm.monitor.drawer import Drawer
 from shm.monitor.fleet import Fleet
 from shm.monitor.intake import Intake, Misses, catch_up
 from shm.monitor.links import Link
@@ -43,8 +46,6 @@ from shm.monitor.viz import RerunSink
 
 log = logging.getLogger(__name__)
 BATCH = 64
-DRAW_EVERY = 0.5  # s: accepted records are drawn in Rerun in batches at most this old
-DRAW_MOST = 512
 DRAW_YIELD = 0.05  # s: the drawer waits at most this long for the worker to be idle
 CATCH_UP = 600.0  # s: a new owner asks the publishers' caches for what this recent
 
@@ -71,6 +72,7 @@ class Service:
         self.store_errors = 0
         self._idle = threading.Condition()
         self._advice_lock = threading.Lock()  # held while finished checks/diagnoses apply
+        self._controls: deque[tuple[str, Any]] = deque()  # operator queries to answer
         self._stopping = threading.Event()
         self._worker_idle = threading.Event()  # the Rerun drawer works while this is set
         self._state: dict[str, bytes] = {}
@@ -122,6 +124,9 @@ class Service:
         pipeline = Pipeline(self.cfg, self.structures, self.store.seen, detectors, counters,
                             workers)
         pipeline.wake = self._wake
+        for name in self.structures:
+            if (latest := self.store.latest(name)) is not None:
+                pipeline.resume_at(name, *latest)
         return pipeline
 
     def _replay_history(self, chunk: int = 2000) -> None:
@@ -141,7 +146,8 @@ class Service:
             self.fleet = Fleet(self.session, p, fleet.member, self.structures, fleet.settle)
             return
         for s in self.structures:
-            self.links[s] = Link(self.session, p, s).open(self._answer(s))
+            self.links[s] = Link(self.session, p, s).open(self._answer(s),
+                                                         control=self._control(s))
         self._intake = self._subscribe(f"{p}/*/modal")
 
     def _subscribe(self, key: str) -> Intake:
@@ -172,7 +178,8 @@ class Service:
         self.fleet.claim(structure)
         key = self.cfg.key(structure, "modal")
         self.links[structure] = Link(self.session, self.cfg.key_prefix, structure).open(
-            self._answer(structure), intake=lambda: self._subscribe(key))
+            self._answer(structure), intake=lambda: self._subscribe(key),
+            control=self._control(structure))
         if self.cfg.recovery.enabled:
             catch_up(self.session, key, self._on_sample, CATCH_UP)
 
@@ -262,6 +269,7 @@ class Service:
                 self._done(len(items))
             final = not items and self._stopping.is_set()
             self._advise(final)
+            self._answer_controls(final)
             if final:
                 return
 
@@ -276,6 +284,46 @@ class Service:
                     self._refresh_state(s)
             except Exception:
                 log.exception("applying advisories failed")
+
+    def _control(self, structure: str) -> Callable:
+        def on_query(query) -> None:  # zenoh callback: hand over, the worker answers
+            self._controls.append((structure, query))
+            self._wake()
+        return on_query
+
+    def _answer_controls(self, final: bool = False) -> None:
+        while self._controls:
+            structure, query = self._controls.popleft()
+            try:
+                self._rebaseline(structure, query, final)
+            except Exception:
+                log.exception("%s: answering a control request failed", structure)
+            finally:
+                query.drop()
+
+    def _rebaseline(self, structure: str, query, final: bool) -> None:
+        """Apply an operator's rebaseline: record, publish, reply (on the worker thread)."""
+        key = self.cfg.key(structure, REBASELINE)
+
+        def fail(message: str) -> None:
+            log.warning("%s: %s", key, message)
+            query.reply_err(json.dumps({"error": message}))
+
+        if final or structure not in self.links:
+            return fail(f"{key}: the service is stopping or no longer owns {structure}")
+        payload = query.payload.to_bytes() if query.payload is not None else None
+        try:
+            req = parse_rebaseline(payload, key)
+        except ShmError as exc:
+            return fail(str(exc))
+        with self._advice_lock:
+            advice = self.pipeline.rebaseline(structure, req.reason, req.by)
+            if not deliver(structure, advice, self.store, self._put, self.viz,
+                           self.pipeline.snapshot(structure)):
+                self.pipeline = self._restore()  # back to what the store holds
+                return fail(f"{key}: the store could not record it; nothing changed")
+            self._refresh_state(structure)
+        query.reply(key, json.dumps(public(advice.advisories[0])))
 
     def _wake(self) -> None:
         """A check or diagnosis finished: let the worker apply it now."""
@@ -403,52 +451,6 @@ class Service:
             last = now
             time.sleep(quiet)
         return False
-
-
-class Drawer:
-    """Draws accepted records in Rerun on its own thread, in batches (one call per series
-    per batch), so drawing never delays an alarm."""
-
-    def __init__(self, viz: RerunSink):
-        self.viz = viz
-        self._records: list[dict[str, Any]] = []
-        self._counts: dict[str, tuple[str | None, dict[str, int]]] = {}
-        self._cv = threading.Condition()
-        self._closing = False
-        self._thread = threading.Thread(target=self._run, name="shm-rerun", daemon=True)
-        self._thread.start()
-
-    def add(self, records: list[dict[str, Any]],
-            counts: dict[str, tuple[str | None, dict[str, int]]]) -> None:
-        with self._cv:
-            self._records.extend(records)
-            self._counts.update(counts)
-            if len(self._records) >= DRAW_MOST:
-                self._cv.notify()
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                if not self._closing:
-                    self._cv.wait(DRAW_EVERY)
-                records, counts = self._records, self._counts
-                self._records, self._counts = [], {}
-                closing = self._closing
-            try:
-                self.viz.records(records)
-                for s, (t, c) in counts.items():
-                    self.viz.counts(s, t, c)
-            except Exception:
-                log.exception("Rerun logging failed")
-            if closing:
-                return
-
-    def close(self) -> None:
-        """Draw what is waiting, then stop."""
-        with self._cv:
-            self._closing = True
-            self._cv.notify()
-        self._thread.join()
 
 
 def run_forever(cfg: MonitorConfig, stop: threading.Event | None = None,

@@ -197,6 +197,12 @@ class Store:
         for (rec,) in self.db.execute(sql + " ORDER BY structure, time, id", args):
             yield json.loads(rec)
 
+    def latest(self, structure: str) -> tuple[str, int] | None:
+        """(time, sequence) of the structure's latest estimate in measurement time."""
+        row = self.db.execute("SELECT time, sequence FROM estimates WHERE structure=? "
+                              "ORDER BY time DESC, id DESC LIMIT 1", (structure,)).fetchone()
+        return None if row is None else (row[0], int(row[1]))
+
     def alerts(self, structure: str | None = None) -> list[dict[str, Any]]:
         sql = "SELECT alert FROM alerts"
         args: tuple = ()

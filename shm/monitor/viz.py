@@ -323,6 +323,12 @@ def advisory_text(body: Mapping[str, Any]) -> str:
     kind, verdict = body.get("kind"), body.get("verdict")
     if kind == "resolved":
         return f"advisory {body.get('previous')} resolved: {body.get('note', '')}"
+    if kind == "rebaseline":
+        cleared = ", ".join(f"{a['element']} {a['parameter']} {a['kind']}"
+                            for a in body.get("cleared_alarms", [])) or "none"
+        by = f" by {body['by']}" if body.get("by") else ""
+        return (f"rebaseline{by}: {body.get('reason')}; alarms cleared: {cleared}; the charts "
+                f"learn again from the next {body.get('baseline_estimates')} estimates")
     seq = body.get("sequence") or ["?", "?"]
     head = (f"advisory {body['id']} ({body.get('trigger')}, estimates {seq[0]}–{seq[-1]}): "
             f"model-form {verdict}")
