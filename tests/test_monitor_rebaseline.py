@@ -80,6 +80,12 @@ def test_rebaseline_clears_alarms_learns_the_new_normal_and_still_detects(tmp_pa
     texts = [t for r in column(batches["/paper-beam/advisories"], "TextLog:text") for t in r]
     assert any(t.startswith("rebaseline by on-call: e4 bearing replaced") for t in texts)
 
+    rebuilt = tmp_path / "history.rrd"  # the rebuilt history holds it too
+    assert main(["history", "--store", cfg.store, "--rrd", str(rebuilt)]) == 0
+    _, batches = rrd_entities(str(rebuilt))
+    texts = [t for r in column(batches["/paper-beam/advisories"], "TextLog:text") for t in r]
+    assert any(t.startswith("rebaseline by on-call") for t in texts)
+
     service = Service(cfg)  # a restart continues from the new baseline
     try:
         service.start()

@@ -113,4 +113,7 @@ def rebuild_rrd(store: Store, path: str, cfg: MonitorConfig | None = None,
                                            r.get("alerts", []))}
                for r in store.records(structure) if r["structure"] in structures)
     counts = {s: count_points(store, s) for s in structures}
-    return rebuild(structures, records, path, counts)
+    published = [v for v in (store.advisories(structure, published=True)
+                             if _has_table(store, "advisories") else [])
+                 if v["structure"] in structures]
+    return rebuild(structures, records, path, counts, advisories=published)

@@ -357,8 +357,9 @@ def advisory_text(body: Mapping[str, Any]) -> str:
 
 def rebuild(structures: Mapping[str, Monitored], records: Iterable[Mapping[str, Any]],
             path: str, rejected: Mapping[str, list[tuple[str, dict]]] | None = None,
-            chunk: int = 2000) -> int:
-    """Write an .rrd of stored records (in time order); returns how many were drawn."""
+            chunk: int = 2000, advisories: Iterable[Mapping[str, Any]] = ()) -> int:
+    """Write an .rrd of stored records (in time order) and the published advisories
+    (rebaselines included); returns how many records were drawn."""
     sink = RerunSink(structures, file=path, recording_id="shm-history")
     n, batch = 0, []
     try:
@@ -372,6 +373,8 @@ def rebuild(structures: Mapping[str, Monitored], records: Iterable[Mapping[str, 
         for s, points in (rejected or {}).items():
             for time, counters in points:
                 sink.counts(s, time, counters)
+        for body in advisories:
+            sink.advisory(body)
     finally:
         sink.close()
     return n
