@@ -36,10 +36,12 @@ from shm.monitor.simulate import Damage, Scenario, Simulator  # noqa: E402
 from shm.monitor.transport import free_port, loopback, open_session  # noqa: E402
 
 
-def start_service(tmp: Path, port: int, baseline: int) -> subprocess.Popen:
+def start_service(tmp: Path, port: int, baseline: int, advisories: bool = True
+                  ) -> subprocess.Popen:
     cfg = {"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]},
            "structures": {"paper-beam": {"model": "paper-beam"}},
            "detection": {"baseline_estimates": baseline},
+           "advisories": {"enabled": advisories},
            "store": {"path": "store.sqlite", "synchronous": "full"},
            "queue": {"size": 16384},
            "rerun": {"file": "bench.rrd", "history": False}}
@@ -132,11 +134,13 @@ def main() -> int:
     ap.add_argument("--estimates", type=int, default=3000, help="for the sustained rate")
     ap.add_argument("--alarm-estimates", type=int, default=2000, help="for the latency run")
     ap.add_argument("--rate", type=float, default=100.0, help="latency run: estimates/s")
+    ap.add_argument("--no-advisories", action="store_true",
+                    help="without the misfit checks (an alarm then waits for no check)")
     args = ap.parse_args()
     baseline = 50
     tmp = Path(tempfile.mkdtemp(prefix="shm-bench-"))
     port = free_port()
-    proc = start_service(tmp, port, baseline)
+    proc = start_service(tmp, port, baseline, not args.no_advisories)
     session = open_session(loopback(port, listen=False))
     try:
         wait_alive(session)
@@ -169,7 +173,8 @@ def main() -> int:
         proc.send_signal(signal.SIGTERM)
         proc.wait(60)
     print(f"shm service benchmark (paper beam, 4 complete-shape modes, {os.cpu_count()} cores,"
-          " one service process, SQLite synchronous=full, Rerun file sink)")
+          " one service process, SQLite synchronous=full, Rerun file sink, advisories "
+          f"{'off' if args.no_advisories else 'on'})")
     print(f"sustained: {args.estimates} estimates in {t_all:.2f} s = "
           f"{args.estimates / t_all:.0f} estimates/s through zenoh into updates "
           f"(published in {t_pub:.2f} s; dropped {dropped})")

@@ -155,7 +155,7 @@ def fit(model: Model, baseline: Baseline, measurement: Measurement, noise: Noise
     r, J = problem.real_residual(x)
     shapes = problem.shapes(x)
     split = params.split(x)
-    N = noise_map(problem, model.matrices(split["alpha"], split["beta"], split["gamma"]),
+    N = noise_map(problem, model.dense_matrices(split["alpha"], split["beta"], split["gamma"]),
                   shapes, noise)
     prior = inv > 0
     P = np.diag(inv)[prior]
@@ -177,7 +177,7 @@ def exact_weights(baseline: Baseline, meas: Measurement, params: Parameters,
     """
     unit = JointProblem(baseline, meas, params, lambda shapes: np.ones(baseline.n_test * meas.n))
     x = np.zeros(len(params.entries))
-    N = noise_map(unit, baseline.model.matrices(), unit.shapes(x), noise)
+    N = noise_map(unit, baseline.model.dense_matrices(), unit.shapes(x), noise)
     n = N.shape[0] // 2
     var = (np.sum(N[:n] ** 2, axis=1) + np.sum(N[n:] ** 2, axis=1)) / 2
     return 1.0 / np.sqrt(var + 1e-12 * var.max() + 1e-300)
@@ -294,9 +294,10 @@ def tail_probability(T: float, mu: np.ndarray, noise_dof: float = np.inf) -> flo
 def noise_map(problem: JointProblem, matrices, shapes: np.ndarray, noise: Noise) -> np.ndarray:
     """N with Σ_r = NNᵀ: columns for each shape entry (re, im) and each mode's δf, δζ.
 
-    ``matrices`` are the fitted K', C', M'; ``shapes`` the expanded measured shapes.
+    ``matrices`` are the fitted K', C', M' (dense, or sparse to be made dense); ``shapes`` the
+    expanded measured shapes.
     """
-    K, C, M = (a.toarray() for a in matrices)
+    K, C, M = (a.toarray() if hasattr(a, "toarray") else np.asarray(a) for a in matrices)
     meas = problem.measured
     phi = problem.phi
     m_idx, u_idx = meas.dof_index, problem.unmeasured

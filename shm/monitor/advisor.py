@@ -7,9 +7,10 @@ Per structure, on the service's worker thread (the computations run on their own
 1. **Check.** Charted estimates get a misfit check — the model's own stiffness+damping fit
    against the estimate's stated noise (p-value) — at most one in flight per structure, at
    least ``check_interval`` apart, and at once for an estimate that raised an alarm.
-2. **Hold.** A raised alarm waits for a check of its estimate (or a later one): within noise,
-   the elements' own α and γ explain the data and the alarm goes out (typically 10–20 ms
-   later); beyond noise, it waits for the diagnosis (at most ``hold_seconds``).
+2. **Hold.** A raised alarm waits for the check of its estimate, computed at once on the
+   worker thread: within noise, the elements' own α and γ explain the data and the alarm goes
+   out (about 10 ms later); beyond noise, it waits for the diagnosis (at most
+   ``hold_seconds``).
 3. **Diagnose** (:func:`shm.diagnose.diagnose` on a window of recent estimates) after
    ``persistence`` consecutive checks beyond noise, for a held alarm beyond noise, at the end of
    the baseline period (commissioning) and every ``rediagnose_every`` charted estimates.
@@ -64,7 +65,7 @@ class Advisor:
     """The advisory state machine of one structure (see the module docstring)."""
 
     def __init__(self, monitored: Monitored, cfg: AdvisoryConfig, detection: DetectionConfig,
-                 submit_check: Callable[[CheckJob], bool],
+                 submit_check: Callable[..., bool],
                  submit_diagnosis: Callable[[DiagnosisJob], bool],
                  state: dict[str, Any] | None = None, original: Monitored | None = None):
         self.name, self.cfg, self.detection = monitored.name, cfg, detection
@@ -150,7 +151,9 @@ class Advisor:
         self.window.append(entry)
         self.charted += 1
         alarm = any(h.alert.sequence == entry.sequence for h in self.held)
-        if alarm or time.monotonic() - self.last_check >= self.cfg.check_interval:
+        if alarm:  # at once: its alarm waits for it
+            self._check(entry, now=True)
+        elif time.monotonic() - self.last_check >= self.cfg.check_interval:
             self._check(entry)
         if learned_now:
             self.learned_seq = entry.sequence
@@ -161,12 +164,18 @@ class Advisor:
               and not self.held):
             self._diagnose("periodic", list(self.window)[-self.cfg.window:])
 
-    def _check(self, entry: Entry) -> None:
-        if self.checking:
+    def _check(self, entry: Entry, now: bool = False) -> None:
+        """Submit a misfit check of ``entry`` (``now``: computed at once on this thread, for
+        an estimate whose alarm waits for it; otherwise at most one in flight)."""
+        if self.checking and not now:
             self.counters["checks_skipped"] += 1
             return
-        job = CheckJob(self.name, self.generation, entry.sequence, entry.estimate, self.check)
-        if self.submit_check(job):
+        job = CheckJob(self.name, self.generation, entry.sequence, entry.estimate, self.check,
+                       now)
+        if now:
+            self.last_check = time.monotonic()
+            self.submit_check(job, now=True)
+        elif self.submit_check(job):
             self.checking, self.last_check = True, time.monotonic()
         else:
             self.counters["checks_dropped"] += 1
@@ -192,7 +201,7 @@ class Advisor:
         out = Advice()
         if r.generation != self.generation:
             return out
-        self.checking = False
+        self.checking = self.checking and r.inline
         self.counters["checks"] += 1
         self.last_p, self.last_ratio = r.p_value, r.ratio
         beyond = r.p_value < self.cfg.significance

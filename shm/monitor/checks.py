@@ -61,6 +61,7 @@ class CheckJob:
     sequence: int
     estimate: ModalEstimate
     check: MisfitCheck
+    inline: bool = False  # computed at once on the worker thread (an alarm waits for it)
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class CheckResult:
     ratio: float
     seconds: float
     error: str | None = None
+    inline: bool = False
 
 
 def run_check(job: CheckJob) -> CheckResult:
@@ -82,7 +84,7 @@ def run_check(job: CheckJob) -> CheckResult:
     except Exception as exc:  # a check that cannot run says nothing: within noise
         p, ratio, error = 1.0, float("nan"), f"{type(exc).__name__}: {exc}"
     return CheckResult(job.structure, job.generation, job.sequence, p, ratio,
-                       time.perf_counter() - start, error)
+                       time.perf_counter() - start, error, job.inline)
 
 
 @dataclass(frozen=True)
@@ -206,6 +208,18 @@ class Worker:
             out.append(self._done.popleft())
         return out
 
+    def run_now(self, job: Any) -> bool:
+        """Compute ``job`` on the calling thread, its result queued with the others."""
+        self.submitted += 1
+        try:
+            self._done.append(self.handler(job))
+        except Exception:
+            log.exception("%s: job failed", self.name)
+        finally:
+            self.finished += 1
+        self.on_result()
+        return True
+
     @property
     def waiting(self) -> int:
         return self._jobs.qsize()
@@ -258,6 +272,9 @@ class InlineWorker:
     def take(self) -> list[Any]:
         out, self._done = self._done, []
         return out
+
+    def run_now(self, job: Any) -> bool:
+        return self.submit(job)
 
     @property
     def idle(self) -> bool:

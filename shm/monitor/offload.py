@@ -11,8 +11,10 @@ sender and a reader thread do the pipe I/O. When the child dies its jobs come ba
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
+import os
 import pickle
 import queue
 import struct
@@ -25,6 +27,7 @@ from typing import Any, BinaryIO
 
 log = logging.getLogger(__name__)
 HEADER = struct.Struct("!Q")
+NICENESS = 10  # the child process yields the CPU to the service
 
 
 def write_frame(stream: BinaryIO, obj: Any) -> None:
@@ -182,6 +185,9 @@ def serve(target: str) -> None:
 
 if __name__ == "__main__":
     import shm  # noqa: F401  (BLAS threads, logging defaults)
+
+    with contextlib.suppress(OSError, AttributeError):  # background work: updates and alarms
+        os.nice(NICENESS)                              # of the service come first
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     serve(sys.argv[1])

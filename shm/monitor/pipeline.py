@@ -161,8 +161,10 @@ class Pipeline:
         self.advisors[name] = Advisor(m, cfg.advisories, cfg.detection, self._submit_check,
                                       self._submit_diagnosis, state, self.originals[name])
 
-    def _submit_check(self, job) -> bool:
-        return self.workers is not None and self.workers[0].submit(job)
+    def _submit_check(self, job, now: bool = False) -> bool:
+        if self.workers is None:
+            return False
+        return self.workers[0].run_now(job) if now else self.workers[0].submit(job)
 
     def _submit_diagnosis(self, job) -> bool:
         return self.workers is not None and self.workers[1].submit(job)
