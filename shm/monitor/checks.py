@@ -254,6 +254,70 @@ class Worker:
                 "finished": self.finished, "waiting": self.waiting}
 
 
+class IdleWorker:
+    """Jobs computed on the service's worker thread when no estimate is waiting
+    (:meth:`run_idle`), or at once (:meth:`run_now`): routine misfit checks never compete
+    with the updates for the interpreter, and never delay a queued estimate."""
+
+    def __init__(self, name: str, handler: Callable[[Any], Any], size: int,
+                 max_wait: float = 0.1):
+        self.name, self.handler, self.size, self.max_wait = name, handler, size, max_wait
+        self._jobs: deque = deque()  # (job, time.monotonic() when submitted)
+        self._done: deque = deque()
+        self.submitted = self.dropped = self.finished = 0
+        self.on_result: Callable[[], None] = lambda: None
+
+    def submit(self, job: Any) -> bool:
+        if len(self._jobs) >= self.size:
+            self.dropped += 1
+            return False
+        self._jobs.append((job, time.monotonic()))
+        self.submitted += 1
+        return True
+
+    def run_now(self, job: Any) -> bool:
+        self.submitted += 1
+        self._compute(job)
+        return True
+
+    def run_idle(self, busy: bool = False) -> bool:
+        """Compute the oldest waiting job (True when one ran) — when nothing else waits, or,
+        ``busy``, once it has waited ``max_wait`` seconds (so a steady stream cannot starve
+        the checks: they then take at most one slot per ``max_wait``)."""
+        if not self._jobs or (busy and time.monotonic() - self._jobs[0][1] < self.max_wait):
+            return False
+        self._compute(self._jobs.popleft()[0])
+        return True
+
+    def _compute(self, job: Any) -> None:
+        try:
+            self._done.append(self.handler(job))
+        except Exception:
+            log.exception("%s: job failed", self.name)
+        finally:
+            self.finished += 1
+
+    def take(self) -> list[Any]:
+        out = list(self._done)
+        self._done.clear()
+        return out
+
+    @property
+    def waiting(self) -> int:
+        return len(self._jobs)
+
+    @property
+    def idle(self) -> bool:
+        return not self._jobs and not self._done
+
+    def close(self, timeout: float = 0.0) -> None:
+        self._jobs.clear()
+
+    def counters(self) -> dict[str, int]:
+        return {"submitted": self.submitted, "dropped": self.dropped,
+                "finished": self.finished, "waiting": self.waiting}
+
+
 class InlineWorker:
     """The :class:`Worker` interface, computing at ``submit`` (a pipeline without threads)."""
 
@@ -287,9 +351,10 @@ class InlineWorker:
         return {"submitted": self.submitted, "finished": self.finished}
 
 
-def start_workers(advised: Sequence[Any]) -> tuple[Worker, Any] | None:
-    """The check thread and the diagnosis worker (a child process unless configured not to)
-    for structures with these advisory settings (None when none has advisories on)."""
+def start_workers(advised: Sequence[Any]) -> tuple[IdleWorker, Any] | None:
+    """The checks (on the service's worker thread when it is idle) and the diagnosis worker
+    (a child process unless configured not to) for structures with these advisory settings
+    (None when none has advisories on)."""
     from shm.monitor.offload import ProcessWorker
 
     advised = [a for a in advised if a.enabled]
@@ -299,7 +364,7 @@ def start_workers(advised: Sequence[Any]) -> tuple[Worker, Any] | None:
     diagnoses = ProcessWorker("shm-diagnosis", "shm.monitor.checks:run_diagnosis", size,
                               failed_diagnosis) if any(a.process for a in advised) \
         else Worker("shm-diagnosis", run_diagnosis, size)
-    return Worker("shm-checks", run_check, 64), diagnoses
+    return IdleWorker("shm-checks", run_check, 64), diagnoses
 
 
 # ----------------------------------------------------------------------------- adoption

@@ -4,8 +4,9 @@ compensation → detect → advisory gate.
 :class:`Pipeline` holds the structures, their detectors, temperature compensators, advisors
 and the counters; it does no I/O except asking the store whether an estimate was already
 recorded. The worker turns its outcomes into a store batch, then publishes and draws them; it
-also calls :meth:`Pipeline.advise` to apply finished misfit checks and diagnoses (computed on
-their own worker threads, :mod:`shm.monitor.checks`).
+also calls :meth:`Pipeline.advise` to apply finished misfit checks and diagnoses (checks on
+its own thread while no estimate waits, :meth:`Pipeline.run_idle`; diagnoses in a child
+process; :mod:`shm.monitor.checks`).
 """
 
 from __future__ import annotations
@@ -168,6 +169,13 @@ class Pipeline:
 
     def _submit_diagnosis(self, job) -> bool:
         return self.workers is not None and self.workers[1].submit(job)
+
+    def run_idle(self, busy: bool = False) -> bool:
+        """Between rounds: compute one routine check if one is due (True when one ran;
+        ``busy``: estimates are waiting, only an overdue check runs)."""
+        checks = self.workers[0] if self.workers else None
+        run = getattr(checks, "run_idle", None)
+        return bool(run is not None and run(busy))
 
     def close(self) -> None:
         """Stop the check and diagnosis workers (a running diagnosis is waited for ≤ 5 s)."""

@@ -270,6 +270,8 @@ class Service:
             final = not items and self._stopping.is_set()
             self._advise(final)
             self._answer_controls(final)
+            if self.pipeline.run_idle(busy=len(self.queue) > 0):
+                self._advise()  # a routine check, computed between rounds
             if final:
                 return
 
