@@ -175,7 +175,19 @@ def coefficient_change(own: Monitored, other: Monitored, estimates: Sequence[Mod
     return mean, std
 
 
-class Worker:
+class Results:
+    """Where a worker's finished results wait for the service's worker thread (``take``)."""
+
+    _done: deque
+
+    def take(self) -> list[Any]:
+        out = []
+        while self._done:
+            out.append(self._done.popleft())
+        return out
+
+
+class Worker(Results):
     """One thread working through a bounded queue of jobs; results wait in ``take()``."""
 
     def __init__(self, name: str, handler: Callable[[Any], Any], size: int):
@@ -200,24 +212,6 @@ class Worker:
             self.dropped += 1
             return False
         self.submitted += 1
-        return True
-
-    def take(self) -> list[Any]:
-        out = []
-        while self._done:
-            out.append(self._done.popleft())
-        return out
-
-    def run_now(self, job: Any) -> bool:
-        """Compute ``job`` on the calling thread, its result queued with the others."""
-        self.submitted += 1
-        try:
-            self._done.append(self.handler(job))
-        except Exception:
-            log.exception("%s: job failed", self.name)
-        finally:
-            self.finished += 1
-        self.on_result()
         return True
 
     @property
@@ -254,7 +248,7 @@ class Worker:
                 "finished": self.finished, "waiting": self.waiting}
 
 
-class IdleWorker:
+class IdleWorker(Results):
     """Jobs computed on the service's worker thread when no estimate is waiting
     (:meth:`run_idle`), or at once (:meth:`run_now`): routine misfit checks never compete
     with the updates for the interpreter, and never delay a queued estimate."""
@@ -296,11 +290,6 @@ class IdleWorker:
             log.exception("%s: job failed", self.name)
         finally:
             self.finished += 1
-
-    def take(self) -> list[Any]:
-        out = list(self._done)
-        self._done.clear()
-        return out
 
     @property
     def waiting(self) -> int:

@@ -25,6 +25,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
+from shm.monitor.checks import Results
+
 log = logging.getLogger(__name__)
 HEADER = struct.Struct("!Q")
 NICENESS = 10  # the child process yields the CPU to the service
@@ -47,7 +49,7 @@ def read_frame(stream: BinaryIO) -> Any:
     return pickle.loads(data)
 
 
-class ProcessWorker:
+class ProcessWorker(Results):
     """Jobs for ``target`` ('module:function') in one child process."""
 
     def __init__(self, name: str, target: str, size: int,
@@ -81,12 +83,6 @@ class ProcessWorker:
         with self._lock:
             if not self._closed and self._proc is None:
                 self._proc = self._start()
-
-    def take(self) -> list[Any]:
-        out = []
-        while self._done:
-            out.append(self._done.popleft())
-        return out
 
     @property
     def waiting(self) -> int:
