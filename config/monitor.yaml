@@ -37,6 +37,9 @@ detection:
   clear_after: 5                 # estimates back inside before it is cleared
   limits: {alpha_min: -0.2, gamma_max: 0.1}   # absolute limits (critical alarms)
   # element_limits: {e10: {alpha_min: -0.3}}
+  partial_estimates: true        # chart estimates one mode short, corrected by what leaving
+                                 # that mode out did over the baseline period (well-determined
+                                 # elements only; shm/monitor/partial.py)
 
 # Model-form advisories (shm/monitor/advisor.py): every estimate's misfit with the model's own
 # stiffness+damping fit is checked against the noise the estimate states (std_frequency_hz,

@@ -90,6 +90,7 @@ class DetectionConfig:
     min_change_gamma: float = 0.01
     limits: Limits = field(default_factory=Limits)
     element_limits: Mapping[str, Limits] = field(default_factory=dict)
+    partial_estimates: bool = True  # chart estimates one mode short (shm.monitor.partial)
 
     def limits_for(self, element: str) -> Limits:
         return self.element_limits.get(element, self.limits)
@@ -376,7 +377,7 @@ def _detection(obj: Any, where: str, source: str, default: DetectionConfig) -> D
     d = _Fields(obj, where, source, {"baseline_estimates", "ewma_lambda", "control_limit",
                                      "persistence", "clear_after", "min_sigma_alpha",
                                      "min_sigma_gamma", "min_change_alpha", "min_change_gamma",
-                                     "limits", "element_limits"})
+                                     "limits", "element_limits", "partial_estimates"})
     limits = _limits(d.raw("limits"), f"{where}.limits", source, default.limits) \
         if d.has("limits") else default.limits
     raw_el = d.raw("element_limits", {})
@@ -397,6 +398,7 @@ def _detection(obj: Any, where: str, source: str, default: DetectionConfig) -> D
         min_change_alpha=d.number("min_change_alpha", default.min_change_alpha, lo=0),
         min_change_gamma=d.number("min_change_gamma", default.min_change_gamma, lo=0),
         limits=limits, element_limits=element,
+        partial_estimates=d.flag("partial_estimates", default.partial_estimates),
     )
 
 

@@ -26,6 +26,7 @@ from shm.monitor.checks import InlineWorker, Worker, augmented, run_check, run_d
 from shm.monitor.compensate import Compensator, at_reference
 from shm.monitor.config import MonitorConfig
 from shm.monitor.detect import KINDS, Alert, Detector
+from shm.monitor.partial import LeaveOneOut
 from shm.monitor.stages import (
     Monitored,
     PairOutcome,
@@ -141,6 +142,7 @@ class Pipeline:
                 w.on_result = lambda: self.wake()
         self.compensators: dict[str, Compensator] = {}
         self.advisors: dict[str, Advisor] = {}
+        self.partial: dict[str, LeaveOneOut] = {}  # what a missing mode does to α and γ
         for name in self.structures:
             self._attach(name)
 
@@ -150,6 +152,7 @@ class Pipeline:
         cfg = m.cfg
         self.compensators[name] = Compensator.restore(
             cfg.temperature, cfg.detection.baseline_estimates, det.extra.get("temperature"))
+        self.partial[name] = LeaveOneOut.from_dict(det.extra.get("partial"))
         state = det.extra.get("advisor") or {}
         if state.get("adopted"):
             try:
@@ -258,6 +261,9 @@ class Pipeline:
                             self._last.get(structure))
         if result.usable:
             self._last[structure] = result
+            if (not pairing.missing and self.detectors[structure].learning
+                    and monitored.cfg.detection.partial_estimates):
+                self._learn_partial(monitored, measurement, pairing, result)
         record: dict[str, Any] = {
             "structure": structure, "sequence": sequence, "time": time,
             "received": iso(msg.received), "status": result.status, "reason": result.reason,
@@ -285,8 +291,7 @@ class Pipeline:
         if record["status"] != "updated":
             note = "not charted: unusable"
         elif missing:
-            note = (f"not charted: mode(s) {list(missing)} did not pair; the charts are "
-                    f"learned on modes {list(monitored.cfg.modes)}")
+            alerts, held, gone, note = self._chart_partial(name, record, missing)
         else:
             learning = det.learning
             feed, note = comp.observe(record.get("temperature_c"),
@@ -324,6 +329,45 @@ class Pipeline:
                         a.structure, a.element, a.parameter, a.kind, a.state, a.time,
                         a.sequence, a.value, a.threshold)
 
+    def _learn_partial(self, monitored: Monitored, measurement, pairing: PairOutcome,
+                       full: UpdateOutcome) -> None:
+        """Baseline period: this complete estimate updated once more per left-out mode."""
+        if len(pairing.measured) - 1 < monitored.cfg.min_modes:
+            return
+        loo = self.partial[monitored.name]
+        for k, mode in enumerate(pairing.modes):
+            keep = [i for i in range(len(pairing.measured)) if i != k]
+            sub = replace(pairing, measured=tuple(pairing.measured[i] for i in keep),
+                          modes=tuple(pairing.modes[i] for i in keep), missing=(mode,))
+            r = run_update(monitored, measurement, sub, False, full)
+            if r.usable:
+                loo.learn(mode, {"alpha": full.alpha, "gamma": full.gamma},
+                          {"alpha": r.alpha, "gamma": r.gamma})
+
+    def _chart_partial(self, name: str, record: dict[str, Any], missing: tuple[int, ...]
+                       ) -> tuple[list[Alert], list[Alert], list[Alert], str | None]:
+        """An estimate one mode short: chart its well-determined elements, corrected by what
+        the baseline period showed leaving that mode out does (:mod:`shm.monitor.partial`)."""
+        det, comp, adv = self.detectors[name], self.compensators[name], self.advisors[name]
+        loo = self.partial[name]
+        why = (f"not charted: mode(s) {list(missing)} did not pair; the charts are learned "
+               f"on modes {list(self.structures[name].cfg.modes)}")
+        if len(missing) != 1 or det.learning or comp.learning or not loo.ready(missing[0]):
+            return [], [], [], why
+        sigma = {k: c.sigma for k, c in det.charts.items()}
+        coefficients = loo.correct(missing[0], {"alpha": record["alpha"],
+                                                "gamma": record["gamma"]}, sigma)
+        if not any(coefficients.values()):
+            return [], [], [], why
+        feed, note = comp.observe(record.get("temperature_c"), coefficients, record["time"],
+                                  record["sequence"])
+        alerts: list[Alert] = []
+        for h in feed:
+            alerts += det.observe(adv.chart(h.coefficients), h.time, h.sequence)
+        record["partial"] = {"missing": missing[0],
+                             "charted": loo.usable(missing[0], sigma)}
+        return (*adv.gate(alerts), note)
+
     # -- advisories -----------------------------------------------------------------------
 
     def advise(self, final: bool = False) -> list[tuple[str, Advice]]:
@@ -358,6 +402,7 @@ class Pipeline:
         old = self.detectors[structure]
         self.detectors[structure] = Detector(structure, new.elements, new.cfg.detection)
         self.detectors[structure].extra = dict(old.extra)
+        self.partial[structure] = LeaveOneOut()
         self._last.pop(structure, None)
         adv.adopted_model(out.adopt, new)
         log.warning("%s: adopted the augmented model (%s); the charts re-learn their baseline",
@@ -376,6 +421,7 @@ class Pipeline:
                      for h in adv.rebaselined()]
         self.detectors[structure] = Detector(structure, old.elements, old.cfg)
         self.detectors[structure].extra = dict(old.extra)
+        self.partial[structure] = LeaveOneOut()  # learned again with the charts
         self.counters[structure]["rebaselines"] += 1
         body = {"structure": structure, "kind": "rebaseline", "time": when,
                 "sequence": [seq, seq], "reason": reason, "by": by,
@@ -431,7 +477,8 @@ class Pipeline:
         """(detector state — with the compensator's and advisor's —, counters) to store."""
         det = self.detectors[structure]
         det.extra = {"temperature": self.compensators[structure].to_dict(),
-                     "advisor": self.advisors[structure].to_dict()}
+                     "advisor": self.advisors[structure].to_dict(),
+                     "partial": self.partial[structure].to_dict()}
         return det.to_dict(), dict(self.counters[structure])
 
 
