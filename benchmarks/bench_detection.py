@@ -6,7 +6,10 @@
   missing, 5 % of estimates with a spurious mode), all 20 charts;
 - detection delay: in the demo's damage scenario (e4: 5 %, 10 %, 25 % stiffness loss, damping
   up), estimates from the step at which the truth passes each limit to the alarm, and whether
-  any other element raised one.
+  any other element raised one;
+- mode dropout: e4 losing 10 % on day 80 with 10 % and 25 % of the modes missing, charting the
+  estimates one mode short (``detection.partial_estimates``) or not — estimates charted and
+  the delay of e4's α alarm (``--no-dropout`` to skip).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from shm.monitor.config import config_from_dict  # noqa: E402
 from shm.monitor.demo import demo_scenario  # noqa: E402
 from shm.monitor.pipeline import Accepted, Message, Pipeline  # noqa: E402
-from shm.monitor.simulate import Scenario, Simulator, first_index_after  # noqa: E402
+from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after  # noqa: E402
 from shm.monitor.stages import Monitored  # noqa: E402
 
 
@@ -45,6 +48,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--healthy", type=int, default=2000)
+    ap.add_argument("--no-dropout", action="store_true", help="skip the mode-dropout runs")
     args = ap.parse_args()
     logging.getLogger("shm.monitor.pipeline").setLevel(logging.ERROR)
     cfg = config_from_dict({"structures": {"paper-beam": {"model": "paper-beam"}}})
@@ -76,7 +80,31 @@ def main() -> int:
         print(f"e4 {p} {k}: raised {len(d)}/{args.seeds} runs, {min(d)}–{max(d)} estimates "
               "after the truth passed the limit")
     print(f"alerts on other elements: {sum(others.values())}")
+    if not args.no_dropout:
+        dropout()
     return 0
+
+
+def dropout(seeds: tuple[int, ...] = (4, 5)) -> None:
+    """Estimates charted and e4's α alarm delay, with and without partial estimates."""
+    print("\n| modes missing | seed | partial estimates | charted | e4 α alarm after onset |"
+          " other alarms |\n|---|---|---|---|---|---|")
+    for p_missing in (0.1, 0.25):
+        for seed in seeds:
+            sc = Scenario(count=1400, seed=seed, p_missing=p_missing,
+                          damage=(Damage(80.0, "e4", -0.1, 0.02),))
+            onset = first_index_after(sc, 80.0)
+            for partial in (False, True):
+                cfg = config_from_dict({"structures": {"paper-beam": {"model": "paper-beam"}},
+                                        "detection": {"partial_estimates": partial}})
+                monitored = {"paper-beam": Monitored.build(cfg.structures["paper-beam"])}
+                alerts, charted = run(sc, monitored, cfg)
+                raised = [a for a in alerts if a.state == "raised"]
+                e4 = [a.sequence - onset for a in raised
+                      if (a.element, a.parameter) == ("e4", "alpha")]
+                others = sum(a.element != "e4" for a in raised)
+                print(f"| {p_missing:.0%} | {seed} | {'yes' if partial else 'no'} | {charted} |"
+                      f" {min(e4) if e4 else '-'} | {others} |")
 
 
 if __name__ == "__main__":
