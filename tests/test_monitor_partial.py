@@ -15,12 +15,13 @@ from shm.monitor.partial import LeaveOneOut, Running
 from shm.monitor.pipeline import Accepted, Message, Pipeline
 from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after
 from shm.monitor.stages import Monitored
+from shm.monitor.truth import Temperature
 
 
-def run(scenario: Scenario, partial: bool = True) -> dict:
+def run(scenario: Scenario, partial: bool = True, advisories: bool = False) -> dict:
     cfg = config_from_dict({"structures": {"paper-beam": {"model": "paper-beam"}},
                             "detection": {"partial_estimates": partial},
-                            "advisories": {"enabled": False}})
+                            "advisories": {"enabled": advisories}})
     pipe = Pipeline(cfg, {"paper-beam": Monitored.build(cfg.structures["paper-beam"])},
                     lambda *a: False)
     out = {"raised": [], "charted": 0, "partial": [], "pipe": pipe}
@@ -85,3 +86,19 @@ def test_damage_is_found_no_later_with_more_estimates_charted():
         return min(a.sequence for a in out["raised"] if a.parameter == "alpha") - onset
 
     assert 0 <= first(with_partial) <= first(without)
+
+
+def test_with_temperature_compensation_a_5_percent_loss_is_still_the_only_alarm():
+    """Partial estimates go through the temperature correction too (±8 % seasonal swing),
+    with the advisories on as the service runs them."""
+    season = Temperature.swing(8.0, period_days=50.0)
+    healthy = run(Scenario(count=600, seed=5, temperature=season, p_missing=0.1),
+                  advisories=True)
+    assert healthy["raised"] == [] and len(healthy["partial"]) > 50
+    sc = Scenario(count=600, seed=4, temperature=season, p_missing=0.1,
+                  damage=(Damage(30.0, "e4", -0.05),))
+    out = run(sc, advisories=True)
+    onset = first_index_after(sc, 30.0)
+    assert {(a.element, a.parameter) for a in out["raised"]} == {("e4", "alpha")}
+    assert 0 <= min(a.sequence for a in out["raised"]) - onset <= 10
+
