@@ -112,5 +112,23 @@ def column(batches: list, name: str) -> list:
     return out
 
 
-__all__ = ["Collector", "RerunConfig", "alive", "column", "query_state", "rrd_entities",
+def latest(batches: list, name: str, timeline: str = "measurement_time") -> Any:
+    """The value of column ``name`` at the latest ``timeline`` time (chunks are not
+    necessarily stored in time order)."""
+    best = None
+    for b in batches:
+        names = b.schema.names
+        if name not in names or timeline not in names:
+            continue
+        times = b.column(names.index(timeline)).to_pylist()
+        values = b.column(names.index(name)).to_pylist()
+        for t, v in zip(times, values, strict=True):
+            if t is not None and v is not None and (best is None or t >= best[0]):
+                best = (t, v)
+    assert best is not None, f"no {name} on {timeline}"
+    return best[1]
+
+
+__all__ = ["Collector", "RerunConfig", "alive", "column", "latest", "query_state",
+           "rrd_entities",
            "running", "service_config", "wait_token"]

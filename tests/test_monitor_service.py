@@ -12,6 +12,7 @@ from monitor_support import (
     Collector,
     alive,
     column,
+    latest,
     query_state,
     rrd_entities,
     running,
@@ -69,15 +70,14 @@ def test_demo_recording_holds_series_alarms_and_damage_map(demo):
         for p in ("alpha", "gamma"):
             values = column(batches[f"/paper-beam/elements/{e}/{p}"], "Scalars:scalars")
             assert len(values) == updated and all(len(v) == 4 for v in values)
-    e4 = column(batches["/paper-beam/elements/e4/alpha"], "Scalars:scalars")
-    value, ewma, control, absolute = e4[-1]
+    value, ewma, control, absolute = latest(batches["/paper-beam/elements/e4/alpha"],
+                                            "Scalars:scalars")
     assert ewma < absolute == -0.2 and ewma < control  # the EWMA past both limits
     texts = [t for row in column(batches["/paper-beam/alarms"], "TextLog:text") for t in row]
     assert any(t.startswith("e4 alpha statistical alarm raised") for t in texts)
     assert any(t.startswith("e4 gamma absolute alarm raised") for t in texts)
-    colors = column(batches["/paper-beam/map"], "LineStrips2D:colors")
-    labels = column(batches["/paper-beam/map"], "LineStrips2D:labels")
-    last, names = colors[-1], labels[-1]
+    last = latest(batches["/paper-beam/map"], "LineStrips2D:colors")
+    names = latest(batches["/paper-beam/map"], "LineStrips2D:labels")
     assert len(last) == 10 and names[3].startswith("e4") and "ALARM" in names[3]
     rgba = [((c >> 24) & 255, (c >> 16) & 255) for c in last]  # (red, green)
     assert rgba[3][0] > 200 and rgba[3][1] < 100  # e4 red
