@@ -21,6 +21,7 @@ from typing import Any
 PARAMETERS = ("alpha", "gamma")
 MAX_EXTRA = 1.0  # σ of a difference, in units of the chart's σ, up to which an element is kept
 MIN_SAMPLES = 20  # baseline estimates behind a mode's differences before they are used
+ENOUGH = 50  # baseline estimates after which a mode's differences are not learned further
 
 
 @dataclass
@@ -57,10 +58,12 @@ class LeaveOneOut:
                 if e in full.get(p, {}) and math.isfinite(v) and math.isfinite(full[p][e]):
                     per[p].setdefault(e, Running()).add(v - full[p][e])
 
-    def ready(self, mode: int) -> bool:
+    def samples(self, mode: int) -> int:
         per = self.stats.get(mode)
-        return bool(per) and min((r.n for d in per.values() for r in d.values()),
-                                 default=0) >= MIN_SAMPLES
+        return min((r.n for d in per.values() for r in d.values()), default=0) if per else 0
+
+    def ready(self, mode: int) -> bool:
+        return self.samples(mode) >= MIN_SAMPLES
 
     def correct(self, mode: int, without: Mapping[str, Mapping[str, float]],
                 sigma: Mapping[tuple[str, str], float | None]) -> dict[str, dict[str, float]]:

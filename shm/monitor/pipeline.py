@@ -26,7 +26,7 @@ from shm.monitor.checks import InlineWorker, Worker, augmented, run_check, run_d
 from shm.monitor.compensate import Compensator, at_reference
 from shm.monitor.config import MonitorConfig
 from shm.monitor.detect import KINDS, Alert, Detector
-from shm.monitor.partial import LeaveOneOut
+from shm.monitor.partial import ENOUGH, LeaveOneOut
 from shm.monitor.stages import (
     Monitored,
     PairOutcome,
@@ -336,6 +336,8 @@ class Pipeline:
             return
         loo = self.partial[monitored.name]
         for k, mode in enumerate(pairing.modes):
+            if loo.samples(mode) >= ENOUGH:
+                continue
             keep = [i for i in range(len(pairing.measured)) if i != k]
             sub = replace(pairing, measured=tuple(pairing.measured[i] for i in keep),
                           modes=tuple(pairing.modes[i] for i in keep), missing=(mode,))
