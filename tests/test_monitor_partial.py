@@ -72,6 +72,8 @@ def test_healthy_estimates_missing_modes_are_charted_without_alarms():
     assert without_4 and "e10.alpha" not in without_4
     stored = out["pipe"].snapshot("paper-beam")[0]["extra"]["partial"]
     assert set(stored) == {"1", "2", "3", "4"}
+    watched = out["pipe"].state("paper-beam")["partial_estimates"]  # what on-call sees
+    assert set(watched) == {"1", "2", "3", "4"} and watched["4"] == without_4
 
 
 def test_damage_is_found_no_later_with_more_estimates_charted():

@@ -470,10 +470,20 @@ class Pipeline:
                                  for e, p, k in det.active() if (e, p, k) not in
                                  adv.suppressed],
                "advisories": adv.state(),
-               "temperature": self.compensators[structure].state()}
+               "temperature": self.compensators[structure].state(),
+               "partial_estimates": self._partial_state(structure)}
         if self.workers:
             out["advisories"]["workers"] = {w.name: w.counters() for w in self.workers}
         return out
+
+    def _partial_state(self, structure: str) -> dict[str, list[str]]:
+        """Per configured mode: the '<element>.<parameter>' charts an estimate without it
+        still feeds (empty until the baseline period has learned it)."""
+        det, loo = self.detectors[structure], self.partial[structure]
+        if det.learning:
+            return {}
+        sigma = {k: c.sigma for k, c in det.charts.items()}
+        return {str(k): loo.usable(k, sigma) for k in sorted(loo.stats) if loo.ready(k)}
 
     def snapshot(self, structure: str) -> tuple[dict, dict]:
         """(detector state — with the compensator's and advisor's —, counters) to store."""
