@@ -36,7 +36,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from site_support import LAB, Router, client, make_certs, site_dict  # noqa: E402
+from site_support import LAB, Router, client, make_certs, site_dict, wait_until  # noqa: E402
 
 from shm.monitor.simulate import Scenario, publish  # noqa: E402
 from shm.monitor.store import Store  # noqa: E402
@@ -88,15 +88,6 @@ def _query(tmp: Path, ask, default: Any = 0) -> Any:
         store.db.close()
 
 
-def wait(predicate, timeout: float, step: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step)
-    return False
-
-
 def stop(proc: subprocess.Popen) -> None:
     proc.terminate()
     try:
@@ -127,17 +118,17 @@ def outage(certs: Path, seconds: float, rate: float, recovery: bool
                                       "on_sent": on_sent})
     try:
         sender.start()
-        if not wait(lambda: stored(tmp) >= 2 * rate, 60):
+        if not wait_until(lambda: stored(tmp) >= 2 * rate, 60):
             raise SystemExit(f"the service stores nothing: {tmp}")
         router.kill()
         at_kill = last[0]
         time.sleep(seconds)
         router.start()
         # back in business: the first estimate published after the kill reaches the service
-        wait(lambda: first_received_after(tmp, at_kill) is not None, 60)
+        wait_until(lambda: first_received_after(tmp, at_kill) is not None, 60)
         reconnect = max(0.0, first_received_after(tmp, at_kill) - router.up_at)
         done.wait(seconds + 60)
-        wait(lambda: stored(tmp) >= count, 60 if recovery else 3)
+        wait_until(lambda: stored(tmp) >= count, 60 if recovery else 3)
         lost = count - stored(tmp)
         dash = client(router, "dashboard")
         counted = missed(dash)
@@ -169,7 +160,7 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, di
         from shm.monitor.fleet import owners_view
 
         want = 2 if len(members) > 1 else 0
-        wait(lambda: len({m for o in owners_view(dash, "shm", 0.5).values() for m in o})
+        wait_until(lambda: len({m for o in owners_view(dash, "shm", 0.5).values() for m in o})
              == want, 60)
         dash.close()
         threads = [threading.Thread(target=publish, args=(s, sc),
@@ -178,7 +169,7 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, di
         t0 = time.monotonic()
         for t in threads:
             t.start()
-        wait(lambda: stored(tmp) >= 2 * n, 600, 0.02)
+        wait_until(lambda: stored(tmp) >= 2 * n, 600, 0.02)
         seconds = time.monotonic() - t0
         per = {s: stored(tmp, s) for s in structures}
     finally:

@@ -329,6 +329,9 @@ class InlineWorker:
     def run_now(self, job: Any) -> bool:
         return self.submit(job)
 
+    def run_idle(self, busy: bool = False) -> bool:
+        return False  # nothing ever waits: every job ran at submit
+
     @property
     def idle(self) -> bool:
         return not self._done

@@ -204,10 +204,21 @@ class Detector:
                 continue
             for kind, state, limit in chart.observe(float(value), self.cfg):
                 chart.alarms[kind].since = time if state == "raised" else None
-                alerts.append(Alert(self.structure, e, p, kind, KINDS[kind], state,
-                                    float(chart.ewma), float(value), float(limit),
-                                    float(chart.mean), time, sequence))
+                alerts.append(self._alert(chart, kind, state, limit, time, sequence))
         return alerts
+
+    def clear_all(self, time: str, sequence: int) -> list[Alert]:
+        """A ``cleared`` alert for every raised alarm, whose charts are about to restart (a
+        rebaseline, an adopted model): no raised alarm is left without its end."""
+        return [self._alert(c, k, "cleared", c.control_limit(self.cfg) if k == "statistical"
+                            else c.absolute_limit(self.cfg), time, sequence)
+                for c in self.charts.values() for k, a in c.alarms.items() if a.active]
+
+    def _alert(self, chart: Chart, kind: str, state: str, limit: float | None, time: str,
+               sequence: int) -> Alert:
+        return Alert(self.structure, chart.element, chart.parameter, kind, KINDS[kind], state,
+                     float(chart.ewma), float(chart.last), float(limit), float(chart.mean),
+                     time, sequence)
 
     def chart_values(self) -> dict[str, dict[str, list[float | None]]]:
         """Per element and coefficient: [last, ewma, control limit, absolute limit]."""

@@ -25,7 +25,7 @@ from shm.monitor.advisor import Advice, Advisor, Entry
 from shm.monitor.checks import InlineWorker, Worker, augmented, run_check, run_diagnosis
 from shm.monitor.compensate import Compensator, at_reference
 from shm.monitor.config import MonitorConfig
-from shm.monitor.detect import KINDS, Alert, Detector
+from shm.monitor.detect import Alert, Detector
 from shm.monitor.partial import ENOUGH, LeaveOneOut
 from shm.monitor.stages import (
     Monitored,
@@ -176,9 +176,7 @@ class Pipeline:
     def run_idle(self, busy: bool = False) -> bool:
         """Between rounds: compute one routine check if one is due (True when one ran;
         ``busy``: estimates are waiting, only an overdue check runs)."""
-        checks = self.workers[0] if self.workers else None
-        run = getattr(checks, "run_idle", None)
-        return bool(run is not None and run(busy))
+        return bool(self.workers) and self.workers[0].run_idle(busy)
 
     def close(self) -> None:
         """Stop the check and diagnosis workers (a running diagnosis is waited for ≤ 5 s)."""
@@ -446,18 +444,12 @@ class Pipeline:
         return self._last_seen.get(structure) or (iso(_time.time()), -1)
 
     def _cleared(self, structure: str, reason: str) -> list[dict[str, Any]]:
-        """A ``cleared`` alert, with ``reason``, for every published alarm still raised —
-        before its charts restart, so that no raised alarm is left without its end."""
-        det, adv = self.detectors[structure], self.advisors[structure]
-        when, seq = self._now(structure)
-        return [{**Alert(structure, e, p, k, KINDS[k], "cleared", float(c.ewma), float(c.last),
-                         float(c.control_limit(det.cfg) if k == "statistical" else
-                               c.absolute_limit(det.cfg)), float(c.mean), when,
-                         seq).to_dict(), "reason": reason}
-                for (e, p), c in det.charts.items() for k, a in c.alarms.items()
-                if a.active and (e, p, k) not in adv.suppressed]
-
-    # -- state ----------------------------------------------------------------------------
+        """The published alarms still raised, cleared with ``reason`` (the structure's charts
+        are about to restart; alarms an advisory explained were never published)."""
+        suppressed = self.advisors[structure].suppressed
+        return [{**a.to_dict(), "reason": reason}
+                for a in self.detectors[structure].clear_all(*self._now(structure))
+                if (a.element, a.parameter, a.kind) not in suppressed]
 
     def state(self, structure: str, dropped: int = 0) -> dict[str, Any]:
         """Every element's current state, as the queryable answers it."""
