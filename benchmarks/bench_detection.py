@@ -30,8 +30,9 @@ from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after 
 from shm.monitor.stages import Monitored  # noqa: E402
 
 
-def run(scenario: Scenario, monitored: dict, cfg) -> tuple[list, int]:
-    pipe = Pipeline(cfg, monitored, lambda *a: False)
+def run(scenario: Scenario, monitored: dict, cfg, pipe: Pipeline | None = None
+        ) -> tuple[list, int]:
+    pipe = pipe or Pipeline(cfg, monitored, lambda *a: False)
     alerts, charted = [], 0
     for name, payload, kind in Simulator(scenario).messages():
         if kind != "estimate":
@@ -62,6 +63,7 @@ def main() -> int:
         watched += charted - baseline
     print(f"healthy: {false} alerts over {watched} charted estimates after the baseline "
           f"({args.seeds} seeds × {args.healthy}; 20 charts each)")
+    tip(cfg, monitored)
     delays: dict[tuple[str, str], list[int]] = {}
     others = Counter()
     for seed in range(args.seeds):
@@ -83,6 +85,19 @@ def main() -> int:
     if not args.no_dropout:
         dropout()
     return 0
+
+
+def tip(cfg, monitored: dict) -> None:
+    """The free end's α as the baseline period learned it, and what leaving each mode out
+    does to it (healthy, seed 100)."""
+    pipe = Pipeline(cfg, monitored, lambda *a: False)
+    run(Scenario(count=300, seed=100, p_missing=0.02, p_spurious=0.05), monitored, cfg, pipe)
+    chart = pipe.detectors["paper-beam"].charts[("e10", "alpha")]
+    shifts = ", ".join(f"mode {k}: {r.mean:+.3f} ± {r.std:.3f}" for k, per in
+                       sorted(pipe.partial["paper-beam"].stats.items())
+                       for e, r in per["alpha"].items() if e == "e10")
+    print(f"e10 α on the healthy beam: {chart.mean:+.3f} ± {chart.sigma:.3f} (baseline period);"
+          f" left out, shifted by {shifts}")
 
 
 def dropout(seeds: tuple[int, ...] = (4, 5)) -> None:
