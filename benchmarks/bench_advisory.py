@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import shm  # noqa: E402, F401
 from shm.monitor.config import config_from_dict  # noqa: E402
 from shm.monitor.pipeline import Accepted, Message, Pipeline  # noqa: E402
-from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after  # noqa: E402
 from shm.monitor.stages import Monitored  # noqa: E402
-from shm.monitor.truth import Hidden, Temperature  # noqa: E402
+from shm.simulate.estimates import Damage, Scenario, Simulator, first_index_after  # noqa: E402
+from shm.simulate.truth import Hidden, Temperature  # noqa: E402
 
 
 def run(scenario: Scenario, **top) -> dict:

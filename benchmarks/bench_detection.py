@@ -24,10 +24,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from shm.monitor.config import config_from_dict  # noqa: E402
-from shm.monitor.demo import demo_scenario  # noqa: E402
 from shm.monitor.pipeline import Accepted, Message, Pipeline  # noqa: E402
-from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after  # noqa: E402
 from shm.monitor.stages import Monitored  # noqa: E402
+from shm.simulate.demo import demo_scenario  # noqa: E402
+from shm.simulate.estimates import Damage, Scenario, Simulator, first_index_after  # noqa: E402
 
 
 def run(scenario: Scenario, monitored: dict, cfg, pipe: Pipeline | None = None

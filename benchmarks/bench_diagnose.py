@@ -1,4 +1,5 @@
-"""The concealed-physics suite: diagnose every scenario of shm.scenarios.suite() and score it.
+"""The concealed-physics suite: diagnose every scenario of shm.simulate.scenarios.suite() and score
+it.
 
     python benchmarks/bench_diagnose.py [--only NAME ...] [--seed-offset N] [--json out.json] [-v]
 
@@ -17,7 +18,7 @@ import time
 from dataclasses import replace
 
 import shm  # noqa: F401  (limits BLAS threads before numpy loads)
-from shm import scenarios
+from shm.simulate import scenarios
 
 
 def truth_text(s: scenarios.Scenario) -> str:

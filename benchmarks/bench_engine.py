@@ -15,11 +15,11 @@ import numpy as np
 import scipy.optimize as so
 
 import shm  # noqa: F401  (single-threaded BLAS before numpy loads)
-from shm import generate
-from shm.cmcm import Measurement, prepare, update
-from shm.modal import complex_modes, model_modes
-from shm.model import model_from_dict
-from shm.paper import beam, beam_baseline
+from shm.engine import generate
+from shm.engine.cmcm import Measurement, prepare, update
+from shm.engine.modal import complex_modes, model_modes
+from shm.engine.model import model_from_dict
+from shm.engine.paper import beam, beam_baseline
 
 
 def median_time(fn, repeat: int) -> tuple[float, object]:

@@ -21,10 +21,10 @@ import shm  # noqa: F401  (single-threaded BLAS before numpy is imported)
 import numpy as np
 import scipy.linalg as sla
 
-from shm.ambient import ambient_model, simulate
+from shm.engine.modal import complex_modes
+from shm.engine.model import load_model
 from shm.identify import identify, mac
-from shm.modal import complex_modes
-from shm.model import load_model
+from shm.simulate.ambient import ambient_model, simulate
 
 
 def shear_frame(n: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,7 +104,7 @@ def file_times(rec, per_hour: float) -> None:
     import tempfile
     from pathlib import Path
 
-    from shm.recordings import read_recording, write_recording
+    from shm.identify.recordings import read_recording, write_recording
 
     formats = ["csv", "npz"] + (["uff"] if importlib.util.find_spec("pyuff") else [])
     with tempfile.TemporaryDirectory() as tmp:

@@ -32,8 +32,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shm.monitor.simulate import Damage, Scenario, Simulator  # noqa: E402
-from shm.monitor.transport import free_port, loopback, open_session  # noqa: E402
+from shm.simulate.estimates import Damage, Scenario, Simulator  # noqa: E402
+from shm.site.transport import free_port, loopback, open_session  # noqa: E402
 
 
 def start_service(tmp: Path, port: int, baseline: int, advisories: bool = True

@@ -38,8 +38,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from site_support import LAB, Router, client, make_certs, site_dict, wait_until  # noqa: E402
 
-from shm.monitor.simulate import Scenario, publish  # noqa: E402
 from shm.monitor.store import Store  # noqa: E402
+from shm.simulate.estimates import Scenario, publish  # noqa: E402
 
 
 def service(tmp: Path, router: Router, name: str, **top) -> subprocess.Popen:
@@ -157,7 +157,7 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, di
     threads: list[threading.Thread] = []
     try:
         dash = client(router, "dashboard")
-        from shm.monitor.fleet import owners_view
+        from shm.site.fleet import owners_view
 
         want = 2 if len(members) > 1 else 0
         wait_until(lambda: len({m for o in owners_view(dash, "shm", 0.5).values() for m in o})

@@ -1,4 +1,4 @@
-# A steel girder over spans of 20, 25 and 20 m (shm.scenarios.girder_document): g0 pinned,
+# A steel girder over spans of 20, 25 and 20 m (shm.simulate.scenarios.girder_document): g0 pinned,
 # rollers (uy fixed) at g4, g8, g12; 4 elements per span; C_n = 1e-3 K_n in the baseline.
 name: girder-3span
 nodes:

@@ -1,4 +1,4 @@
-# A 6 m x 4 m steel portal frame (shm.scenarios.portal_frame_document): columns L0-L4 and
+# A 6 m x 4 m steel portal frame (shm.simulate.scenarios.portal_frame_document): columns L0-L4 and
 # R0-R4 (L0, R0 fixed), beam L4-B1-B2-B3-R4, 4 frame elements per member, 400 kg at each beam
 # node; element-proportional damping C_n = 1.5e-4 K_n in the baseline.
 name: portal-frame

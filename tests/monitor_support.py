@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from shm.monitor.config import MonitorConfig, RerunConfig, config_from_dict
-from shm.monitor.service import Service
-from shm.monitor.transport import free_port, loopback, open_session
+from shm.site.service import Service
+from shm.site.transport import free_port, loopback, open_session
 
 
 def service_config(tmp: Path, port: int, **top: Any) -> MonitorConfig:

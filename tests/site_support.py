@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from shm.monitor.config import MonitorConfig, TlsConfig, ZenohConfig, config_from_dict
-from shm.monitor.transport import free_port, open_session
+from shm.site.transport import free_port, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from shm.cli import main
+from shm.engine.paper import beam
 from shm.estimates import make_estimate, write_estimate
-from shm.paper import beam
 
 
 @pytest.fixture

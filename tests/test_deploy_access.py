@@ -12,7 +12,7 @@ from site_support import DEPLOY, Received, Router, client, make_certs, wait_unti
 
 from shm.errors import ShmError
 from shm.monitor.config import load_config
-from shm.monitor.router import render, router_config
+from shm.site.router import render, router_config
 
 
 @pytest.fixture(scope="module")

@@ -11,9 +11,9 @@ import threading
 from monitor_support import query_state, running, service_config
 
 from shm.cli import main
-from shm.monitor.simulate import Scenario, publish
 from shm.monitor.store import Store
-from shm.monitor.transport import free_port
+from shm.simulate.estimates import Scenario, publish
+from shm.site.transport import free_port
 
 
 def test_backup_while_writing_then_restore(tmp_path, capsys):

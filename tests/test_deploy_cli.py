@@ -11,7 +11,7 @@ import pytest
 from site_support import DEPLOY, Router, make_certs, site_config, wait_until
 
 from shm.cli import main
-from shm.monitor.service import Service
+from shm.site.service import Service
 
 
 def _tls(certs, cn: str) -> list[str]:

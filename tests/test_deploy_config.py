@@ -58,7 +58,7 @@ def test_the_site_config_loads_and_checks_its_certificate_files():
 def test_zenoh_settings_reach_the_session_config():
     import json
 
-    from shm.monitor.transport import zenoh_config
+    from shm.site.transport import zenoh_config
 
     c = _cfg(zenoh={"mode": "client", "connect": ["tcp/127.0.0.1:7447"],
                     "retry": {"initial_ms": 50, "max_ms": 800}})

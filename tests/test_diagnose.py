@@ -7,13 +7,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from shm import scenarios
 from shm.cli import main
-from shm.cmcm import prepare
-from shm.diagnose import diagnose
+from shm.diagnosis.noise import combine, stated_noise
+from shm.diagnosis.search import diagnose
+from shm.diagnosis.temperature import learn_temperature
+from shm.engine.cmcm import prepare
 from shm.estimates import write_estimate
-from shm.noise import combine, stated_noise
-from shm.temperature import learn_temperature
+from shm.simulate import scenarios
 
 
 def scenario(name):

@@ -17,9 +17,9 @@ import yaml
 from monitor_support import query_state, running
 from site_support import ROOT, Router, client, make_certs, site_config, wait_until
 
-from shm.monitor.service import Service
-from shm.monitor.simulate import Scenario, Simulator, publish
 from shm.monitor.store import Store
+from shm.simulate.estimates import Scenario, Simulator, publish
+from shm.site.service import Service
 
 OUTAGE = 2.0  # s the router is down
 

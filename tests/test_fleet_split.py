@@ -15,10 +15,10 @@ import pytest
 import yaml
 from site_support import LAB, ROOT, Router, client, make_certs, site_config, site_dict, wait_until
 
-from shm.monitor.fleet import assign, owners_view
-from shm.monitor.service import Service
-from shm.monitor.simulate import Scenario, publish
 from shm.monitor.store import Store
+from shm.simulate.estimates import Scenario, publish
+from shm.site.fleet import assign, owners_view
+from shm.site.service import Service
 
 STRUCTURES = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
 SCENARIOS = {"paper-beam": Scenario(count=300, seed=41),

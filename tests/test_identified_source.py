@@ -7,11 +7,11 @@ import numpy as np
 from monitor_support import Collector, running, service_config
 
 from shm.cli import main
-from shm.cmcm import Measurement, prepare, update
-from shm.identify.source import RecordingSettings, identified_estimate
-from shm.modal import model_modes, pair_modes
-from shm.model import load_model
-from shm.monitor.transport import free_port
+from shm.engine.cmcm import Measurement, prepare, update
+from shm.engine.modal import model_modes, pair_modes
+from shm.engine.model import load_model
+from shm.simulate.identified import RecordingSettings, identified_estimate
+from shm.site.transport import free_port
 
 
 def test_identified_estimate_of_the_damaged_beam_updates_to_the_damage():

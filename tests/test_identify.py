@@ -11,7 +11,6 @@ import pytest
 import scipy.linalg as sla
 from chain_model import DOFS, chain, exact_modes
 
-from shm.ambient import ambient_model, simulate
 from shm.cli import main
 from shm.errors import ShmError
 from shm.estimates import eigenvalue_from, parse_estimate
@@ -26,8 +25,9 @@ from shm.identify import (
     mpc,
 )
 from shm.identify.multisetup import spectral_similarity
+from shm.identify.recordings import Recording, read_asc, write_recording
 from shm.identify.ssi import block_hankel, output_covariances, ssi_cov
-from shm.recordings import Recording, read_asc, write_recording
+from shm.simulate.ambient import ambient_model, simulate
 
 HCT = Path(__file__).parents[1].parent / "shared" / "data" / "heritage-court-tower"
 
@@ -240,8 +240,8 @@ def test_paper_beam_at_its_transverse_dofs():
     ones are so damped that they make no peak in the response spectrum (not excited above
     the broadband level), and are not required — but nothing spurious may be reported.
     """
-    model_mod = pytest.importorskip("shm.model")
-    from shm.modal import complex_modes
+    model_mod = pytest.importorskip("shm.engine.model")
+    from shm.engine.modal import complex_modes
 
     beam = model_mod.load_model("paper-beam")
     K, C, M = beam.matrices(alpha={e: v[0] for e, v in PAPER_BEAM_TRUTH.items()},
@@ -265,8 +265,8 @@ def damaged_beam():
     """The paper beam with a moderate damage correction at e4 (stiffness −25 %, damping ×2):
     40.8, 268, 794 Hz in the band of a 2.5 kHz acquisition, 1380 (axial) and 1433 Hz just above
     its Nyquist frequency, and modes up to 70 kHz beyond."""
-    model_mod = pytest.importorskip("shm.model")
-    from shm.modal import complex_modes
+    model_mod = pytest.importorskip("shm.engine.model")
+    from shm.engine.modal import complex_modes
 
     beam = model_mod.load_model("paper-beam")
     K, C, M = beam.matrices(alpha={"e4": -0.25}, gamma={"e4": 1.0})
@@ -291,7 +291,7 @@ def test_damaged_beam_exactly_its_modes_in_band(damaged_beam):
 def test_one_mac_and_mpc():
     import shm.identify as ident
     import shm.identify.stabilization as stab
-    from shm import modal
+    from shm.engine import modal
 
     assert ident.mpc is modal.mpc and ident.mac is modal.mac and stab.mpc is modal.mpc
 
@@ -404,7 +404,7 @@ def test_cli_identify_json(chain_csv, capsys, tmp_path):
 def test_cli_identify_publishes_the_estimate_over_zenoh(chain_csv, capsys):
     import threading
 
-    from shm.monitor.transport import free_port, loopback, open_session
+    from shm.site.transport import free_port, loopback, open_session
 
     port = free_port()
     got, arrived = [], threading.Event()
@@ -434,7 +434,7 @@ def test_cli_identify_errors(chain_csv, capsys, tmp_path):
 
 
 def test_cli_simulate_recordings(tmp_path, capsys):
-    pytest.importorskip("shm.model")
+    pytest.importorskip("shm.engine.model")
     path = tmp_path / "beam.npz"
     dofs = ["n4.uy", "n7.uy", "n10.uy"]
     assert main(["simulate-recordings", "paper-beam", "-o", str(path), "--duration", "2",

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from shm import generate
-from shm.modal import complex_modes, mac, model_modes, mpc, pair_modes
-from shm.model import load_model, model_from_dict
-from shm.paper import beam
+from shm.engine import generate
+from shm.engine.modal import complex_modes, mac, model_modes, mpc, pair_modes
+from shm.engine.model import load_model, model_from_dict
+from shm.engine.paper import beam
 
 
 def test_refined_beam_modes_meet_the_residual_target():
@@ -46,9 +46,9 @@ def test_discrete_damper_makes_complex_modes():
 
 
 def test_sparse_shift_invert_agrees_with_dense(monkeypatch):
-    import shm.modal
+    import shm.engine.modal
 
-    monkeypatch.setattr(shm.modal, "DENSE_LIMIT", 200)  # exercise the sparse path quickly
+    monkeypatch.setattr(shm.engine.modal, "DENSE_LIMIT", 200)  # exercise the sparse path quickly
     doc = generate.plane_frame(2, 6, divisions=3,
                                damping={"type": "rayleigh", "mass_factor": 0.2,
                                         "stiffness_factor": 2e-4})

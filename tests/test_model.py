@@ -5,8 +5,8 @@ import pytest
 import scipy.linalg as sl
 import yaml
 
+from shm.engine.model import load_model, model_from_dict
 from shm.errors import ShmError
-from shm.model import load_model, model_from_dict
 
 
 def frequencies(model, n=None):

@@ -17,13 +17,13 @@ from shm.errors import ShmError
 from shm.monitor.config import config_from_dict
 from shm.monitor.offload import ProcessWorker
 from shm.monitor.pipeline import Accepted, Message, Pipeline
-from shm.monitor.service import Service
-from shm.monitor.simulate import Scenario, Simulator, first_index_after, publish
 from shm.monitor.stages import Monitored
 from shm.monitor.store import Store
-from shm.monitor.truth import Hidden
+from shm.simulate.estimates import Scenario, Simulator, first_index_after, publish
+from shm.simulate.truth import Hidden
+from shm.site.service import Service
 
-CLAMP = 2e6  # N·m/rad: the beam-clamp-rz case of shm.scenarios
+CLAMP = 2e6  # N·m/rad: the beam-clamp-rz case of shm.simulate.scenarios
 
 
 def loosening(day: float = 10.0, count: int = 200, seed: int = 3) -> Scenario:

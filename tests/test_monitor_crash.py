@@ -16,9 +16,9 @@ from pathlib import Path
 import yaml
 from monitor_support import Collector, column, query_state, rrd_entities, wait_token
 
-from shm.monitor.simulate import Scenario, Simulator
 from shm.monitor.store import Store
-from shm.monitor.transport import free_port, loopback, open_session
+from shm.simulate.estimates import Scenario, Simulator
+from shm.site.transport import free_port, loopback, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 600

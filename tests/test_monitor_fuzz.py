@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from monitor_support import Collector, query_state, running
 
-from shm.monitor.simulate import Scenario, Simulator
+from shm.simulate.estimates import Scenario, Simulator
 
 GOOD = Simulator(Scenario(count=1, seed=9, modes=3)).estimate(0).to_dict()
 json_values = st.recursive(

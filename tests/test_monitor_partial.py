@@ -13,9 +13,9 @@ import pytest
 from shm.monitor.config import config_from_dict
 from shm.monitor.partial import LeaveOneOut, Running
 from shm.monitor.pipeline import Accepted, Message, Pipeline
-from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after
 from shm.monitor.stages import Monitored
-from shm.monitor.truth import Temperature
+from shm.simulate.estimates import Damage, Scenario, Simulator, first_index_after
+from shm.simulate.truth import Temperature
 
 
 def run(scenario: Scenario, partial: bool = True, advisories: bool = False) -> dict:

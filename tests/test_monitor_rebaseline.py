@@ -12,10 +12,10 @@ import pytest
 from monitor_support import Collector, column, rrd_entities, running
 
 from shm.cli import main
-from shm.monitor.control import REBASELINE
-from shm.monitor.service import Service
-from shm.monitor.simulate import Damage, Scenario, first_index_after, publish
 from shm.monitor.store import Store
+from shm.simulate.estimates import Damage, Scenario, first_index_after, publish
+from shm.site.control import REBASELINE
+from shm.site.service import Service
 
 FIRST = Scenario(count=260, seed=21, damage=(Damage(12.0, "e4", -0.10, 0.02),))
 # after the repair e4 is stiffer than designed but the model is not changed: a new normal;

@@ -19,10 +19,10 @@ from monitor_support import (
     wait_token,
 )
 
-from shm.monitor.demo import demo_scenario, run_demo
-from shm.monitor.simulate import BAD_KINDS, Scenario, Simulator, first_index_after, publish
 from shm.monitor.store import Store
-from shm.monitor.transport import loopback, open_session
+from shm.simulate.demo import demo_scenario, run_demo
+from shm.simulate.estimates import BAD_KINDS, Scenario, Simulator, first_index_after, publish
+from shm.site.transport import loopback, open_session
 
 # Stated detection bound: an alarm comes within this many estimates after the truth passes
 # the threshold (measured: 3–6 with the default chart, λ = 0.25, L = 6, persistence 3).
@@ -187,7 +187,7 @@ def test_liveliness_token_lives_while_running(tmp_path):
 def test_restart_continues_charts_and_alarm_states(tmp_path):
     """Alarms raised before a restart stay raised (no second 'raised'); the new run's
     recording starts with the stored history."""
-    from shm.monitor.simulate import Damage
+    from shm.simulate.estimates import Damage
 
     damage = (Damage(12.0, "e4", -0.10, 0.05),)  # from estimate 144 on (two-hour interval)
     sc = Scenario(count=400, seed=8, damage=damage)
@@ -220,7 +220,7 @@ def test_restart_continues_charts_and_alarm_states(tmp_path):
 
 def test_a_second_service_on_a_taken_port_fails_with_one_line(tmp_path):
     from shm.errors import ShmError
-    from shm.monitor.service import Service
+    from shm.site.service import Service
 
     with running(tmp_path) as (_service, _client, cfg):
         other = Service(cfg.with_(store=str(tmp_path / "other.sqlite")), rrd="")
@@ -241,7 +241,7 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path, capsys):
 def test_one_process_watches_several_structures(tmp_path):
     from monitor_support import service_config
 
-    from shm.monitor.transport import free_port
+    from shm.site.transport import free_port
 
     port = free_port()
     cfg = service_config(tmp_path, port, structures={

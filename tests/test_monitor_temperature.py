@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from monitor_support import Collector, running
 
-from shm.modal import model_modes
-from shm.model import load_model
+from shm.engine.modal import model_modes
+from shm.engine.model import load_model
 from shm.monitor.compensate import Compensator, at_reference, pooled_relation
 from shm.monitor.config import TemperatureConfig, config_from_dict
 from shm.monitor.pipeline import Accepted, Message, Pipeline
-from shm.monitor.simulate import Damage, Scenario, Simulator, first_index_after, publish
 from shm.monitor.stages import Monitored
-from shm.monitor.truth import Temperature
+from shm.simulate.estimates import Damage, Scenario, Simulator, first_index_after, publish
+from shm.simulate.truth import Temperature
 
 SWING = Temperature.swing(8.0, period_days=50.0)  # ±15 °C, κ = 0.533 %/°C: ±8 % stiffness
 

@@ -13,10 +13,10 @@ from shm.errors import ShmError
 from shm.monitor.config import DetectionConfig, config_from_dict, load_config
 from shm.monitor.detect import Detector
 from shm.monitor.pipeline import Accepted, Duplicate, Message, Pipeline, Refused
-from shm.monitor.simulate import BAD_KINDS, Scenario, Simulator
 from shm.monitor.stages import Monitored, Rejected, decode, pair, structure_of_key, validate
 from shm.monitor.store import Batch, Store
-from shm.monitor.transport import HandOver
+from shm.simulate.estimates import BAD_KINDS, Scenario, Simulator
+from shm.site.transport import HandOver
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -201,7 +201,7 @@ def test_pipeline_never_raises_on_random_input(beam):
 
 
 def test_dof_subsets_use_the_configured_expansion():
-    from shm.monitor.simulate import Damage, subset_dofs
+    from shm.simulate.estimates import Damage, subset_dofs
 
     cfg = config_from_dict({"structures": {
         "paper-beam": {"model": "paper-beam"},  # expansion auto: dynamic on subsets

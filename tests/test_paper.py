@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from shm import paper
+from shm.engine import paper
 
 
 def test_package_copy_of_table1_matches_shared(shared):

@@ -5,10 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shm import elements as el
-from shm import physics, scenarios
-from shm.modal import model_modes
-from shm.model import load_model
+from shm.diagnosis import physics
+from shm.engine import elements as el
+from shm.engine.modal import model_modes
+from shm.engine.model import load_model
+from shm.simulate import scenarios
 
 ROOT = Path(__file__).resolve().parents[1]
 

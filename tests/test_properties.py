@@ -4,10 +4,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shm import generate
-from shm.cmcm import Measurement, update
-from shm.modal import model_modes
-from shm.model import model_from_dict
+from shm.engine import generate
+from shm.engine.cmcm import Measurement, update
+from shm.engine.modal import model_modes
+from shm.engine.model import model_from_dict
 
 SETTINGS = settings(max_examples=25, deadline=None)
 
@@ -101,7 +101,7 @@ def test_complete_updating_without_a_constraint_is_reported_rank_deficient(case)
 
 
 def test_tikhonov_regularization_makes_a_rank_deficient_update_unique_and_small():
-    from shm.paper import beam, beam_baseline
+    from shm.engine.paper import beam, beam_baseline
 
     model, modes, truth = beam()
     # one complete mode, all three families, no constraint: many free directions

@@ -13,7 +13,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
-from shm.ambient import (
+from shm.errors import ShmError
+from shm.identify import identify_covariances, mac
+from shm.identify.recordings import (
+    Recording,
+    read_asc,
+    read_csv,
+    read_npz,
+    read_recording,
+    write_recording,
+)
+from shm.simulate.ambient import (
     AntiAlias,
     ambient_model,
     continuous_model,
@@ -23,16 +33,6 @@ from shm.ambient import (
     simulate_to_file,
     stationary_covariance,
     zoh,
-)
-from shm.errors import ShmError
-from shm.identify import identify_covariances, mac
-from shm.recordings import (
-    Recording,
-    read_asc,
-    read_csv,
-    read_npz,
-    read_recording,
-    write_recording,
 )
 
 # ------------------------------------------------------------------ discretization
@@ -312,15 +312,6 @@ def test_asc_reader(tmp_path):
     path.write_text("1 2\n3 x\n")
     with pytest.raises(ShmError, match="setup.asc"):
         read_asc(path)
-
-
-def test_simulator_names_still_reachable_from_recordings():
-    import shm.ambient
-    import shm.recordings
-
-    assert shm.recordings.simulate is shm.ambient.simulate
-    with pytest.raises(AttributeError):
-        shm.recordings.no_such_name  # noqa: B018
 
 
 def test_recording_validation_and_selection(recording):

@@ -11,7 +11,7 @@ import pytest
 
 from shm.cli import main
 from shm.errors import ShmError
-from shm.recordings import Recording, read_recording, write_recording
+from shm.identify.recordings import Recording, read_recording, write_recording
 
 pyuff = pytest.importorskip("pyuff")
 

@@ -1,4 +1,4 @@
-"""``shm diagnose``: find the physics a model left out (see :mod:`shm.diagnose`)."""
+"""``shm diagnose``: find the physics a model left out (see :mod:`shm.diagnosis.search`)."""
 
 from __future__ import annotations
 
@@ -31,10 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_diagnose(args) -> int:
-    from shm.diagnose import diagnose
+    from shm.diagnosis.physics import GENERATORS
+    from shm.diagnosis.search import diagnose
+    from shm.engine.model import load_model
     from shm.estimates import read_estimate
-    from shm.model import load_model
-    from shm.physics import GENERATORS
 
     model = load_model(args.model)
     estimates = [read_estimate(path) for path in args.modes]
@@ -55,7 +55,7 @@ def cmd_diagnose(args) -> int:
                  max_effects=args.max_effects, shape_noise=args.shape_noise,
                  n_modes=args.test_modes, family=args.family)
     if args.rrd:
-        from shm.diagnosis_report import write_rrd
+        from shm.diagnosis.report import write_rrd
         try:
             write_rrd(d, model, args.rrd)
         except OSError as exc:

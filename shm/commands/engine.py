@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_paper(args) -> int:
-    from shm import paper
+    from shm.engine import paper
 
     wanted = args.only or ["fig2", "table1", "fig5", "fig6", "fig7", "fig8"]
     studies = []
@@ -82,9 +82,9 @@ def parse_fix(items: list[str]) -> dict[str, float]:
 
 
 def cmd_update(args) -> int:
-    from shm.cmcm import Measurement, prepare, update
+    from shm.engine.cmcm import Measurement, prepare, update
+    from shm.engine.model import load_model
     from shm.estimates import read_estimate
-    from shm.model import load_model
 
     model = load_model(args.model)
     estimate = read_estimate(args.modes)
@@ -124,8 +124,8 @@ def cmd_update(args) -> int:
 
 
 def cmd_modes(args) -> int:
-    from shm.modal import model_modes
-    from shm.model import load_model
+    from shm.engine.modal import model_modes
+    from shm.engine.model import load_model
 
     model = load_model(args.model)
     n = args.n or min(model.ndof, 20)

@@ -121,8 +121,8 @@ def read_corrections(path: str) -> dict[str, dict[str, float]]:
 
 
 def cmd_simulate_recordings(args) -> int:
-    from shm.ambient import AntiAlias, ambient_model, simulate_to_file
-    from shm.model import load_model
+    from shm.engine.model import load_model
+    from shm.simulate.ambient import AntiAlias, ambient_model, simulate_to_file
 
     model = load_model(args.model)
     corrections = read_corrections(args.corrections) if args.corrections else {}
@@ -144,7 +144,7 @@ def cmd_simulate_recordings(args) -> int:
 def cmd_identify(args) -> int:
     from shm.estimates import write_estimate
     from shm.identify import Criteria, identify, merge_setups
-    from shm.recordings import read_recording
+    from shm.identify.recordings import read_recording
 
     target = _publish_target(args) if args.publish else None
     names = _asc_channel_names(args.recordings, args.channels)
@@ -215,8 +215,8 @@ def _publish(estimate, connect: tuple[str, ...], prefix: str, mode: str,
     subscriber matches the key; none within ``wait_s`` is an error, not a silent loss. (A
     one-shot process keeps no publisher cache: it is gone before anyone could ask it.)"""
     from shm.monitor.config import ZenohConfig
-    from shm.monitor.intake import estimate_publisher, wait_for_subscriber
-    from shm.monitor.transport import open_session
+    from shm.site.intake import estimate_publisher, wait_for_subscriber
+    from shm.site.transport import open_session
 
     key = f"{prefix}/{estimate.structure}/modal"
     session = open_session(ZenohConfig(mode=mode, connect=connect))

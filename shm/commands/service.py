@@ -104,7 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from shm.monitor.service import run_forever
+    from shm.site.service import run_forever
 
     cfg = load_monitor_config(args.config)
     if args.rrd:
@@ -126,11 +126,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from shm.model import load_model
-    from shm.monitor.simulate import Noise as SimNoise
-    from shm.monitor.simulate import Scenario, beam_damage, parse_damage, publish, subset_dofs
-    from shm.monitor.transport import open_session
-    from shm.monitor.truth import Temperature, parse_hidden
+    from shm.engine.model import load_model
+    from shm.simulate.estimates import Noise as SimNoise
+    from shm.simulate.estimates import Scenario, beam_damage, parse_damage, publish, subset_dofs
+    from shm.simulate.truth import Temperature, parse_hidden
+    from shm.site.transport import open_session
 
     connect, cfg_prefix = endpoints(args)
     prefix = args.prefix or cfg_prefix
@@ -169,9 +169,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     import logging
 
-    from shm.model import load_model
-    from shm.monitor.demo import demo_scenario, run_demo, summary_table
-    from shm.monitor.simulate import subset_dofs
+    from shm.engine.model import load_model
+    from shm.simulate.demo import demo_scenario, run_demo, summary_table
+    from shm.simulate.estimates import subset_dofs
 
     if not args.verbose:  # the summary table reports the alarms
         for name in ("shm.monitor.pipeline", "shm.monitor.deliver"):
@@ -191,7 +191,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _demo_concealed(args: argparse.Namespace) -> int:
-    from shm.monitor.concealed import concealed_scenario, run_concealed, story
+    from shm.simulate.concealed import concealed_scenario, run_concealed, story
 
     rrd = "concealed.rrd" if args.rrd is None else args.rrd
     days = 30.0 if args.days == 140.0 else args.days  # the damage demo's default is long

@@ -92,7 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_watch(args: argparse.Namespace) -> int:
     import threading
 
-    from shm.monitor.transport import open_session
+    from shm.site.transport import open_session
 
     connect, prefix = endpoints(args)
     leaves = args.leaf or ["alerts", "advisories"]
@@ -132,7 +132,7 @@ def _wait_forever(done) -> bool:
 
 
 def cmd_state(args: argparse.Namespace) -> int:
-    from shm.monitor.transport import open_session
+    from shm.site.transport import open_session
 
     connect, prefix = endpoints(args)
     session = open_session(client_zenoh(args, connect))
@@ -151,8 +151,8 @@ def cmd_state(args: argparse.Namespace) -> int:
 def cmd_rebaseline(args: argparse.Namespace) -> int:
     import os
 
-    from shm.monitor.control import REBASELINE, request
-    from shm.monitor.transport import open_session
+    from shm.site.control import REBASELINE, request
+    from shm.site.transport import open_session
 
     if any(c in args.structure for c in "*$?#/"):
         raise ShmError("must name one structure (no wildcards)", "structure")
@@ -178,8 +178,8 @@ def cmd_rebaseline(args: argparse.Namespace) -> int:
 
 
 def cmd_owners(args: argparse.Namespace) -> int:
-    from shm.monitor.fleet import members_view, owners_view
-    from shm.monitor.transport import open_session
+    from shm.site.fleet import members_view, owners_view
+    from shm.site.transport import open_session
 
     connect, prefix = endpoints(args)
     session = open_session(client_zenoh(args, connect))
@@ -205,7 +205,7 @@ def cmd_backup(args: argparse.Namespace) -> int:
 
 
 def cmd_router_config(args: argparse.Namespace) -> int:
-    from shm.monitor.router import render, router_config
+    from shm.site.router import render, router_config
 
     cfg = load_monitor_config(args.config, check_files=False)
     text = render(router_config(cfg.key_prefix, cfg.structures, certs=args.certs,
@@ -226,7 +226,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from shm.monitor.router import load, serve
+    from shm.site.router import load, serve
 
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

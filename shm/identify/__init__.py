@@ -1,14 +1,18 @@
-"""Operational modal analysis: accelerations in, complex modes (``shm.modal/1``) out.
+"""Operational modal analysis: recordings (CSV, NPZ, UFF 58, ASC) in, complex modes
+(``shm.modal/1`` estimates) out.
+
+May import: :mod:`shm.engine`, :mod:`shm.errors`, :mod:`shm.estimates` — not the diagnosis, the
+service or the simulators (simulated recordings come from :mod:`shm.simulate.ambient`).
 
 - :func:`identify` — SSI-COV with automatic interpretation and bootstrap uncertainty;
 - :func:`merge_setups` — one set of shapes from several setups sharing channels; each mode is
   merged over the setups where it is seen and reports the DOFs it covers.
 """
 
+from shm.engine.modal import mac, mpc
 from shm.identify.core import IdentificationResult, IdentifiedMode, identify, identify_covariances
 from shm.identify.multisetup import MergedMode, MergeResult, merge_setups, spectral_similarity
 from shm.identify.stabilization import Criteria
-from shm.modal import mac, mpc
 
 __all__ = [
     "Criteria",

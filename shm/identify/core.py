@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from shm.engine.modal import mac, normalize_largest
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
+from shm.identify.record import Recording, channel_indices
 from shm.identify.ssi import SsiResult, default_block_rows, poles_at, segment_covariances, ssi_cov
 from shm.identify.stabilization import Criteria, StabilizationResult, interpret
-from shm.modal import mac, normalize_largest
-from shm.recordings import Recording, channel_indices
 
 DEFAULT_MAX_ORDER = 80
 MAX_AUTO_BLOCK_ROWS = 150

@@ -28,11 +28,11 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import linear_sum_assignment
 
+from shm.engine.modal import mac, mpc, normalize_largest
 from shm.errors import ShmError
 from shm.estimates import eigenvalue_from
 from shm.identify.core import IdentificationResult, IdentifiedMode
-from shm.modal import mac, mpc, normalize_largest
-from shm.recordings import Recording
+from shm.identify.record import Recording
 
 MIN_SHARED = 2  # channels two setups must share to compare shapes (MAC on one is always 1)
 NO_MATCH = 1e6  # assignment cost of a pair that does not match

@@ -39,8 +39,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial.distance import squareform
 from scipy.stats import median_abs_deviation
 
+from shm.engine.modal import mac, mpc
 from shm.identify.ssi import Poles, SsiResult
-from shm.modal import mac, mpc
 
 PASSBAND = 0.8  # default upper frequency, fraction of Nyquist: the flat band of anti-alias filters
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from shm.diagnosis_report import Diagnosis
-from shm.diagnosis_report import _clean as clean
+from shm.diagnosis.report import Diagnosis
+from shm.diagnosis.report import _clean as clean
 from shm.estimates import ModalEstimate, format_time
 from shm.monitor.checks import DiagnosisResult
 from shm.monitor.detect import Alert

@@ -11,7 +11,7 @@ Per structure, on the service's worker thread (the computations run on their own
    worker thread: within noise, the elements' own α and γ explain the data and the alarm goes
    out (about 10 ms later); beyond noise, it waits for the diagnosis (at most
    ``hold_seconds``).
-3. **Diagnose** (:func:`shm.diagnose.diagnose` on a window of recent estimates) after
+3. **Diagnose** (:func:`shm.diagnosis.search.diagnose` on a window of recent estimates) after
    ``persistence`` consecutive checks beyond noise, for a held alarm beyond noise, at the end of
    the baseline period (commissioning) and every ``rediagnose_every`` charted estimates.
 4. **Advise.** A mismatch is published on ``<prefix>/<structure>/advisories`` when its verdict
@@ -35,6 +35,7 @@ from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
+from shm.diagnosis.adopt import ADOPTABLE
 from shm.monitor.advice import (
     PARAMETERS,
     Advice,
@@ -47,7 +48,6 @@ from shm.monitor.advice import (
     zero,
 )
 from shm.monitor.checks import (
-    ADOPTABLE,
     CheckJob,
     CheckResult,
     DiagnosisJob,

@@ -2,37 +2,36 @@
 
 - :class:`MisfitCheck`: the diagnosis's *detect* step on one estimate — the model's own
   stiffness+damping fit (masses fixed, the service's CMCM test vectors), its weighted misfit T
-  against what the estimate's stated noise explains (:func:`shm.misfit.fit`): a p-value and the
-  ratio T/E[T] (about 1 under noise alone). 7 ms on the paper's beam with complete shapes.
-- :func:`run_diagnosis`: :func:`shm.diagnose.diagnose` on a window of recent estimates.
-- :class:`Worker`: a thread with a bounded queue; ``submit`` never blocks (a full queue drops
-  the job, counted); results wait in an outbox the service's worker empties.
+  against what the estimate's stated noise explains (:func:`shm.diagnosis.misfit.fit`): a p-value
+  and the ratio T/E[T] (about 1 under noise alone). 7 ms on the paper's beam with complete shapes.
+- :func:`run_diagnosis`: :func:`shm.diagnosis.search.diagnose` on a window of recent estimates.
+- :func:`start_workers`: where they run (:mod:`~shm.monitor.workers`, :mod:`~shm.monitor.offload`).
 - :func:`augmented`: the structure with an advisory's effects built into its model (adoption).
 """
 
 from __future__ import annotations
 
 import logging
-import queue
-import threading
 import time
-from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from shm import physics
-from shm.cmcm import prepare
-from shm.diagnosis_report import Diagnosis, Effect
+from shm.diagnosis import physics
+from shm.diagnosis.adopt import ADOPTABLE, augmented_model
+from shm.diagnosis.misfit import fit
+from shm.diagnosis.noise import combine
+from shm.diagnosis.report import Diagnosis, Effect
+from shm.engine.cmcm import prepare
+from shm.engine.modal import model_modes
+from shm.engine.model import FAMILIES
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
-from shm.misfit import fit
-from shm.modal import model_modes
-from shm.model import FAMILIES, Model
+from shm.monitor.offload import ProcessWorker
 from shm.monitor.stages import Monitored
-from shm.noise import combine
+from shm.monitor.workers import IdleWorker, Worker
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +122,7 @@ def run_diagnosis(job: DiagnosisJob) -> DiagnosisResult:
     what the effects put on each element's α and γ *as the service updates them* (the
     diagnosis's own fit weights the equations by their noise and carries a prior, so its
     element coefficients differ from the service's under a misfit)."""
-    from shm.diagnose import diagnose
+    from shm.diagnosis.search import diagnose
 
     start = time.perf_counter()
     aug = delta = delta_std = None
@@ -150,7 +149,7 @@ def coefficient_change(own: Monitored, other: Monitored, estimates: Sequence[Mod
                        ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
     """Mean α and γ the service's update gives with ``own`` minus with ``other``, over the
     estimates both can use, and the standard errors of those means (inf from one estimate)."""
-    from shm.cmcm import Measurement
+    from shm.engine.cmcm import Measurement
     from shm.monitor.stages import pair, run_update
 
     diffs: dict[str, dict[str, list[float]]] = {"alpha": {}, "gamma": {}}
@@ -175,180 +174,10 @@ def coefficient_change(own: Monitored, other: Monitored, estimates: Sequence[Mod
     return mean, std
 
 
-class Results:
-    """Where a worker's finished results wait for the service's worker thread (``take``)."""
-
-    _done: deque
-
-    def take(self) -> list[Any]:
-        out = []
-        while self._done:
-            out.append(self._done.popleft())
-        return out
-
-
-class Worker(Results):
-    """One thread working through a bounded queue of jobs; results wait in ``take()``."""
-
-    def __init__(self, name: str, handler: Callable[[Any], Any], size: int):
-        self.name, self.handler = name, handler
-        self._jobs: queue.Queue = queue.Queue(maxsize=size)
-        self._done: deque = deque()
-        self._stop = threading.Event()
-        self.submitted = self.dropped = self.finished = 0
-        self.running = False
-        self.on_result: Callable[[], None] = lambda: None
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
-
-    def submit(self, job: Any) -> bool:
-        """Queue ``job``; False (and counted as dropped) when the queue is full or closed."""
-        if self._stop.is_set():
-            self.dropped += 1
-            return False
-        try:
-            self._jobs.put_nowait(job)
-        except queue.Full:
-            self.dropped += 1
-            return False
-        self.submitted += 1
-        return True
-
-    @property
-    def waiting(self) -> int:
-        return self._jobs.qsize()
-
-    @property
-    def idle(self) -> bool:
-        """Every accepted job finished and its result taken."""
-        return self.finished >= self.submitted and not self._done
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                job = self._jobs.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.running = True
-            try:
-                self._done.append(self.handler(job))
-            except Exception:
-                log.exception("%s: job failed", self.name)
-            finally:
-                self.running = False
-                self.finished += 1
-            self.on_result()
-
-    def close(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        self._thread.join(timeout)
-
-    def counters(self) -> dict[str, int]:
-        return {"submitted": self.submitted, "dropped": self.dropped,
-                "finished": self.finished, "waiting": self.waiting}
-
-
-class IdleWorker(Results):
-    """Jobs computed on the service's worker thread when no estimate is waiting
-    (:meth:`run_idle`), or at once (:meth:`run_now`): routine misfit checks never compete
-    with the updates for the interpreter, and never delay a queued estimate."""
-
-    def __init__(self, name: str, handler: Callable[[Any], Any], size: int,
-                 max_wait: float = 0.1):
-        self.name, self.handler, self.size, self.max_wait = name, handler, size, max_wait
-        self._jobs: deque = deque()  # (job, time.monotonic() when submitted)
-        self._done: deque = deque()
-        self.submitted = self.dropped = self.finished = 0
-        self.on_result: Callable[[], None] = lambda: None
-
-    def submit(self, job: Any) -> bool:
-        if len(self._jobs) >= self.size:
-            self.dropped += 1
-            return False
-        self._jobs.append((job, time.monotonic()))
-        self.submitted += 1
-        return True
-
-    def run_now(self, job: Any) -> bool:
-        self.submitted += 1
-        self._compute(job)
-        return True
-
-    def run_idle(self, busy: bool = False) -> bool:
-        """Compute the oldest waiting job (True when one ran) — when nothing else waits, or,
-        ``busy``, once it has waited ``max_wait`` seconds (so a steady stream cannot starve
-        the checks: they then take at most one slot per ``max_wait``)."""
-        if not self._jobs or (busy and time.monotonic() - self._jobs[0][1] < self.max_wait):
-            return False
-        self._compute(self._jobs.popleft()[0])
-        return True
-
-    def _compute(self, job: Any) -> None:
-        try:
-            self._done.append(self.handler(job))
-        except Exception:
-            log.exception("%s: job failed", self.name)
-        finally:
-            self.finished += 1
-
-    @property
-    def waiting(self) -> int:
-        return len(self._jobs)
-
-    @property
-    def idle(self) -> bool:
-        return not self._jobs and not self._done
-
-    def close(self, timeout: float = 0.0) -> None:
-        self._jobs.clear()
-
-    def counters(self) -> dict[str, int]:
-        return {"submitted": self.submitted, "dropped": self.dropped,
-                "finished": self.finished, "waiting": self.waiting}
-
-
-class InlineWorker:
-    """The :class:`Worker` interface, computing at ``submit`` (a pipeline without threads)."""
-
-    def __init__(self, name: str, handler: Callable[[Any], Any]):
-        self.name, self.handler = name, handler
-        self._done: list[Any] = []
-        self.submitted = self.finished = 0
-        self.on_result: Callable[[], None] = lambda: None
-
-    def submit(self, job: Any) -> bool:
-        self.submitted += 1
-        self._done.append(self.handler(job))
-        self.finished += 1
-        return True
-
-    def take(self) -> list[Any]:
-        out, self._done = self._done, []
-        return out
-
-    def run_now(self, job: Any) -> bool:
-        return self.submit(job)
-
-    def run_idle(self, busy: bool = False) -> bool:
-        return False  # nothing ever waits: every job ran at submit
-
-    @property
-    def idle(self) -> bool:
-        return not self._done
-
-    def close(self, timeout: float = 0.0) -> None:
-        pass
-
-    def counters(self) -> dict[str, int]:
-        return {"submitted": self.submitted, "finished": self.finished}
-
-
 def start_workers(advised: Sequence[Any]) -> tuple[IdleWorker, Any] | None:
     """The checks (on the service's worker thread when it is idle) and the diagnosis worker
     (a child process unless configured not to) for structures with these advisory settings
     (None when none has advisories on)."""
-    from shm.monitor.offload import ProcessWorker
-
     advised = [a for a in advised if a.enabled]
     if not advised:
         return None
@@ -357,49 +186,6 @@ def start_workers(advised: Sequence[Any]) -> tuple[IdleWorker, Any] | None:
                               failed_diagnosis) if any(a.process for a in advised) \
         else Worker("shm-diagnosis", run_diagnosis, size)
     return IdleWorker("shm-checks", run_check, 64), diagnoses
-
-
-# ----------------------------------------------------------------------------- adoption
-
-ADOPTABLE = tuple(e for e in physics.EFFECTS if e != "temperature-stiffness")
-
-
-def augmented_model(model: Model, effects: Sequence[Effect | dict]) -> Model:
-    """``model`` with the named effects built in at their values, each stiffness or damping
-    effect also as a parameter of its own — its relative change, named like the diagnosis's
-    candidate (``adopted:support-spring:n0.rz``) — which the service's update then estimates
-    beside the elements' α and γ (masses stay fixed, as the update leaves them)."""
-    from shm.monitor.truth import Hidden, truth_model
-    from shm.scenarios import Concealed, _candidate
-
-    hidden = []
-    for e in effects:
-        d = e.to_dict() if isinstance(e, Effect) else dict(e)
-        if d["effect"] not in ADOPTABLE:
-            continue
-        hidden.append(Hidden(0.0, d["effect"], d["location"], float(d["value"]), d.get("dof"),
-                             d.get("element"), d.get("to")))
-    out = truth_model(model, tuple(hidden))
-    for h in hidden:
-        c = _candidate(model, Concealed(h.effect, h.location, h.value, h.dof, h.element, h.to))
-        if c.family in ("stiffness", "damping"):
-            out = physics.with_parameter(out, c.family, f"adopted:{c.name}",
-                                         _relative(out, c, h.value))
-    return out
-
-
-def _relative(model: Model, c: physics.Candidate, value: float) -> list:
-    """The effect's term at ``value`` as the blocks of a relative parameter."""
-    from shm import elements as el
-
-    if c.release is None:
-        return [physics.Block(b.dofs, b.mats * value, b.group, b.weight, b.size)
-                for b in c.blocks]
-    r = model.dof_position[physics.released_dof(c.release, c.element)]
-    if c.release.to_ground:
-        return [physics._unit_block([r], [[value]])]
-    at = model.dof_position[f"{c.release.node}.{c.release.dof}"]
-    return [physics._unit_block([at, r], value * el.two_node_spring(np.ones(1))[0])]
 
 
 def augmented(monitored: Monitored, effects: Sequence[Effect | dict]) -> Monitored:

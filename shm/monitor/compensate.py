@@ -6,9 +6,10 @@ structure — the slope of every element's α on T, pooled over the elements wit
 1/σₑ² (σₑ the element's scatter about its own line; the tip of a beam scatters ±0.1 and hardly
 counts) — and hands the period back to the detector corrected, so the charts learn μ and σ at
 T_ref. Afterwards each estimate's α is brought to T_ref,
-α' = (1 + α)/(1 + κ(T − T_ref)) − 1 (the model of :class:`shm.temperature.TemperatureRelation`,
-K(T) = (1 + κ(T − T_ref))·K). The relation is used only when κ is significant and the period
-spanned ``min_range_c``; a stream whose first estimate carries no temperature is never held.
+α' = (1 + α)/(1 + κ(T − T_ref)) − 1 (the model of
+:class:`shm.diagnosis.temperature.TemperatureRelation`, K(T) = (1 + κ(T − T_ref))·K). The relation
+is used only when κ is significant and the period spanned ``min_range_c``; a stream whose first
+estimate carries no temperature is never held.
 :func:`at_reference` brings an estimate's modes to T_ref for the diagnosis.
 """
 
@@ -21,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from shm.diagnosis_report import _clean
+from shm.diagnosis.report import _clean
+from shm.diagnosis.temperature import TemperatureRelation
 from shm.estimates import ModalEstimate
 from shm.monitor.config import TemperatureConfig
-from shm.temperature import TemperatureRelation
 
 Coefficients = dict[str, dict[str, float]]  # {'alpha': {e: α}, 'gamma': {e: γ}}
 

@@ -50,7 +50,7 @@ class ZenohConfig:
 @dataclass(frozen=True)
 class RecoveryConfig:
     """zenoh's advanced subscriber on the estimates: history from the publishers' caches at
-    start and take-over, sample-miss detection and recovery (see :mod:`shm.monitor.intake`)."""
+    start and take-over, sample-miss detection and recovery (see :mod:`shm.site.intake`)."""
 
     enabled: bool = True
     history: int = 10_000  # samples asked of each publisher's cache: also the most recovered
@@ -60,7 +60,7 @@ class RecoveryConfig:
 
 @dataclass(frozen=True)
 class FleetConfig:
-    """Several service processes sharing the structures (see :mod:`shm.monitor.fleet`)."""
+    """Several service processes sharing the structures (see :mod:`shm.site.fleet`)."""
 
     member: str | None = None  # None: one process owns every structure
     settle: float = 1.0  # s to learn the other members before claiming structures

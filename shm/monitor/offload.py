@@ -1,7 +1,7 @@
 """Jobs run in a child process, so that a long computation (a diagnosis: about a second) never
 competes with the service's worker thread for the interpreter lock.
 
-:class:`ProcessWorker` has the interface of :class:`shm.monitor.checks.Worker`: ``submit``
+:class:`ProcessWorker` has the interface of :class:`shm.monitor.workers.Worker`: ``submit``
 never blocks (at most ``size`` jobs in flight, more are dropped and counted), results wait in
 ``take()``. The child is ``python -m shm.monitor.offload MODULE:FUNCTION``, started at the first
 job, fed pickled jobs on stdin and answering pickled results on stdout (length-prefixed); a
@@ -25,7 +25,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
-from shm.monitor.checks import Results
+from shm.monitor.workers import Results
 
 log = logging.getLogger(__name__)
 HEADER = struct.Struct("!Q")
@@ -179,9 +179,7 @@ def serve(target: str) -> None:
         write_frame(stdout, (key, handler(job)))
 
 
-if __name__ == "__main__":
-    import shm  # noqa: F401  (BLAS threads, logging defaults)
-
+if __name__ == "__main__":  # shm/__init__ (BLAS threads) ran as this module's parent
     with contextlib.suppress(OSError, AttributeError):  # background work: updates and alarms
         os.nice(NICENESS)                              # of the service come first
 

@@ -22,7 +22,7 @@ from typing import Any
 
 from shm.estimates import ModalEstimate, format_time
 from shm.monitor.advisor import Advice, Advisor, Entry
-from shm.monitor.checks import InlineWorker, Worker, augmented, run_check, run_diagnosis
+from shm.monitor.checks import augmented, run_check, run_diagnosis
 from shm.monitor.compensate import Compensator, at_reference
 from shm.monitor.config import MonitorConfig
 from shm.monitor.detect import Alert, Detector
@@ -38,6 +38,7 @@ from shm.monitor.stages import (
     structure_of_key,
     validate,
 )
+from shm.monitor.workers import InlineWorker, Worker
 
 log = logging.getLogger(__name__)
 COUNTERS = ("received", "accepted", "updated", "unusable", "rejected", "duplicates")

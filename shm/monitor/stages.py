@@ -15,11 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from shm.cmcm import Baseline, Measurement, prepare, update
+from shm.engine.cmcm import Baseline, Measurement, prepare, update
+from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes, real_modes
+from shm.engine.model import Model, load_model
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, parse_estimate
-from shm.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes, real_modes
-from shm.model import Model, load_model
 from shm.monitor.config import StructureConfig
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,110 @@
+"""CMCM with incomplete shapes: coefficients and unmeasured shape entries found together.
+
+For measured mode j with shape entries φₘ on the measured DOFs, the unmeasured entries u are
+those minimizing the modal dynamic residual ‖Q(x)s‖, Q(x) = K' + λⱼC' + λⱼ²M', over *all* rows
+(NOTES.md) — a linear least-squares problem for fixed coefficients x. Eliminating u that way
+(variable projection), the weighted cross equations r(x) = W Φᵀ Q(x) s(x) (Eq. 20 with the
+expanded shape) depend on x alone, and are solved by Levenberg–Marquardt with the exact
+Jacobian
+
+    ∂r/∂xₖ = W Φᵀ (Xₖ s + Q_u ∂u/∂xₖ),   ∂u/∂xₖ = −(Q_uᴴQ_u)⁻¹ (Q_uᴴ Xₖ s + Xₖ[:, u]ᴴ Q s),
+
+with Xₖ = λ^p·(Kₖ, Cₖ or Mₖ). At a noise-free truth r = 0; convergence takes a few dozen
+steps where alternating expansion and update with relaxation needs hundreds — or diverges.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import scipy.linalg as sl
+import scipy.optimize as so
+
+from shm.engine.modal import DENSE_LIMIT
+from shm.errors import ShmError
+
+POWER = {"stiffness": 0, "damping": 1, "mass": 2}
+
+
+class JointProblem:
+    """Residual and Jacobian of the cross equations with shapes expanded by the model at x."""
+
+    def __init__(self, baseline, measured, params, weights: Callable[[np.ndarray], np.ndarray]):
+        mdl = baseline.model
+        if mdl.ndof > DENSE_LIMIT:
+            raise ShmError(f"dynamic expansion is limited to {DENSE_LIMIT} DOFs; model has "
+                           f"{mdl.ndof} (use expansion 'serep' or measure more DOFs)",
+                           mdl.source)
+        self.phi = baseline.test_vectors
+        self.measured = measured
+        self.weights = weights
+        self.base = [x.toarray() for x in (mdl.K, mdl.C, mdl.M)]
+        stacks = {f: mdl.family(f).dense_stack() for f in POWER}
+        self.stack = np.stack([stacks[f][mdl.family(f).names.index(n)]
+                               for f, n in params.entries]) if params.entries else \
+            np.zeros((0, mdl.ndof, mdl.ndof))
+        self.power = np.array([POWER[f] for f, _ in params.entries])
+        self.unmeasured = np.setdiff1d(np.arange(mdl.ndof), measured.dof_index)
+
+    def shapes(self, x: np.ndarray) -> np.ndarray:
+        return self._evaluate(x, jacobian=False)[2]
+
+    def _evaluate(self, x: np.ndarray, jacobian: bool = True):
+        K0, C0, M0 = self.base
+        m, u = self.measured.dof_index, self.unmeasured
+        ndof, nj, p = K0.shape[0], self.measured.n, len(x)
+        shapes = np.zeros((ndof, nj), complex)
+        r = np.zeros((self.phi.shape[1], nj), complex)
+        jac = np.zeros((self.phi.shape[1], nj, p), complex)
+        for j, lam in enumerate(self.measured.eigenvalues):
+            scale = lam ** self.power  # (p,)
+            Q = K0 + lam * C0 + lam**2 * M0 + np.tensordot(x * scale, self.stack, 1)
+            s = np.zeros(ndof, complex)
+            s[m] = self.measured.shapes[:, j]
+            qu = Q[:, u]
+            if len(u):
+                q_, r_ = sl.qr(qu, mode="economic")
+                s[u] = -sl.solve_triangular(r_, q_.conj().T @ (Q[:, m] @ s[m]))
+            shapes[:, j] = s
+            rho = Q @ s
+            r[:, j] = self.phi.T @ rho
+            if not jacobian:
+                continue
+            D = np.einsum("kab,b->ak", self.stack, s) * scale  # Xₖ s, (ndof, p)
+            if len(u):
+                E = np.einsum("kab,b->ak", self.stack[:, u, :], rho) * scale.conj()
+                rhs = qu.conj().T @ D + E
+                du = -sl.solve_triangular(r_, sl.solve_triangular(r_, rhs, trans="C"))
+                D = D + qu @ du
+            jac[:, j] = self.phi.T @ D
+        return r, jac, shapes
+
+    def real_residual(self, x: np.ndarray):
+        r, jac, shapes = self._evaluate(x)
+        w = self.weights(shapes).reshape(r.shape)
+        wr, wj = (w * r).reshape(-1), (w[:, :, None] * jac).reshape(-1, len(x))
+        return np.concatenate([wr.real, wr.imag]), np.vstack([wj.real, wj.imag])
+
+
+def solve_joint(problem: JointProblem, A: np.ndarray, b: np.ndarray, start: np.ndarray | None,
+                max_nfev: int, tol: float) -> tuple[np.ndarray, int]:
+    """Levenberg–Marquardt in the null space of the constraints Ax = b; returns x, evaluations."""
+    p = problem.stack.shape[0]
+    null = sl.null_space(A) if len(A) else np.eye(p)
+    x0 = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
+    cache: dict = {}
+
+    def evaluate(z: np.ndarray):
+        key = z.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = problem.real_residual(x0 + null @ z)
+        return cache[key]
+
+    z_start = np.zeros(null.shape[1]) if start is None else null.T @ (start - x0)
+    sol = so.least_squares(lambda z: evaluate(z)[0], z_start, jac=lambda z: evaluate(z)[1] @ null,
+                           method="lm", x_scale="jac", xtol=tol, ftol=max(tol, 1e-10),
+                           gtol=max(tol, 1e-10),
+                           max_nfev=max_nfev)
+    return x0 + null @ sol.x, int(sol.nfev)
