@@ -16,10 +16,11 @@ import scipy.optimize as so
 
 import shm  # noqa: F401  (single-threaded BLAS before numpy loads)
 from shm.engine import generate
-from shm.engine.cmcm import Measurement, prepare, update
+from shm.engine.cmcm import Measurement, prepare
 from shm.engine.modal import complex_modes, model_modes
 from shm.engine.model import model_from_dict
 from shm.engine.paper import beam, beam_baseline
+from shm.engine.update import update
 
 
 def median_time(fn, repeat: int) -> tuple[float, object]:

@@ -5,8 +5,8 @@ each name is loaded from its package on first use, so ``import shm`` stays cheap
 
 - models and modes (:mod:`shm.engine`): :func:`load_model`, :func:`model_from_dict`,
   :func:`model_modes`, :func:`complex_modes`, :func:`mac`, :func:`mpc`;
-- the CMCM update (:mod:`shm.engine.cmcm`): :func:`prepare`, :func:`update`,
-  :class:`Measurement`, :class:`UpdateResult`;
+- the update (:mod:`shm.engine.update`): :func:`prepare`, :func:`update`,
+  :class:`Measurement`, :class:`Noise`, :class:`UpdateResult` (coefficients with their std);
 - estimates (:mod:`shm.estimates`, the ``shm.modal/1`` format): :func:`read_estimate`,
   :func:`parse_estimate`, :func:`write_estimate`, :func:`make_estimate`, :class:`ModalEstimate`;
 - identification (:mod:`shm.identify`): :func:`read_recording`, :func:`write_recording`,
@@ -41,7 +41,9 @@ __version__ = "0.1.0"
 _API = {
     "shm.engine.model": ("load_model", "model_from_dict", "Model"),
     "shm.engine.modal": ("model_modes", "complex_modes", "mac", "mpc", "Modes"),
-    "shm.engine.cmcm": ("prepare", "update", "Measurement", "UpdateResult", "Baseline"),
+    "shm.engine.cmcm": ("prepare", "Baseline"),
+    "shm.engine.measurement": ("Measurement", "Noise"),
+    "shm.engine.update": ("update", "UpdateResult"),
     "shm.estimates": ("read_estimate", "parse_estimate", "write_estimate", "make_estimate",
                       "ModalEstimate"),
     "shm.identify.recordings": ("read_recording", "write_recording", "Recording"),

@@ -89,6 +89,18 @@ class ModalEstimate:
         """Shapes as columns: (number of DOFs, number of modes), complex."""
         return np.column_stack([m.shape for m in self.modes])
 
+    @property
+    def std_shape(self) -> np.ndarray | None:
+        """The stated relative std of every shape entry (DOFs × modes), or None."""
+        value = self.extra.get("std_shape")
+        if value is None:
+            return None
+        shape = (len(self.dofs), len(self.modes))
+        if isinstance(value, Sequence) and not isinstance(value, str):
+            rows = [np.broadcast_to(np.asarray(v, float), (shape[0],)) for v in value]
+            return np.column_stack(rows)
+        return np.full(shape, float(value))
+
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "schema": SCHEMA,
@@ -158,6 +170,20 @@ def _complex_pair(value: Any, source: str, name: str) -> complex:
     return complex(_finite(value[0], source, name), _finite(value[1], source, name))
 
 
+def _fast_shape(shape_obj: Sequence) -> np.ndarray | None:
+    """The shape as complex numbers when every entry is a pair of finite numbers (None
+    otherwise), without a function call per entry."""
+    try:
+        with np.errstate(all="ignore"):
+            pairs = np.array(shape_obj, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if pairs.shape != (len(shape_obj), 2) or not np.all(np.isfinite(pairs)) or any(
+            type(v) is bool for pair in shape_obj for v in pair):
+        return None
+    return pairs[:, 0] + 1j * pairs[:, 1]
+
+
 def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
     if not isinstance(obj, Mapping):
         raise ShmError("must be an object", source, where)
@@ -183,8 +209,10 @@ def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
     if len(shape_obj) != n_dofs:
         raise ShmError(f"has {len(shape_obj)} entries but 'dofs' has {n_dofs}", source,
                        f"{where}.shape")
-    shape = np.array([_complex_pair(v, source, f"{where}.shape[{k}]")
-                      for k, v in enumerate(shape_obj)], dtype=complex)
+    shape = _fast_shape(shape_obj)
+    if shape is None:  # something is wrong: find it, entry by entry, and name it
+        shape = np.array([_complex_pair(v, source, f"{where}.shape[{k}]")
+                          for k, v in enumerate(shape_obj)], dtype=complex)
     if not np.any(shape):
         raise ShmError("is all zeros", source, f"{where}.shape")
     mpc = _optional_nonnegative(obj, "mpc", source, where)
@@ -236,6 +264,8 @@ def estimate_from_dict(obj: Any, source: str = "estimate") -> ModalEstimate:
     if len(modes) > MAX_MODES:
         raise ShmError(f"has {len(modes)} modes, more than {MAX_MODES}", source, "modes")
     parsed = tuple(_parse_mode(m, len(dofs), source, f"modes[{k}]") for k, m in enumerate(modes))
+    if obj.get("std_shape") is not None:
+        _check_std_shape(obj["std_shape"], len(parsed), len(dofs), source)
     env = obj.get("environment") or {}
     if not isinstance(env, Mapping):
         raise ShmError("must be an object of numbers", source, "environment")
@@ -249,6 +279,30 @@ def estimate_from_dict(obj: Any, source: str = "estimate") -> ModalEstimate:
         environment=environment,
         extra={k: v for k, v in obj.items() if k not in KNOWN_FIELDS},
     )
+
+
+def _check_std_shape(value: Any, n_modes: int, n_dofs: int, source: str) -> None:
+    """``std_shape``: the relative std of a complex shape entry — one number, one per mode, or
+    one per mode and DOF (``[[...], ...]``, modes × dofs); each finite and ≥ 0."""
+    def number(v: Any, where: str) -> None:
+        if _finite(v, source, where) < 0:
+            raise ShmError("must be ≥ 0", source, where)
+
+    if not isinstance(value, Sequence) or isinstance(value, str):
+        number(value, "std_shape")
+        return
+    if len(value) != n_modes:
+        raise ShmError(f"has {len(value)} entries but there are {n_modes} modes", source,
+                       "std_shape")
+    for k, v in enumerate(value):
+        if isinstance(v, Sequence) and not isinstance(v, str):
+            if len(v) != n_dofs:
+                raise ShmError(f"has {len(v)} entries but 'dofs' has {n_dofs}", source,
+                               f"std_shape[{k}]")
+            for i, w in enumerate(v):
+                number(w, f"std_shape[{k}][{i}]")
+        else:
+            number(v, f"std_shape[{k}]")
 
 
 def parse_estimate(data: bytes | str, source: str = "message") -> ModalEstimate:

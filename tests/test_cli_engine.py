@@ -52,13 +52,20 @@ def test_update_json_recovers_table1(capsys, beam_estimate):
 def test_update_default_families_and_incomplete_text(capsys, beam_estimate):
     path, _, truth = beam_estimate
     code, out, _ = run(capsys, "update", "--model", "paper-beam", "--modes", str(path),
-                       "--test-modes", "10", "--family", "bending", "--json")
+                       "--test-modes", "10", "--family", "bending", "--estimator", "cmcm",
+                       "--weighting", "none", "--json")
     doc = json.loads(out)
     assert code == 0 and doc["beta"] == {} and doc["diagnostics"]["expansion"] == "dynamic"
-    assert doc["alpha"]["e4"] == pytest.approx(-0.25, abs=0.01)
+    assert doc["alpha"]["e4"] == pytest.approx(-0.25, abs=0.01)  # the paper's Fig. 7 answer
+    code, out, _ = run(capsys, "update", "--model", "paper-beam", "--modes", str(path),
+                       "--test-modes", "10", "--family", "bending", "--json")
+    doc = json.loads(out)  # the default: maximum likelihood, every coefficient with its std
+    assert doc["diagnostics"]["estimator"] == "ml" and set(doc["std"]["alpha"]) == \
+        set(doc["alpha"]) and all(s > 0 for s in doc["std"]["gamma"].values())
+    assert doc["diagnostics"]["noise"] == {"eigenvalues": "assumed", "shapes": "assumed"}
     code, out, _ = run(capsys, "update", "--model", "paper-beam", "--modes", str(path),
                        "--test-modes", "10", "--family", "bending")
-    assert code == 0 and "e4" in out and "MAC" in out
+    assert code == 0 and "e4" in out and "MAC" in out and "±" in out and "assumed" in out
 
 
 def test_modes_command(capsys):

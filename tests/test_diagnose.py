@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from shm.cli import main
-from shm.diagnosis.noise import combine, stated_noise
 from shm.diagnosis.search import diagnose
 from shm.diagnosis.temperature import learn_temperature
 from shm.engine.cmcm import prepare
+from shm.engine.measurement import stated_noise
+from shm.engine.noise import combine
 from shm.estimates import write_estimate
 from shm.simulate import scenarios
 

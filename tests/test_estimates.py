@@ -112,3 +112,27 @@ def test_non_finite_from_python_objects():
     from shm.estimates import estimate_from_dict
     with pytest.raises(ShmError, match="finite"):
         estimate_from_dict(doc)
+
+
+@pytest.mark.parametrize(("value", "field", "words"), [
+    ({"a": 1}, "std_shape", "must be a number"),
+    (-0.01, "std_shape", "≥ 0"),
+    ([0.01], "std_shape", "2 modes"),
+    ([0.01, [0.1]], "std_shape[1]", "'dofs' has 2"),
+    ([0.01, [0.1, "x"]], "std_shape[1][1]", "must be a number"),
+    ([0.01, True], "std_shape[1]", "must be a number"),
+])
+def test_std_shape_is_validated_with_the_field_named(value, field, words):
+    doc = {**valid(), "std_shape": value}
+    with pytest.raises(ShmError) as err:
+        parse_estimate(json.dumps(doc))
+    assert f": {field}: " in str(err.value) and words in str(err.value)
+
+
+def test_std_shape_one_number_per_mode_or_per_entry():
+    for value, want in ((0.002, [[0.002, 0.002], [0.002, 0.002]]),
+                        ([0.002, 0.01], [[0.002, 0.01], [0.002, 0.01]]),
+                        ([[0.001, 0.002], 0.01], [[0.001, 0.01], [0.002, 0.01]])):
+        est = parse_estimate(json.dumps({**valid(), "std_shape": value}))
+        np.testing.assert_allclose(est.std_shape, want)
+    assert parse_estimate(json.dumps(valid())).std_shape is None

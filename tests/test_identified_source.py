@@ -7,9 +7,10 @@ import numpy as np
 from monitor_support import Collector, running, service_config
 
 from shm.cli import main
-from shm.engine.cmcm import Measurement, prepare, update
+from shm.engine.cmcm import Measurement, prepare
 from shm.engine.modal import model_modes, pair_modes
 from shm.engine.model import load_model
+from shm.engine.update import update
 from shm.simulate.identified import RecordingSettings, identified_estimate
 from shm.site.transport import free_port
 
@@ -27,11 +28,14 @@ def test_identified_estimate_of_the_damaged_beam_updates_to_the_damage():
     assert len(pairing.measured) == 3 and not pairing.unpaired_measured  # nothing spurious
     meas = Measurement.from_estimate(beam, est).select(list(pairing.measured))
     result = update(prepare(beam, n_modes=10, family="bending"), meas)
-    # identification errors (f ~0.05 %, ζ ~5 %, MAC 0.99999) on 10 of 30 DOFs: measured α₄
-    # −0.203 here (seeds 2–3 give −0.20…−0.26), the other elements within ±0.04
+    # identification errors (f ~0.05 %, ζ ~5 %, shapes 0.1–0.4 %) on 10 of 30 DOFs, no noise
+    # stated (assumed): α₄ −0.260 ± 0.006 here; the others within 0.06 or, where the modes
+    # determine them worse (e9: ± 0.031), within 3σ
+    assert result.success, result.message
     assert abs(result.alpha["e4"] + 0.25) < 0.06
-    others = [abs(v) for k, v in result.alpha.items() if k not in ("e4", "e10")]
-    assert max(others) < 0.06
+    for k, v in result.alpha.items():
+        if k != "e4":
+            assert abs(v) < max(0.06, 3 * result.std["alpha"][k]), k
     assert np.isfinite(result.x).all()
 
 

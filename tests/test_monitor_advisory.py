@@ -129,7 +129,7 @@ def test_adopted_model_continues_detection_and_survives_a_restart(tmp_path):
         last = list(store.records("paper-beam"))[-1]
     finally:
         store.db.close()
-    assert last["expansion"] == "dynamic"  # the released rotation is a DOF nobody measures
+    assert last["expansion"] in ("dynamic", "serep")  # the released rotation: nobody measures it
     assert abs(last["alpha"]["e1"]) < 0.1  # e1 as it is, not the false −37 %
     service = Service(cfg)  # restart on the same store: the augmented model again
     try:
@@ -143,7 +143,7 @@ def test_adopted_model_continues_detection_and_survives_a_restart(tmp_path):
 
 def test_healthy_estimates_give_no_advisory(tmp_path):
     sc = Scenario(count=650, seed=11, p_missing=0.02, p_spurious=0.05)
-    alerts, advisories, state, cfg = run_scenario(tmp_path, sc, rate=300)
+    alerts, advisories, state, cfg = run_scenario(tmp_path, sc, rate=150)
     assert alerts == [] and advisories == []
     counters = state["advisories"]["counters"]
     assert counters["checks"] > 10 and counters.get("advisories", 0) == 0

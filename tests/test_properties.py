@@ -5,9 +5,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shm.engine import generate
-from shm.engine.cmcm import Measurement, update
+from shm.engine.cmcm import Measurement
 from shm.engine.modal import model_modes
 from shm.engine.model import model_from_dict
+from shm.engine.update import update
 
 SETTINGS = settings(max_examples=25, deadline=None)
 

@@ -26,7 +26,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--total-mass-change", type=float, help="known Σβₙmₙ (kg), exact")
     p.add_argument("--expansion", default="auto",
                    choices=["auto", "complete", "guyan", "serep", "dynamic"])
-    p.add_argument("--weighting", default="auto", choices=["auto", "sensitivity", "none"])
+    p.add_argument("--estimator", default="ml", choices=["ml", "cmcm"],
+                   help="ml: the CMCM answer refined to maximum likelihood (default); cmcm: the "
+                        "CMCM answer itself")
+    p.add_argument("--weighting", default="sensitivity", choices=["sensitivity", "none"],
+                   help="weighting of the CMCM cross equations (default sensitivity)")
+    p.add_argument("--shape-noise", type=float,
+                   help="relative std of a shape entry, when the estimate states none")
+    p.add_argument("--significance", type=float, default=1e-3,
+                   help="level of the χ² test of the fit (default 1e-3; 0: no test)")
+    p.add_argument("--covariance", action="store_true",
+                   help="with --json: the coefficients' covariance matrix too")
     p.add_argument("--test-modes", type=int, help="analytical modes used (default: all ≤ 40)")
     p.add_argument("--family", help="use only analytical modes of this family (bending|axial)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -82,33 +92,35 @@ def parse_fix(items: list[str]) -> dict[str, float]:
 
 
 def cmd_update(args) -> int:
-    from shm.engine.cmcm import Measurement, prepare, update
+    from shm.engine.cmcm import prepare
+    from shm.engine.measurement import Measurement
     from shm.engine.model import load_model
+    from shm.engine.update import update
     from shm.estimates import read_estimate
 
     model = load_model(args.model)
     estimate = read_estimate(args.modes)
-    measured = Measurement.from_estimate(model, estimate, args.modes)
+    measured = Measurement.from_estimate(model, estimate, args.modes, args.shape_noise)
     families = tuple(f.strip() for f in args.update.split(",") if f.strip())
-    weighting = args.weighting
-    if weighting == "auto":
-        weighting = "sensitivity" if measured.complete(model.ndof) else "none"
     baseline = prepare(model, n_modes=args.test_modes, family=args.family)
     result = update(baseline, measured, families=families, fix=parse_fix(args.fix),
                     total_mass_change=args.total_mass_change, expansion=args.expansion,
-                    weighting=weighting)
+                    estimator=args.estimator, weighting=args.weighting,
+                    significance=args.significance)
     if args.json:
-        print(json.dumps(result.to_dict(), default=_json_default))
+        print(json.dumps(result.to_dict(covariance=args.covariance), default=_json_default))
         return 0
     print(f"model {model.name}: {len(estimate.modes)} measured modes on {len(estimate.dofs)} "
-          f"of {model.ndof} DOFs, {baseline.n_test} analytical modes, expansion "
-          f"{result.expansion}")
+          f"of {model.ndof} DOFs, {baseline.n_test} analytical modes; CMCM start with "
+          f"expansion {result.expansion}, estimate {result.estimator}")
     ids = list(dict.fromkeys([*result.alpha, *result.gamma, *result.beta]))
-    print(f"{'parameter':>10} {'alpha':>12} {'gamma':>12} {'beta':>12}")
+    print(f"{'parameter':>10} {'alpha ± 1σ':>22} {'gamma ± 1σ':>22} {'beta ± 1σ':>22}")
     for k in ids:
-        cells = [result.alpha.get(k), result.gamma.get(k), result.beta.get(k)]
-        print(f"{k:>10} " + " ".join(f"{'':>12}" if v is None else f"{v:>+12.5g}"
-                                     for v in cells))
+        cells = [(getattr(result, s).get(k), result.std[s].get(k))
+                 for s in ("alpha", "gamma", "beta")]
+        print(f"{k:>10} " + " ".join(f"{'':>22}" if v is None else f"{v:>+11.5g} ± {s:<8.2g}"
+                                     for v, s in cells))
+    print("noise: " + ", ".join(f"{k} {v}" for k, v in sorted(result.noise_source.items())))
     print("fit of the updated model:")
     for f in result.fit:
         print(f"  mode {f.measured + 1}: f {f.frequency_hz:.5g} Hz (model "
@@ -118,8 +130,9 @@ def cmd_update(args) -> int:
     d = result.diagnostics()
     print(f"rank {d['rank']}/{d['free_unknowns']}, {d['equations']} equations, condition "
           f"{d['condition']:.3g}, relative residual {d['relative_residual']:.3g}")
-    if not result.success:
-        print(f"WARNING: {result.message}")
+    if result.undetermined:
+        print("not determined by these modes: " + "; ".join(result.undetermined))
+    print(("" if result.success else "FAILED: ") + result.message)
     return 0
 
 

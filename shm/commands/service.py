@@ -127,8 +127,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from shm.engine.model import load_model
-    from shm.simulate.estimates import Noise as SimNoise
-    from shm.simulate.estimates import Scenario, beam_damage, parse_damage, publish, subset_dofs
+    from shm.simulate.estimates import (
+        NoiseLevels,
+        Scenario,
+        beam_damage,
+        parse_damage,
+        publish,
+        subset_dofs,
+    )
     from shm.simulate.truth import Temperature, parse_hidden
     from shm.site.transport import open_session
 
@@ -151,7 +157,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                         damage=damage, dofs=dofs, p_missing=args.missing,
                         p_spurious=args.spurious, bad_every=args.bad_every, seed=args.seed,
                         first_sequence=args.first_sequence,
-                        noise=SimNoise(args.noise_frequency, args.noise_damping,
+                        noise=NoiseLevels(args.noise_frequency, args.noise_damping,
                                        args.noise_shape),
                         hidden=tuple(parse_hidden(h) for h in args.hidden),
                         temperature=temperature, source=args.source,

@@ -21,7 +21,7 @@ import numpy as np
 
 from shm.diagnosis import physics
 from shm.diagnosis.misfit import Fit, extra_jacobian
-from shm.diagnosis.noise import Noise
+from shm.engine.measurement import Noise
 from shm.engine.model import FAMILIES, Model
 
 LABEL = {"stiffness": "stiffness-like (λ⁰)", "damping": "damping-like (λ¹)",

@@ -1,15 +1,7 @@
-"""How large a CMCM misfit noise explains: first-order noise propagation through the update.
-
-For measured modes with shape noise δφ (per entry, complex) and eigenvalue noise (δf, δζ), the
-weighted cross-equation residual r = W Φᵀ Q'(λⱼ) φⱼ (Eq. 20, expanded shapes where incomplete)
-moves by δr = N ξ, ξ ~ N(0, I), with N from the derivatives of r in every noise variable. After
-the least-squares fit (Jacobian J, projector H), r ≈ (I − H) δr, so T = ‖r‖² has
-
-    E[T] = ‖(I − H)N‖²_F,   Var[T] = 2‖((I − H)N)ᵀ(I − H)N‖²_F,
-
-and is compared with a scaled χ² of Satterthwaite's degrees of freedom. The same quantities give
-the parameter covariance J⁺NNᵀJ⁺ᵀ, score tests of extra columns (a candidate's χ²₁ at a zero
-coefficient), and the uncertainty of predicted eigenvalues for held-out modes.
+"""Fits of a model (its own coefficients and candidate terms) to noisy modes, and what they
+predict: the diagnosis's CMCM fit with exact noise weights and a weak prior, the Jacobian of
+extra terms, and predictions of held-out modes with their uncertainty. The noise statistics
+themselves (T against what noise explains, the covariance) are :mod:`shm.engine.propagate`'s.
 """
 
 from __future__ import annotations
@@ -21,52 +13,17 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg as sl
 import scipy.optimize as so
-from scipy import stats
 
-from shm.diagnosis.noise import Noise, eigenvalue_covariance
 from shm.engine.basis import Block
 from shm.engine.cmcm import Baseline, Measurement, Parameters, prepare
 from shm.engine.joint import JointProblem
+from shm.engine.measurement import Noise, eigenvalue_covariance
 from shm.engine.modal import Modes, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
+from shm.engine.propagate import Misfit, joint_noise_map, statistics
 from shm.errors import ShmError
-from shm.estimates import eigenvalue_from
 
 # ----------------------------------------------------------------------------- fitting
-
-@dataclass(frozen=True)
-class Misfit:
-    """The weighted CMCM residual and what noise makes of it (see the module docstring)."""
-
-    T: float  # ‖r‖²
-    mean: float  # E[T] from noise
-    var: float  # Var[T] from noise
-    p_value: float
-    residual: np.ndarray = field(repr=False)
-    jacobian: np.ndarray = field(repr=False)  # (n, p), ∂r/∂x
-    noise_map: np.ndarray = field(repr=False)  # (n, q), Σ_r = N Nᵀ
-    basis: np.ndarray = field(repr=False)  # orthonormal range of J
-    covariance: np.ndarray = field(repr=False)  # (p, p) of the coefficients
-
-    @property
-    def ratio(self) -> float:
-        """T / E[T]: about 1 when noise explains the misfit."""
-        return self.T / self.mean if self.mean > 0 else float("inf")
-
-    @property
-    def dof(self) -> float:
-        return 2 * self.mean**2 / self.var if self.var > 0 else float("inf")
-
-    def std(self, k: int) -> float:
-        return float(np.sqrt(max(self.covariance[k, k], 0.0)))
-
-    def score(self, columns: np.ndarray) -> np.ndarray:
-        """χ²₁ score statistic of each extra Jacobian column (n, c) at a zero coefficient."""
-        u = columns - self.basis @ (self.basis.T @ columns)
-        s = columns.T @ self.residual
-        v = np.sum((u.T @ self.noise_map) ** 2, axis=1)
-        return np.where(v > 0, s**2 / np.where(v > 0, v, 1.0), 0.0)
-
 
 @dataclass(frozen=True)
 class Fit:
@@ -156,8 +113,8 @@ def fit(model: Model, baseline: Baseline, measurement: Measurement, noise: Noise
     r, J = problem.real_residual(x)
     shapes = problem.shapes(x)
     split = params.split(x)
-    N = noise_map(problem, model.dense_matrices(split["alpha"], split["beta"], split["gamma"]),
-                  shapes, noise)
+    N = joint_noise_map(problem, model.dense_matrices(split["alpha"], split["beta"],
+                                                      split["gamma"]), shapes, noise)
     prior = inv > 0
     P = np.diag(inv)[prior]
     mis = statistics(np.concatenate([r, P @ x]), np.vstack([J, P]),
@@ -178,7 +135,7 @@ def exact_weights(baseline: Baseline, meas: Measurement, params: Parameters,
     """
     unit = JointProblem(baseline, meas, params, lambda shapes: np.ones(baseline.n_test * meas.n))
     x = np.zeros(len(params.entries))
-    N = noise_map(unit, baseline.model.dense_matrices(), unit.shapes(x), noise)
+    N = joint_noise_map(unit, baseline.model.dense_matrices(), unit.shapes(x), noise)
     n = N.shape[0] // 2
     var = (np.sum(N[:n] ** 2, axis=1) + np.sum(N[n:] ** 2, axis=1)) / 2
     return 1.0 / np.sqrt(var + 1e-12 * var.max() + 1e-300)
@@ -244,98 +201,6 @@ def weights_problem(f: Fit, model: Model) -> JointProblem:
     b = f.baseline
     base = Baseline(model, b.test_vectors, b.omega2, {}, b.base_products)
     return JointProblem(base, f.measurement, Parameters.of(model, FAMILIES), f.problem.weights)
-
-
-def statistics(r: np.ndarray, J: np.ndarray, N: np.ndarray, noise_dof: float = np.inf,
-               n_prior: int = 0) -> Misfit:
-    """T, its noise distribution and the coefficient covariance from r, J and N.
-
-    T/c is χ²(ν) (Satterthwaite); when the noise level is itself estimated with
-    ``noise_dof`` degrees of freedom, (T/c)/ν is compared with F(ν, noise_dof) instead. The
-    last ``n_prior`` rows are prior rows (x/σ): no noise of their own in T's distribution,
-    unit noise in the covariance (so a direction only the prior fixes keeps the prior's std).
-    """
-    scale = np.linalg.norm(J, axis=0)
-    scale[scale == 0] = 1.0
-    u, s, vt = np.linalg.svd(J / scale, full_matrices=False)
-    rank = int(np.count_nonzero(s > 1e-10 * (s[0] if len(s) else 0)))
-    U = u[:, :rank]
-    R = N - U @ (U.T @ N)
-    gram = R.T @ R if R.shape[1] < R.shape[0] else R @ R.T
-    mean = float(np.trace(gram))
-    var = float(2 * np.sum(gram**2))
-    mu = np.linalg.eigvalsh(gram)
-    T = float(r @ r)
-    pinv = (vt[:rank].T / s[:rank]) @ U.T / scale[:, None]
-    cov = pinv @ N @ (pinv @ N).T
-    if n_prior:
-        part = pinv[:, -n_prior:]
-        cov = cov + part @ part.T
-    return Misfit(T, mean, var, tail_probability(T, mu, noise_dof), r, J, N, U, cov)
-
-
-def tail_probability(T: float, mu: np.ndarray, noise_dof: float = np.inf) -> float:
-    """P(Q > T) for Q = Σ μₖχ²₁: Pearson's three-cumulant χ², which keeps the heavier tail
-    when a few noise directions dominate; with an estimated noise level (``noise_dof``), the
-    F distribution of the two-cumulant approximation when that is larger."""
-    mu = np.clip(np.asarray(mu, float), 0.0, None)
-    top = mu.max(initial=0.0)
-    if top <= 0:
-        return 0.0 if T > 0 else 1.0
-    mu, t = mu / top, T / top
-    k1, k2, k3 = mu.sum(), 2 * np.sum(mu**2), 8 * np.sum(mu**3)
-    nu = 8 * k2**3 / k3**2
-    p = float(stats.chi2.sf((t - k1) * np.sqrt(2 * nu / k2) + nu, nu))
-    if np.isfinite(noise_dof):
-        c, nu2 = k2 / (2 * k1), 2 * k1**2 / k2
-        p = max(p, float(stats.f.sf(t / c / nu2, nu2, noise_dof)))
-    return p
-
-
-def noise_map(problem: JointProblem, matrices, shapes: np.ndarray, noise: Noise) -> np.ndarray:
-    """N with Σ_r = NNᵀ: columns for each shape entry (re, im) and each mode's δf, δζ.
-
-    ``matrices`` are the fitted K', C', M' (dense, or sparse to be made dense); ``shapes`` the
-    expanded measured shapes.
-    """
-    K, C, M = (a.toarray() if hasattr(a, "toarray") else np.asarray(a) for a in matrices)
-    meas = problem.measured
-    phi = problem.phi
-    m_idx, u_idx = meas.dof_index, problem.unmeasured
-    ni, nj = phi.shape[1], meas.n
-    w = problem.weights(shapes).reshape(ni, nj)
-    cols = []
-    for j, lam in enumerate(meas.eigenvalues):
-
-        def residual(lam_: complex, j: int = j) -> np.ndarray:
-            Q = K + lam_ * C + lam_**2 * M
-            s = np.zeros(K.shape[0], complex)
-            s[m_idx] = meas.shapes[:, j]
-            if len(u_idx):
-                s[u_idx] = -np.linalg.lstsq(Q[:, u_idx], Q[:, m_idx] @ s[m_idx], rcond=None)[0]
-            return w[:, j] * (phi.T @ (Q @ s))
-
-        Q = K + lam * C + lam**2 * M
-        if len(u_idx):
-            q, _ = sl.qr(Q[:, u_idx], mode="economic")
-            A = Q[:, m_idx] - q @ (q.conj().T @ Q[:, m_idx])
-        else:
-            A = Q[:, m_idx]
-        A = w[:, j, None] * (phi.T @ A) * (noise.std_shape[:, j] / np.sqrt(2))[None, :]
-        block = np.zeros((ni, nj, 2 * len(m_idx) + 2), complex)
-        block[:, j, : len(m_idx)] = A
-        block[:, j, len(m_idx): 2 * len(m_idx)] = 1j * A
-        f = abs(lam) / 2 / np.pi
-        zeta = -lam.real / abs(lam)
-        for k, (df, dz, std) in enumerate(((1e-6 * f, 0.0, noise.std_frequency_hz[j]),
-                                           (0.0, 1e-6 * max(zeta, 1e-3),
-                                            noise.std_damping_ratio[j]))):
-            hi = residual(eigenvalue_from(f + df, zeta + dz))
-            lo = residual(eigenvalue_from(f - df, zeta - dz))
-            block[:, j, 2 * len(m_idx) + k] = (hi - lo) / (2 * (df + dz)) * std
-        flat = block.reshape(ni * nj, -1)
-        cols.append(np.vstack([flat.real, flat.imag]))
-    return np.hstack(cols)
 
 
 # ----------------------------------------------------------------------------- prediction

@@ -2,9 +2,9 @@
 
 1. **Detect.** Fit the model's own parameterization (stiffness and damping, masses fixed, as
    the service does) to the measured modes by CMCM (Eq. 20 with unmeasured entries expanded,
-   :mod:`shm.diagnosis.misfit`) and compare the weighted residual T with what the measurement noise
-   puts there (first-order propagation, :mod:`shm.diagnosis.noise` for the noise itself); also how
-   it predicts each mode left out of the fit. A mismatch is a p-value below ``significance``.
+   :mod:`shm.diagnosis.misfit`) and compare the weighted residual T with what the measurement
+   noise puts there (first-order propagation, :mod:`shm.engine.propagate`); also how it
+   predicts each mode left out of the fit. A mismatch is a p-value below ``significance``.
 2. **Locate** (:mod:`shm.diagnosis.locate`). Generic local terms — k, c, m to the ground on every
    DOF and between every node pair — ranked by the misfit they remove, and which of k, λc, λ²m
    carries it; the modal force residuals (λ²M' + λC' + K')φ per node; the candidates' score
@@ -43,11 +43,12 @@ from shm.diagnosis.misfit import (
     predict,
     prepared_baseline,
 )
-from shm.diagnosis.noise import Noise, combine, eigenvalue_covariance
 from shm.diagnosis.report import Diagnosis, Effect, FitReport
 from shm.diagnosis.temperature import diagnose_series
 from shm.engine.cmcm import Baseline, Measurement, prepare
+from shm.engine.measurement import Noise, eigenvalue_covariance
 from shm.engine.model import FAMILIES, Model
+from shm.engine.noise import combine
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, eigenvalue_from
 

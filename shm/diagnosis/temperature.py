@@ -24,21 +24,20 @@ from shm.diagnosis import physics
 from shm.diagnosis.locate import Suspect
 from shm.diagnosis.misfit import (
     PRIOR,
-    Misfit,
     Prediction,
     exact_weights,
-    noise_map,
     predict_modes,
     prepared_baseline,
     solve,
-    statistics,
 )
-from shm.diagnosis.noise import Noise, paired, stated_noise
 from shm.diagnosis.report import Diagnosis, Effect, FitReport
 from shm.engine.basis import Block
 from shm.engine.cmcm import Baseline, Measurement, Parameters
 from shm.engine.joint import JointProblem
+from shm.engine.measurement import Noise, stated_noise
 from shm.engine.model import COEFFICIENT, FAMILIES, Model
+from shm.engine.noise import paired
+from shm.engine.propagate import Misfit, joint_noise_map, statistics
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
 
@@ -192,7 +191,7 @@ def fit_series(series: Series, with_temperature: bool, passes: int = 2) -> Serie
         r, J = p.real_residual(x)
         rs.append(r)
         js.append(J)
-        ns.append(noise_map(p, m.matrices(*coeffs), p.shapes(x), noise))
+        ns.append(joint_noise_map(p, m.matrices(*coeffs), p.shapes(x), noise))
     P = np.diag(inv)[inv > 0]
     N = sl.block_diag(*ns)
     mis = statistics(np.concatenate(rs + [P @ x]), np.vstack(js + [P]),

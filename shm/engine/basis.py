@@ -93,6 +93,17 @@ class Family:
         return self._cache["dense_baseline"] + np.tensordot(np.asarray(coefficients, float),
                                                             self.dense_stack(), 1)
 
+    def times(self, vector: np.ndarray) -> np.ndarray:
+        """[X₁v, …, Xₙv] as columns (ndof, n), vectorized over elements: what modal
+        sensitivities need, without forming one matrix per parameter."""
+        v = np.asarray(vector)
+        out = np.zeros((self.ndof + 1, self.n + 1), np.result_type(v, float))
+        for b in self.blocks:
+            local = np.einsum("nab,nb->na", b.mats, _gather(v[:, None], b.dofs)[..., 0])
+            rows = np.where(b.dofs >= 0, b.dofs, self.ndof)
+            np.add.at(out, (rows, np.broadcast_to(b.group[:, None], rows.shape)), local)
+        return out[: self.ndof, : self.n]
+
     def sizes(self) -> np.ndarray:
         """Physical size of each parameter (sum over its elements), e.g. its mass."""
         out = np.zeros(self.n)

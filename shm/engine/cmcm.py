@@ -16,19 +16,17 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
-from typing import Any
 
 import numpy as np
 
 from shm.engine import expansion as ex
 from shm.engine.basis import Projector
 from shm.engine.joint import JointProblem, solve_joint
-from shm.engine.modal import Modes, model_modes, pair_modes, real_modes, with_families
+from shm.engine.measurement import Measurement
+from shm.engine.modal import Modes, real_modes, with_families
 from shm.engine.model import COEFFICIENT, FAMILIES, Model
-from shm.engine.solve import LstsqResult, constrained_lstsq, describe_direction
+from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
-from shm.estimates import ModalEstimate
 
 SYMBOLS = {v: k for k, v in COEFFICIENT.items()}  # alpha → stiffness, …
 
@@ -78,62 +76,6 @@ def prepare(model: Model, n_modes: int | None = None, family: str | None = None,
         w2 = np.einsum("ik,ik->k", phi, K @ phi) / np.einsum("ik,ik->k", phi, M @ phi)
     projectors = {f: model.family(f).projector(phi) for f in FAMILIES if model.family(f).n}
     return Baseline(model, phi, w2, projectors, (K @ phi, C @ phi, M @ phi))
-
-
-# ----------------------------------------------------------------------------- measurement
-
-@dataclass(frozen=True)
-class Measurement:
-    """Measured modes on model DOFs: eigenvalues (Nⱼ), shapes (m, Nⱼ) with unit norm."""
-
-    eigenvalues: np.ndarray
-    shapes: np.ndarray
-    dof_index: np.ndarray
-    std_eigenvalue: np.ndarray | None = None  # |δλ| per mode, when the estimate states it
-
-    @classmethod
-    def from_estimate(cls, model: Model, estimate: ModalEstimate,
-                      source: str = "estimate") -> Measurement:
-        index = model.dof_indices(estimate.dofs, f"{source}: dofs")
-        lam = estimate.eigenvalues
-        std = None
-        if all(m.std_frequency_hz is not None for m in estimate.modes):
-            zeta = np.array([m.damping_ratio for m in estimate.modes])
-            omega = np.abs(lam)
-            sf = np.array([m.std_frequency_hz for m in estimate.modes])
-            sz = np.array([m.std_damping_ratio or 0.0 for m in estimate.modes])
-            std = np.hypot(2 * np.pi * sf, omega * sz / np.sqrt(np.maximum(1 - zeta**2, 1e-6)))
-        return cls.of(lam, estimate.shapes, index, std)
-
-    @classmethod
-    def of(cls, eigenvalues, shapes, dof_index, std_eigenvalue=None) -> Measurement:
-        """Normalize each shape to unit norm with its largest entry real and positive.
-
-        This makes every result invariant to a complex factor on a measured shape.
-        """
-        shapes = np.asarray(shapes, complex).reshape(len(dof_index), -1)
-        big = shapes[np.argmax(np.abs(shapes), axis=0), np.arange(shapes.shape[1])]
-        shapes = shapes * (np.abs(big) / big) / np.linalg.norm(shapes, axis=0)
-        return cls(np.asarray(eigenvalues, complex), shapes, np.asarray(dof_index, int),
-                   None if std_eigenvalue is None else np.asarray(std_eigenvalue, float))
-
-    @property
-    def n(self) -> int:
-        return len(self.eigenvalues)
-
-    def complete(self, ndof: int) -> bool:
-        return len(np.unique(self.dof_index)) == ndof
-
-    def placed(self, ndof: int) -> np.ndarray:
-        """Shapes on all DOFs (zeros where unmeasured)."""
-        full = np.zeros((ndof, self.n), complex)
-        full[self.dof_index] = self.shapes
-        return full
-
-    def select(self, modes: Sequence[int]) -> Measurement:
-        modes = list(modes)
-        std = None if self.std_eigenvalue is None else self.std_eigenvalue[modes]
-        return Measurement(self.eigenvalues[modes], self.shapes[:, modes], self.dof_index, std)
 
 
 # ----------------------------------------------------------------------------- equations
@@ -227,192 +169,91 @@ def constraint_rows(model: Model, params: Parameters, fix: Mapping[str, float] |
     return np.array(rows).reshape(-1, n), np.array(rhs)
 
 
-# ----------------------------------------------------------------------------- result
+# ----------------------------------------------------------------------------- solve
 
 @dataclass(frozen=True)
-class ModeFit:
-    """How the updated model reproduces one measured mode."""
+class CmcmSolution:
+    """The CMCM answer for one measurement: coefficients, the final weighted least-squares
+    solve and the shapes expanded to every DOF with which it was made."""
 
-    measured: int
-    frequency_hz: float
-    predicted_frequency_hz: float
-    frequency_error: float  # relative
-    damping_ratio: float
-    predicted_damping_ratio: float
-    damping_error: float  # relative to the measured ζ (absolute when ζ = 0)
-    mac: float
-
-    def to_dict(self) -> dict[str, float]:
-        return dict(self.__dict__)
-
-
-@dataclass(frozen=True)
-class UpdateResult:
-    """One CMCM update: the coefficients, how they were found, and how well they fit.
-
-    ``alpha``, ``beta``, ``gamma`` map parameter ids to corrections (empty when the family was
-    not updated). ``success`` is False when the system was rank deficient; ``undetermined`` then
-    names the parameter combinations the data cannot determine.
-    """
-
-    alpha: dict[str, float]
-    beta: dict[str, float]
-    gamma: dict[str, float]
     x: np.ndarray
-    labels: list[str]
     solve: LstsqResult
-    success: bool
-    message: str
     expansion: str
     iterations: int
-    n_equations: int
-    baseline: Baseline = field(repr=False)
-    measurement: Measurement = field(repr=False)
-    expanded_shapes: np.ndarray = field(repr=False)
-    dofs: tuple[str, ...] = field(repr=False, default=())
+    converged: bool  # False when the dynamic expansion stopped at its iteration limit
+    shapes: np.ndarray = field(repr=False)
+    baseline: Baseline = field(repr=False)  # Guyan: the reduced model's test vectors
+    weights: np.ndarray = field(repr=False)  # 1/σ of each cross equation (ones: unweighted)
+    transform: np.ndarray | None = field(repr=False, default=None)  # serep, guyan: s = T s_m
+    system: tuple[np.ndarray, np.ndarray] | None = field(repr=False, default=None)  # (G, f),
+    #   the final weighted real system (Eqs. 23–25) for these shapes
 
     @property
-    def undetermined(self) -> list[str]:
-        return [describe_direction(d, self.labels) for d in self.solve.null_directions]
-
-    def matrices(self):
-        """Updated K', C', M' (scipy.sparse)."""
-        return self.baseline.model.matrices(self.alpha, self.beta, self.gamma)
-
-    @cached_property
-    def modes(self) -> Modes:
-        """Modes of the updated model (enough to pair every measured mode)."""
-        n = min(self.baseline.model.ndof, max(2 * self.measurement.n + 10, 20))
-        return model_modes(self.baseline.model, n, self.alpha, self.beta, self.gamma)
-
-    @cached_property
-    def fit(self) -> list[ModeFit]:
-        return mode_fit(self.modes, self.measurement, self.baseline.model)
-
-    def diagnostics(self) -> dict[str, Any]:
-        s = self.solve
-        return {
-            "success": self.success, "message": self.message, "rank": s.rank,
-            "unknowns": len(self.labels), "free_unknowns": s.n_free,
-            "equations": self.n_equations, "condition": s.condition,
-            "singular_values": s.singular_values.tolist(), "residual_norm": s.residual_norm,
-            "relative_residual": s.relative_residual, "constraint_error": s.constraint_error,
-            "undetermined": self.undetermined, "expansion": self.expansion,
-            "iterations": self.iterations,
-        }
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma,
-                "fit": [f.to_dict() for f in self.fit], "diagnostics": self.diagnostics()}
+    def n_equations(self) -> int:
+        return 2 * self.baseline.n_test * self.shapes.shape[1]
 
 
-def mode_fit(modes: Modes, measurement: Measurement, model: Model) -> list[ModeFit]:
-    """Pair each measured mode with a mode of ``modes`` and compare (MAC on measured DOFs)."""
-    dofs = [model.dofs[i] for i in measurement.dof_index]
-    pairing = pair_modes(measurement.eigenvalues, measurement.shapes, modes, dofs, mac_min=0.0,
-                         max_frequency_error=np.inf)
-    out = []
-    for j, a, m in zip(pairing.measured, pairing.analytical, pairing.mac, strict=True):
-        lm, la = measurement.eigenvalues[j], modes.eigenvalues[a]
-        fm, fa = abs(lm) / 2 / np.pi, abs(la) / 2 / np.pi
-        zm, za = -lm.real / abs(lm), -la.real / abs(la)
-        out.append(ModeFit(int(j), fm, fa, (fa - fm) / fm, zm, za,
-                           (za - zm) / zm if zm else za - zm, float(m)))
-    return out
-
-
-# ----------------------------------------------------------------------------- update
-
-def update(model: Model | Baseline, measured: ModalEstimate | Measurement, *,
-           families: Sequence[str] = ("stiffness", "damping"),
-           fix: Mapping[str, float] | None = None, total_mass_change: float | None = None,
-           expansion: str = "auto", weighting: str = "sensitivity", shape_noise: float = 1e-3,
-           regularization: float = 0.0, rcond: float = 1e-12, max_iterations: int = 200,
-           tol: float = 1e-13, initial: Mapping[str, float] | None = None) -> UpdateResult:
-    """Update ``families`` of ``model`` from measured complex modes by CMCM.
-
-    ``expansion`` completes shapes measured on a subset of DOFs: 'complete' (all measured),
-    'guyan', 'serep' or 'dynamic' (iterated modal-dynamic-residual expansion); 'auto' picks
-    'complete' when every DOF is measured and 'dynamic' otherwise. ``initial`` ({label:
-    value}, labels like 'e4.alpha') starts the dynamic iteration, e.g. from the previous
-    estimate's answer: a monitor's state changes slowly, and a warm start saves most steps.
-    ``weighting`` is 'sensitivity' (each equation divided by its noise sensitivity) or 'none'.
-    """
-    baseline = model if isinstance(model, Baseline) else prepare(model)
-    mdl = baseline.model
-    if isinstance(measured, ModalEstimate):
-        measured = Measurement.from_estimate(mdl, measured)
-    bad = [f for f in families if f not in FAMILIES]
-    if bad:
-        raise ShmError(f"unknown family {bad[0]!r} (use {', '.join(FAMILIES)})", "--update")
-    if weighting not in ("sensitivity", "none"):
-        raise ShmError(f"unknown weighting {weighting!r} (use sensitivity or none)", "weighting")
-    params = Parameters.of(mdl, families)
-    if not params.entries:
-        raise ShmError("no parameter to update in the chosen families", mdl.source)
-    A, b = constraint_rows(mdl, params, fix, total_mass_change)
-    complete = measured.complete(mdl.ndof)
+def expansion_method(expansion: str, complete: bool, ndof: int, measured: int) -> str:
+    """The expansion a request means: 'auto' → 'complete' when every DOF is measured, else
+    'dynamic'; an unknown name or 'complete' on a DOF subset is a :class:`ShmError`."""
     method = ("complete" if complete else "dynamic") if expansion == "auto" else expansion
     if method not in ex.METHODS:
         raise ShmError(f"unknown expansion {method!r} (use {', '.join(ex.METHODS)} or auto)",
                        "expansion")
     if method == "complete" and not complete:
-        raise ShmError(f"only {len(measured.dof_index)} of the model's {mdl.ndof} DOFs are "
-                       "measured: choose an expansion (guyan, serep or dynamic)", "expansion")
+        raise ShmError(f"only {measured} of the model's {ndof} DOFs are measured: choose an "
+                       "expansion (guyan, serep or dynamic)", "expansion")
+    return method
 
-    def system(base: Baseline, shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted real form (Eqs. 23–25) of the cross equations."""
+
+def solve_cmcm(baseline: Baseline, measured: Measurement, params: Parameters, A: np.ndarray,
+               b: np.ndarray, method: str, weighting: str = "sensitivity",
+               shape_noise: float = 1e-3, regularization: float = 0.0, rcond: float = 1e-12,
+               max_iterations: int = 200, tol: float = 1e-13,
+               start: np.ndarray | None = None) -> CmcmSolution:
+    """The CMCM solve (Eqs. 20–27) with shapes completed by ``method`` ('complete', 'guyan',
+    'serep' or 'dynamic'); ``start`` warm-starts the dynamic iteration."""
+    mdl = baseline.model
+    families = tuple(dict.fromkeys(f for f, _ in params.entries))
+
+    def weights(base: Baseline, shapes: np.ndarray) -> np.ndarray:
+        if weighting == "none":
+            return np.ones(base.n_test * measured.n)
+        return equation_weights(base, measured.eigenvalues, shapes, measured.std_eigenvalue,
+                                shape_noise)
+
+    def solve(base: Baseline, shapes: np.ndarray):
+        """Weighted real form (Eqs. 23–25) of the cross equations, solved."""
         G, f = cmcm_equations(base, families, measured.eigenvalues, shapes)
-        if weighting == "sensitivity":
-            w = equation_weights(base, measured.eigenvalues, shapes, measured.std_eigenvalue,
-                                 shape_noise)
-            G, f = G * w[:, None], f * w
-        return np.vstack([G.real, G.imag]), np.concatenate([f.real, f.imag])
+        w = weights(base, shapes)
+        G, f = G * w[:, None], f * w
+        system = np.vstack([G.real, G.imag]), np.concatenate([f.real, f.imag])
+        return constrained_lstsq(*system, A, b, regularization, rcond), w, system
 
-    def solve(base: Baseline, shapes: np.ndarray) -> LstsqResult:
-        return constrained_lstsq(*system(base, shapes), A, b, regularization, rcond)
-
-    iterations = 1
-    if method in ("complete", "serep"):
-        shapes = (measured.placed(mdl.ndof) if method == "complete" else
-                  ex.serep_expand(baseline.test_vectors, measured.dof_index, measured.shapes))
-        result = solve(baseline, shapes)
+    iterations, converged, transform = 1, True, None
+    if method == "complete":
+        shapes = measured.placed(mdl.ndof)
+    elif method == "serep":
+        transform = ex.serep_transform(baseline.test_vectors, measured.dof_index)
+        shapes = transform @ measured.shapes
     elif method == "guyan":
-        T = ex.guyan_transform(mdl.K, measured.dof_index)
-        Kr, Mr = T.T @ (mdl.K @ T), T.T @ (mdl.M @ T)
+        transform = ex.guyan_transform(mdl.K, measured.dof_index)
+        Kr, Mr = transform.T @ (mdl.K @ transform), transform.T @ (mdl.M @ transform)
         reduced = real_modes(Kr, Mr)
-        baseline = prepare(mdl, test_vectors=T @ reduced.shapes[:, : baseline.n_test])
-        shapes = T @ measured.shapes
-        result = solve(baseline, shapes)
+        baseline = prepare(mdl, test_vectors=transform @ reduced.shapes[:, : baseline.n_test])
+        shapes = transform @ measured.shapes
     else:
-        start = None if initial is None else np.array([initial.get(lab, 0.0)
-                                                       for lab in params.labels])
         if start is None and "mass" in families and len(families) > 1:  # masses free: start
             # from a fit without them
-            rest = [f for f in families if f != "mass"]
-            first = update(baseline, measured, families=rest, expansion="dynamic",
-                           weighting=weighting, shape_noise=shape_noise,
-                           max_iterations=max_iterations, tol=tol)
-            start = np.array([first.x[first.labels.index(lab)] if lab in first.labels else 0.0
-                              for lab in params.labels])
-        def weights(shapes: np.ndarray) -> np.ndarray:
-            if weighting == "none":
-                return np.ones(baseline.n_test * measured.n)
-            return equation_weights(baseline, measured.eigenvalues, shapes,
-                                    measured.std_eigenvalue, shape_noise)
-
-        problem = JointProblem(baseline, measured, params, weights)
-        x, iterations = solve_joint(problem, A, b, start, max_iterations, tol)
+            rest = Parameters(tuple(e for e in params.entries if e[0] != "mass"))
+            first = solve_cmcm(baseline, measured, rest, *constraint_rows(mdl, rest, None, None),
+                               method, weighting, shape_noise, max_iterations=max_iterations,
+                               tol=tol)
+            start = np.array([dict(zip(rest.entries, first.x, strict=True)).get(e, 0.0)
+                              for e in params.entries])
+        problem = JointProblem(baseline, measured, params, lambda s: weights(baseline, s))
+        x, iterations, converged = solve_joint(problem, A, b, start, max_iterations, tol)
         shapes = problem.shapes(x)
-        result = solve(baseline, shapes)
-    coeffs = params.split(result.x)
-    ok = result.full_rank
-    message = ("full rank" if ok else
-               f"rank deficient: rank {result.rank} of {result.n_free} free unknowns; "
-               f"undetermined: {'; '.join(describe_direction(d, params.labels) for d in result.null_directions)}")  # noqa: E501
-    return UpdateResult(
-        alpha=coeffs["alpha"], beta=coeffs["beta"], gamma=coeffs["gamma"], x=result.x,
-        labels=params.labels, solve=result, success=ok, message=message, expansion=method,
-        iterations=iterations, n_equations=2 * baseline.n_test * measured.n, baseline=baseline,
-        measurement=measured, expanded_shapes=shapes, dofs=mdl.dofs,
-    )
+    result, w, system = solve(baseline, shapes)
+    return CmcmSolution(result.x, result, method, iterations, converged, shapes, baseline, w,
+                        transform, system)

@@ -16,8 +16,6 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
-from shm.engine.modal import DENSE_LIMIT
-
 METHODS = ("complete", "guyan", "serep", "dynamic")
 
 
@@ -38,35 +36,9 @@ def guyan_transform(K, measured: np.ndarray) -> np.ndarray:
     return T
 
 
-def serep_expand(basis: np.ndarray, measured: np.ndarray, shapes_m: np.ndarray) -> np.ndarray:
-    """Φ (Φ_m⁺ φ_m): measured shapes (m × N) expanded with analytical ``basis`` (ndof × n)."""
-    coef = np.linalg.lstsq(basis[measured], shapes_m, rcond=None)[0]
-    full = basis @ coef
-    full[measured] = shapes_m  # keep what was measured exactly
-    return full
+def serep_transform(basis: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """T (ndof × m) with φ = T φ_m = Φ (Φ_m⁺ φ_m), the measured entries kept exactly."""
+    T = basis @ np.linalg.pinv(basis[measured])
+    T[measured] = np.eye(len(measured))
+    return T
 
-
-def dynamic_expand(K, C, M, measured: np.ndarray, eigenvalues: np.ndarray,
-                   shapes_m: np.ndarray) -> np.ndarray:
-    """Unmeasured entries minimizing ‖(K + λC + λ²M)φ‖ over all rows, per measured mode."""
-    ndof = K.shape[0]
-    other = np.setdiff1d(np.arange(ndof), measured)
-    full = np.zeros((ndof, shapes_m.shape[1]), complex)
-    full[measured] = shapes_m
-    if not len(other):
-        return full
-    sparse = sp.issparse(K) and ndof > DENSE_LIMIT
-    if not sparse:
-        K, C, M = (x.toarray() if sp.issparse(x) else np.asarray(x) for x in (K, C, M))
-    for j, lam in enumerate(eigenvalues):
-        Q = K + lam * C + lam**2 * M
-        if sparse:
-            Q = sp.csc_array(Q)
-            a, rhs = Q[:, other], -(Q[:, measured] @ shapes_m[:, j])
-            ah = a.conj().T
-            full[other, j] = spl.splu(sp.csc_array(ah @ a)).solve(ah @ rhs)
-        else:
-            Q = np.asarray(Q)
-            full[other, j] = np.linalg.lstsq(Q[:, other], -(Q[:, measured] @ shapes_m[:, j]),
-                                             rcond=None)[0]
-    return full

@@ -88,8 +88,9 @@ class JointProblem:
 
 
 def solve_joint(problem: JointProblem, A: np.ndarray, b: np.ndarray, start: np.ndarray | None,
-                max_nfev: int, tol: float) -> tuple[np.ndarray, int]:
-    """Levenberg–Marquardt in the null space of the constraints Ax = b; returns x, evaluations."""
+                max_nfev: int, tol: float) -> tuple[np.ndarray, int, bool]:
+    """Levenberg–Marquardt in the null space of the constraints Ax = b; returns x, evaluations
+    and whether it converged (False: stopped at ``max_nfev``)."""
     p = problem.stack.shape[0]
     null = sl.null_space(A) if len(A) else np.eye(p)
     x0 = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
@@ -107,4 +108,4 @@ def solve_joint(problem: JointProblem, A: np.ndarray, b: np.ndarray, start: np.n
                            method="lm", x_scale="jac", xtol=tol, ftol=max(tol, 1e-10),
                            gtol=max(tol, 1e-10),
                            max_nfev=max_nfev)
-    return x0 + null @ sol.x, int(sol.nfev)
+    return x0 + null @ sol.x, int(sol.nfev), bool(sol.status > 0)

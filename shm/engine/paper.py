@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from shm.engine.cmcm import Measurement, UpdateResult, prepare, update
+from shm.engine.cmcm import Measurement, prepare
 from shm.engine.modal import Modes, model_modes
 from shm.engine.model import Model, load_model
+from shm.engine.update import UpdateResult, update
 
 TRANSVERSE = tuple(f"n{k}.uy" for k in range(1, 11))
 
@@ -84,7 +85,8 @@ def fig2() -> Study:
     measured = Measurement.of(true_modes.eigenvalues[:2], true_modes.shapes[:, :2],
                               np.arange(chain.ndof))
     result = update(chain, measured, families=("stiffness", "damping", "mass"),
-                    total_mass_change=ref["total_mass_change"], weighting="none")
+                    total_mass_change=ref["total_mass_change"], weighting="none",
+                    estimator="cmcm")
     coef_err = 0.0
     for sym in ("alpha", "beta", "gamma"):
         for key, true in truth[sym].items():
@@ -142,7 +144,7 @@ def table1() -> Study:
     table = reference()["table1"]
     result = update(beam_baseline(), _beam_measurement(None, [0, 1]),
                     families=("stiffness", "damping", "mass"), fix={"e1.alpha": 0.0},
-                    weighting="none")
+                    weighting="none", estimator="cmcm")
     rows, worst = [], 0.0
     paper_worst = 0.0
     for sym in ("alpha", "beta", "gamma"):
@@ -182,7 +184,7 @@ def incomplete(name: str) -> Study:
     fix = {"e1.alpha": 0.0} if "mass" in families else None
     measured = _beam_measurement(dofs, modes)
     results = {method: update(beam_baseline(), measured, families=families, fix=fix,
-                              expansion=method, weighting="none")
+                              expansion=method, weighting="none", estimator="cmcm")
                for method in ("guyan", "serep", "dynamic")}
     rows_d, worst_d = _coefficient_rows(results["dynamic"], truth, symbols)
     rows_g, worst_g = _coefficient_rows(results["guyan"], truth, symbols)
@@ -211,7 +213,7 @@ def fig8(draws: int = 200, seed: int = 8) -> Study:
     for _ in range(draws):
         noise = 1e-3 * rng.standard_normal((len(dofs), len(modes)))
         r = update(beam_baseline(), _beam_measurement(dofs, modes, noise), families=families,
-                   expansion="dynamic", weighting="none")
+                   expansion="dynamic", weighting="none", estimator="cmcm")
         samples.append([r.alpha[k] for k in r.alpha] + [r.gamma[k] for k in r.gamma])
     s = np.array(samples)
     keys = [("alpha", k) for k in truth["alpha"]] + [("gamma", k) for k in truth["gamma"]]

@@ -27,6 +27,8 @@ class LstsqResult:
     rhs_norm: float  # ‖Wf‖
     constraint_error: float  # ‖Ax − b‖∞
     null_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (k, n)
+    operator: np.ndarray = field(default=None, repr=False)  # (n, rows): δx = operator @ δf
+    range_basis: np.ndarray = field(default=None, repr=False)  # (rows, rank): of G (reduced)
 
     @property
     def full_rank(self) -> bool:
@@ -70,6 +72,7 @@ def constrained_lstsq(G: np.ndarray, f: np.ndarray, A: np.ndarray | None = None,
     damped = sk / (sk**2 + regularization**2)
     z = vk.T @ (damped * (u.T @ rhs))  # y0 ⟂ null space, so ‖y‖² = ‖y0‖² + ‖z‖²
     x = (y0 + null @ z) / scale
+    operator = (null @ (vk.T * damped) @ u.T)[:, : len(f)] / scale[:, None]
     null_dirs = (null @ vt[rank:].T).T / scale
     if len(null_dirs):
         null_dirs /= np.linalg.norm(null_dirs, axis=1, keepdims=True)
@@ -79,7 +82,7 @@ def constrained_lstsq(G: np.ndarray, f: np.ndarray, A: np.ndarray | None = None,
         residual_norm=float(np.linalg.norm(G @ x - f)), rhs_norm=float(np.linalg.norm(f)),
         constraint_error=float(np.abs(np.asarray(A) @ x - b).max()) if A is not None and len(A)
         else 0.0,
-        null_directions=null_dirs,
+        null_directions=null_dirs, operator=operator, range_basis=u[: len(f)],
     )
 
 

@@ -22,11 +22,11 @@ import numpy as np
 from shm.diagnosis import physics
 from shm.diagnosis.adopt import ADOPTABLE, augmented_model
 from shm.diagnosis.misfit import fit
-from shm.diagnosis.noise import combine
 from shm.diagnosis.report import Diagnosis, Effect
 from shm.engine.cmcm import prepare
 from shm.engine.modal import model_modes
 from shm.engine.model import FAMILIES
+from shm.engine.noise import combine
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
 from shm.monitor.offload import ProcessWorker

@@ -268,7 +268,7 @@ class Pipeline:
             "received": iso(msg.received), "status": result.status, "reason": result.reason,
             "pairing": pairing.to_dict(), "alpha": result.alpha, "gamma": result.gamma,
             "residual": result.residual, "expansion": result.expansion, "fit": result.fit,
-            "seconds": result.seconds,
+            "std": result.std, "fit_test": result.fit_test, "seconds": result.seconds,
         }
         channel = monitored.cfg.temperature.channel
         if channel in estimate.environment:

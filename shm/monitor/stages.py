@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from shm.engine.cmcm import Baseline, Measurement, prepare, update
+from shm.engine.cmcm import Baseline, Measurement, prepare
 from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes, real_modes
 from shm.engine.model import Model, load_model
+from shm.engine.update import update
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, parse_estimate
 from shm.monitor.config import StructureConfig
@@ -165,6 +166,8 @@ class UpdateOutcome:
     expansion: str | None = None
     fit: list[dict[str, float]] = field(default_factory=list)
     seconds: float = 0.0
+    std: dict[str, dict[str, float]] = field(default_factory=dict)  # 1σ of alpha and gamma
+    fit_test: dict[str, Any] = field(default_factory=dict)  # chi2, dof, p_value, ok, noise
 
     @property
     def usable(self) -> bool:
@@ -173,10 +176,13 @@ class UpdateOutcome:
 
 def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutcome,
                with_fit: bool = True, previous: UpdateOutcome | None = None) -> UpdateOutcome:
-    """Stiffness + damping CMCM update (masses fixed) on the paired modes.
+    """Stiffness + damping update (masses fixed) on the paired modes, with the defaults of
+    :func:`shm.engine.update.update` (maximum likelihood from the CMCM start, std, χ² test).
 
-    ``previous`` (the structure's last usable outcome) warm-starts the iterative expansion of
-    shapes measured on a DOF subset: the state changes slowly between estimates.
+    ``previous`` (the structure's last usable outcome) warm-starts it: the state changes slowly
+    between estimates. An estimate whose update fails is unusable, with the reason — except one
+    whose only failure is its fit while advisories watch the structure: a misfit is what they
+    diagnose, so it is charted (its alarms held until explained) and its fit test recorded.
     """
     cfg = monitored.cfg
     start = time.perf_counter()
@@ -196,15 +202,25 @@ def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutc
         return UpdateOutcome("unusable", f"update failed: {exc}")
     except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
         return UpdateOutcome("unusable", f"update failed: {type(exc).__name__}: {exc}")
-    if not result.success:
-        return UpdateOutcome("unusable", f"not identifiable from modes "
-                             f"{list(pairing.modes)}: {result.message}")
+    test = {"chi2": result.chi2, "dof": result.chi2_dof, "p_value": result.p_value,
+            "ok": result.fit_ok, "noise": result.noise_source}
+    misfit_only = not result.fit_ok and len(result.problems) == 1
+    if not result.success and not (misfit_only and cfg.advisories.enabled):
+        return UpdateOutcome("unusable", f"not usable with modes {list(pairing.modes)}: "
+                             f"{result.message}", fit_test=test)
     if not np.all(np.isfinite(result.x)):
         return UpdateOutcome("unusable", "update gave non-finite coefficients")
-    fit = quick_fit(monitored, result.alpha, result.gamma, selected) if with_fit else []
-    return UpdateOutcome("updated", None, dict(result.alpha), dict(result.gamma),
+    if not with_fit:
+        fit = []
+    elif result.model_modes is not None:
+        fit = [f.to_dict() for f in result.fit]
+    else:
+        fit = quick_fit(monitored, result.alpha, result.gamma, selected)
+    return UpdateOutcome("updated", None if result.success else f"misfit: {result.message}",
+                         dict(result.alpha), dict(result.gamma),
                          float(result.solve.relative_residual), result.expansion, fit,
-                         time.perf_counter() - start)
+                         time.perf_counter() - start,
+                         {p: dict(result.std[p]) for p in ("alpha", "gamma")}, test)
 
 
 def quick_fit(monitored: Monitored, alpha: dict[str, float], gamma: dict[str, float],

@@ -29,7 +29,7 @@ import numpy as np
 from shm.engine.modal import Modes
 from shm.engine.model import load_model
 from shm.errors import ShmError
-from shm.estimates import ModalEstimate, make_estimate
+from shm.estimates import ModalEstimate, eigenvalue_from, make_estimate
 from shm.simulate.truth import Hidden, Temperature, Truth
 from shm.site.intake import PUBLISHER_CACHE, estimate_publisher, wait_for_subscriber
 
@@ -52,10 +52,33 @@ class Damage:
 
 
 @dataclass(frozen=True)
-class Noise:
+class NoiseLevels:
     frequency: float = 5e-4  # relative σ of frequencies
     damping: float = 0.02  # relative σ of damping ratios
     shape: float = 2e-3  # relative σ (complex) of every shape entry
+
+
+def add_noise(frequency_hz: np.ndarray, damping_ratio: np.ndarray, shapes: np.ndarray,
+              noise: NoiseLevels, rng: np.random.Generator
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Measured f, ζ and shapes: each × (1 + σ·n), a shape entry × (1 + σ(n₁ + i n₂)/√2)."""
+    f = np.asarray(frequency_hz) * (1 + noise.frequency * rng.standard_normal(len(frequency_hz)))
+    z = np.asarray(damping_ratio) * (1 + noise.damping * rng.standard_normal(len(damping_ratio)))
+    shapes = np.asarray(shapes)
+    shapes = shapes * (1 + noise.shape / math.sqrt(2) * (rng.standard_normal(shapes.shape)
+                                                       + 1j * rng.standard_normal(shapes.shape)))
+    return f, np.clip(z, 0.0, 0.99), shapes
+
+
+def stated_estimate(structure: str, dofs, frequency_hz: np.ndarray, damping_ratio: np.ndarray,
+                    shapes: np.ndarray, noise: NoiseLevels, **kw) -> ModalEstimate:
+    """An estimate of these modes stating ``noise`` (std_frequency_hz, std_damping_ratio,
+    std_shape) as an identification that knows its errors would."""
+    lam = [eigenvalue_from(a, b) for a, b in zip(frequency_hz, damping_ratio, strict=True)]
+    est = make_estimate(structure, dofs, lam, shapes,
+                        std_frequency_hz=noise.frequency * np.asarray(frequency_hz),
+                        std_damping_ratio=noise.damping * np.asarray(damping_ratio), **kw)
+    return replace(est, extra={"std_shape": noise.shape})
 
 
 @dataclass(frozen=True)
@@ -69,7 +92,7 @@ class Scenario:
     count: int = 1000
     healthy_gamma: float = 0.002
     damage: tuple[Damage, ...] = ()
-    noise: Noise = field(default_factory=Noise)
+    noise: NoiseLevels = field(default_factory=NoiseLevels)
     dofs: tuple[str, ...] | None = None  # None: every model DOF
     p_missing: float = 0.0  # per mode
     p_spurious: float = 0.0  # per estimate
@@ -170,15 +193,10 @@ class Simulator:
             return self.identified(k)
         modes, noise, rng = self.truth_modes(k), self.s.noise, self.rng
         n = len(modes)
-        f = modes.frequency_hz * (1 + noise.frequency * rng.standard_normal(n))
-        z = modes.damping_ratio * (1 + noise.damping * rng.standard_normal(n))
-        z = np.clip(z, 0.0, 0.99)
+        f, z, shapes = add_noise(modes.frequency_hz, modes.damping_ratio,
+                                 modes.shapes[self.dof_index], noise, rng)
         w = 2 * np.pi * f
         lam = -z * w + 1j * w * np.sqrt(1 - z**2)
-        shapes = modes.shapes[self.dof_index]
-        shapes = shapes * (1 + noise.shape / math.sqrt(2) * (rng.standard_normal(shapes.shape)
-                                                           + 1j * rng.standard_normal(
-                                                               shapes.shape)))
         keep = [j for j in range(n) if rng.random() >= self.s.p_missing] or [0]
         lam, shapes = lam[keep], shapes[:, keep]
         std_f, std_z = noise.frequency * f[keep], noise.damping * z[keep]

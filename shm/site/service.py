@@ -172,7 +172,6 @@ class Service:
         state, counts = self.store.state(structure)
         self.pipeline.adopt(structure, Detector.restore(structure, m.elements,
                                                         m.cfg.detection, state), counts)
-        self._refresh_state(structure)
         if self.cfg.rerun.history:
             self.drawer.add(list(self.store.records(structure)), {})
         self.fleet.claim(structure)
@@ -180,6 +179,7 @@ class Service:
         self.links[structure] = Link(self.session, self.cfg.key_prefix, structure).open(
             self._answer(structure), intake=lambda: self._subscribe(key),
             control=self._control(structure))
+        self._refresh_state(structure)  # after the link: the state names it as owned
         if self.cfg.recovery.enabled:
             catch_up(self.session, key, self._on_sample, CATCH_UP)
 

@@ -1,101 +1,21 @@
-"""Measurement noise: what each estimate states, or what the scatter of several shows.
-
-A :class:`Noise` holds, per measured mode, the std of its frequency and damping ratio and of
-every shape entry (on unit-norm shapes). :func:`stated_noise` reads it from an estimate
-(``std_frequency_hz``, ``std_damping_ratio`` and an optional top-level ``std_shape``);
-:func:`combine` averages several estimates of one state (paired, phase-aligned) and, unless they
-state uncertainties, estimates the noise from their scatter (``../shared/notes/
-cmcm-with-noise.md``: average first, then fit).
+"""Several estimates of one state: :func:`combine` averages them (paired, phase-aligned) and,
+unless they state uncertainties, estimates the noise from their scatter (``../shared/notes/
+cmcm-with-noise.md``: average first, then fit). One estimate's own noise is
+:mod:`shm.engine.measurement`'s.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment, nnls
 
-from shm.engine.cmcm import Measurement
+from shm.engine.measurement import Measurement, Noise, stated_noise
 from shm.engine.modal import mac
 from shm.engine.model import Model
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
-
-DEFAULT_SHAPE_NOISE = 2e-3  # relative std of a shape entry when nothing says otherwise
-DEFAULT_FREQUENCY_NOISE = 1e-3  # relative std of a frequency, likewise
-DEFAULT_DAMPING_NOISE = 0.05  # relative std of a damping ratio, likewise
-
-
-@dataclass(frozen=True)
-class Noise:
-    """First-order noise of one measurement: std per mode (f, ζ) and per shape entry."""
-
-    std_frequency_hz: np.ndarray
-    std_damping_ratio: np.ndarray
-    std_shape: np.ndarray  # (m, Nⱼ), absolute, on unit-norm shapes (E|δφ|² = std²)
-    source: dict[str, str] = field(default_factory=dict)  # what each part came from
-    n_estimates: int = 1
-    dof: float = np.inf  # degrees of freedom of the noise level itself (scatter: finite)
-
-    def select(self, modes: Sequence[int]) -> Noise:
-        modes = list(modes)
-        return Noise(self.std_frequency_hz[modes], self.std_damping_ratio[modes],
-                     self.std_shape[:, modes], self.source, self.n_estimates, self.dof)
-
-    def std_eigenvalue(self, eigenvalues: np.ndarray) -> np.ndarray:
-        """|δλ| per mode (what :func:`shm.engine.cmcm.equation_weights` expects)."""
-        c = eigenvalue_covariance(eigenvalues, self)
-        return np.sqrt(c[:, 0, 0] + c[:, 1, 1])
-
-    @property
-    def shape_level(self) -> float:
-        """One typical shape noise for the weights (rms over entries of unit-norm shapes)."""
-        return float(np.sqrt(np.mean(np.sum(self.std_shape**2, axis=0))))
-
-
-def eigenvalue_covariance(eigenvalues: np.ndarray, noise: Noise) -> np.ndarray:
-    """2×2 covariance of (Re λ, Im λ) per mode from independent δf and δζ, (Nⱼ, 2, 2)."""
-    d = eigenvalue_derivatives(eigenvalues)  # (Nⱼ, 2 [f, ζ]) complex
-    s = np.stack([noise.std_frequency_hz, noise.std_damping_ratio], axis=1)
-    g = np.stack([d.real, d.imag], axis=1) * s[:, None, :]  # (Nⱼ, 2 [re, im], 2)
-    return np.einsum("jak,jbk->jab", g, g)
-
-
-def eigenvalue_derivatives(eigenvalues: np.ndarray) -> np.ndarray:
-    """∂λ/∂f and ∂λ/∂ζ of λ = −ζω + iω√(1−ζ²), ω = 2πf (Eq. 4), (Nⱼ, 2)."""
-    lam = np.asarray(eigenvalues)
-    omega = np.abs(lam)
-    zeta = -lam.real / omega
-    root = np.sqrt(1 - zeta**2)
-    return np.stack([2 * np.pi * lam / omega, -omega - 1j * omega * zeta / root], axis=1)
-
-
-# ----------------------------------------------------------------------------- measurements
-
-def stated_noise(estimate: ModalEstimate, measurement: Measurement,
-                 shape_noise: float | None = None) -> Noise:
-    """Noise from the estimate's own uncertainties; defaults (flagged 'assumed') otherwise.
-
-    Shape noise: ``shape_noise`` if given, else the estimate's top-level ``std_shape`` (relative
-    std of a shape entry, one number or one per mode), else the default.
-    """
-    lam = measurement.eigenvalues
-    f = np.abs(lam) / 2 / np.pi
-    zeta = -lam.real / np.abs(lam)
-    have = all(m.std_frequency_hz is not None for m in estimate.modes)
-    sf = np.array([m.std_frequency_hz for m in estimate.modes]) if have else \
-        DEFAULT_FREQUENCY_NOISE * f
-    sz = np.array([m.std_damping_ratio or 0.0 for m in estimate.modes]) if have else \
-        DEFAULT_DAMPING_NOISE * zeta
-    stated = estimate.extra.get("std_shape")
-    rel = shape_noise if shape_noise is not None else stated
-    source = {"eigenvalues": "stated" if have else "assumed",
-              "shapes": "given" if shape_noise is not None else
-              "stated" if stated is not None else "assumed"}
-    rel = np.broadcast_to(np.asarray(DEFAULT_SHAPE_NOISE if rel is None else rel, float),
-                          (measurement.n,))
-    return Noise(sf, sz, rel[None, :] * np.abs(measurement.shapes), source)
 
 
 def combine(model: Model, estimates: Sequence[ModalEstimate],

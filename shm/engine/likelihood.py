@@ -1,0 +1,368 @@
+"""Maximum-likelihood refinement of a CMCM update: the coefficients whose model reproduces the
+measured frequencies, damping ratios and shape entries within their stated noise.
+
+The cross equations (Eq. 20) are linear in the noisy measured shapes on both sides, so their
+least-squares solution is biased and does not reach the precision the data hold. Started from
+the CMCM answer, this refinement minimizes the whitened misfit of the measured quantities
+themselves,
+
+    T(x) = Σⱼ [(fⱼ(x) − f̂ⱼ)/σ_f]² + [(ζⱼ(x) − ζ̂ⱼ)/σ_ζ]² + ‖Wⱼ(cⱼφⱼ(x) − φ̂ⱼ)‖²,
+
+each model shape φⱼ(x) on the measured DOFs scaled by its best complex factor cⱼ (variable
+projection: a measured shape's scale is arbitrary), Wⱼ the inverse std of each real and imaginary
+part. Modes are followed by Newton steps on the bordered quadratic eigenproblem, and their exact
+derivatives come from the same matrix:
+
+    [Q(λ)   Q'(λ)φ] [∂φ/∂xₖ]   [−(∂Q/∂xₖ)φ]
+    [  vᵀ      0  ] [∂λ/∂xₖ] = [     0    ],   Q = K' + λC' + λ²M',  Q' = C' + 2λM'.
+
+At the minimum T is χ² with ν = 2·(measured entries) − (free coefficients) degrees of freedom
+when the stated noise is right, and (JᵀJ)⁻¹ is the coefficients' covariance: the Cramér–Rao
+bound at the estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.linalg as sl
+import scipy.sparse as sp
+import scipy.sparse.linalg as spl
+
+from shm.engine.measurement import Measurement, Noise
+from shm.engine.modal import DENSE_LIMIT, complex_modes, mac, pair_modes
+from shm.engine.model import Model
+
+POWER = {"stiffness": 0, "damping": 1, "mass": 2}
+NEWTON_STEPS = 8
+NEWTON_TOL = 1e-12  # a Newton step of relative size δ leaves an error of about δ²
+SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
+FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The maximum-likelihood coefficients, their covariance and how well they fit.
+
+    ``chi2`` is the whitened misfit T at the solution and ``dof`` its degrees of freedom;
+    ``covariance`` (p, p) spans every coefficient (zero for fixed ones).
+    """
+
+    x: np.ndarray
+    covariance: np.ndarray
+    chi2: float
+    dof: int
+    rank: int
+    evaluations: int
+    converged: bool
+    message: str
+    eigenvalues: np.ndarray  # the model's eigenvalue paired with each measured mode
+    shapes: np.ndarray = field(repr=False)  # its shape on every DOF (ndof, Nⱼ)
+    residual: np.ndarray = field(repr=False)  # whitened: f (Nⱼ), ζ (Nⱼ), shapes (2·m·Nⱼ)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+
+# ----------------------------------------------------------------------------- the model side
+
+class ParameterizedModel:
+    """K', C', M' for coefficients x over ``entries``, and the derivative terms (∂Q/∂xₖ)φ."""
+
+    def __init__(self, model: Model, entries: tuple[tuple[str, str], ...]):
+        self.model, self.entries = model, entries
+        self.power = np.array([POWER[f] for f, _ in entries], int)
+        self.index = [(f, model.family(f).names.index(n)) for f, n in entries]
+        self.dense = model.ndof <= DENSE_LIMIT
+        self.stack = None
+        if self.dense:
+            stacks = {f: model.family(f).dense_stack() for f, _ in self.index}
+            self.stack = (np.stack([stacks[f][k] for f, k in self.index]) if entries
+                          else np.zeros((0, model.ndof, model.ndof)))
+
+    def matrices(self, x: np.ndarray):
+        values: dict[str, dict[str, float]] = {f: {} for f in POWER}
+        for (f, n), v in zip(self.entries, x, strict=True):
+            values[f][n] = float(v)
+        get = self.model.dense_matrices if self.dense else self.model.matrices
+        return get(values["stiffness"], values["mass"], values["damping"])
+
+    def derivatives(self, phi: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p)."""
+        if self.stack is not None:
+            p, n, _ = self.stack.shape
+            xphi = (self.stack.reshape(p * n, n) @ phi).reshape(p, n, -1).transpose(2, 1, 0)
+        else:
+            times = {}
+            for f, _ in self.index:
+                if f not in times:
+                    fam = self.model.family(f)
+                    times[f] = np.stack([fam.times(phi[:, j]) for j in range(phi.shape[1])])
+            xphi = np.stack([times[f][:, :, k] for f, k in self.index], axis=2) if self.index \
+                else np.zeros((phi.shape[1], phi.shape[0], 0))
+        return xphi * lam[:, None, None] ** self.power[None, None, :]
+
+
+@dataclass
+class Modes:
+    """The model modes followed through the iterations, with their derivatives at ``x``."""
+
+    lam: np.ndarray  # (Nⱼ,)
+    phi: np.ndarray  # (ndof, Nⱼ)
+    v: np.ndarray  # normalization vectors, vᵀφ = 1
+    x: np.ndarray | None = None
+    dlam: np.ndarray | None = None  # (Nⱼ, p)
+    dphi: np.ndarray | None = None  # (ndof, Nⱼ, p)
+
+    @classmethod
+    def starting(cls, lam: np.ndarray, phi: np.ndarray) -> Modes:
+        phi = np.asarray(phi, complex)
+        return cls(np.asarray(lam, complex).copy(), phi.copy(),
+                   phi.conj() / np.sum(np.abs(phi) ** 2, axis=0))
+
+    def copy(self) -> Modes:
+        return replace(self, lam=self.lam.copy(), phi=self.phi.copy())
+
+    def predict(self, x: np.ndarray) -> None:
+        """First-order prediction at ``x`` from the last derivatives (Newton then has little
+        left to do)."""
+        if self.x is not None and self.dlam is not None:
+            dx = x - self.x
+            self.lam = self.lam + self.dlam @ dx
+            self.phi = self.phi + self.dphi @ dx
+
+
+def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
+    """Newton steps taking ``modes`` to the modes of the model at ``x`` (in place), and, with
+    ``derivatives``, ∂λ/∂x and ∂φ/∂x from the bordered matrix at the converged point."""
+    K, C, M = pm.matrices(x)
+    if pm.dense:
+        _follow_dense(pm, K, C, M, x, modes, derivatives)
+    else:
+        _follow_sparse(pm, K, C, M, x, modes, derivatives)
+    modes.x = x.copy()
+
+
+def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
+    """All modes at once: one batched solve per step, the derivatives' right-hand sides riding
+    along (when the step is at round-off, they are the derivatives at the converged point)."""
+    n, nj = modes.phi.shape
+    p = len(x)
+    for _ in range(NEWTON_STEPS):
+        lam, phi = modes.lam, modes.phi
+        Q = K[None] + lam[:, None, None] * C[None] + (lam**2)[:, None, None] * M[None]
+        B = np.zeros((nj, n + 1, n + 1), complex)
+        B[:, :n, :n] = Q
+        B[:, :n, n] = (C @ phi).T + 2 * lam[:, None] * (M @ phi).T
+        B[:, n, :n] = modes.v.T
+        rhs = np.zeros((nj, n + 1, 1 + (p if derivatives else 0)), complex)
+        kp, cp, mp = (K @ phi).T, (C @ phi).T, (M @ phi).T
+        rhs[:, :n, 0] = -(kp + lam[:, None] * cp + (lam**2)[:, None] * mp)
+        rhs[:, n, 0] = 1.0 - np.sum(modes.v * phi, axis=0)
+        if derivatives:
+            rhs[:, :n, 1:] = -pm.derivatives(phi, lam)
+        sol = np.linalg.solve(B, rhs)
+        step = sol[:, :, 0]
+        modes.phi, modes.lam = phi + step[:, :n].T, lam + step[:, n]
+        size = max(np.max(np.linalg.norm(step[:, :n], axis=1) / np.linalg.norm(phi, axis=0)),
+                   np.max(np.abs(step[:, n]) / np.abs(lam)))
+        if size**2 <= NEWTON_TOL:
+            break
+    else:
+        raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+    if derivatives:
+        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(1, 0, 2)
+
+
+def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
+    """Mode by mode, one sparse LU of the bordered matrix per Newton step."""
+    n, nj = modes.phi.shape
+    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((n, nj, len(x)), complex)
+    for j in range(nj):
+        for _ in range(NEWTON_STEPS):
+            lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
+            Q = (K + lam * C + lam**2 * M).tocsc()
+            dq = (C + 2 * lam * M) @ phi
+            top = sp.hstack([Q, sp.csc_array(dq[:, None])])
+            lu = spl.splu(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]).tocsc())
+            step = lu.solve(np.append(-(Q @ phi), 1.0 - v @ phi))
+            modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
+            if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
+                   abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
+                break
+        else:
+            raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+        if derivatives:
+            d = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1])[0]
+            sol = lu.solve(np.vstack([-d, np.zeros((1, d.shape[1]))]).astype(complex))
+            dlam[j], dphi[:, j] = sol[n], sol[:n]
+    if derivatives:
+        modes.dlam, modes.dphi = dlam, dphi
+
+
+def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
+                shapes: np.ndarray | None = None) -> Modes:
+    """The model's modes at ``x`` nearest the measured ones, with their derivatives there.
+
+    From ``shapes`` (the measured shapes expanded to every DOF, e.g. by the CMCM update) and the
+    measured eigenvalues when Newton takes each to a mode that still resembles it; otherwise
+    from an eigen-solve, paired by MAC and frequency.
+    """
+    if shapes is not None:
+        modes = Modes.starting(measured.eigenvalues, shapes)
+        try:
+            follow(pm, x, modes)
+            near = np.abs(modes.lam - measured.eigenvalues) <= 0.05 * np.abs(measured.eigenvalues)
+            if near.all() and np.all(mac(modes.phi, shapes).diagonal() >= 0.95):
+                return modes
+        except np.linalg.LinAlgError:
+            pass
+    model = pm.model
+    K, C, M = pm.matrices(x)
+    n = min(model.ndof, max(2 * measured.n + 10, 20))
+    found = complex_modes(K, C, M, model.dofs, n, refine=False)
+    dofs = [model.dofs[i] for i in measured.dof_index]
+    pairing = pair_modes(measured.eigenvalues, measured.shapes, found, dofs, mac_min=0.0,
+                         max_frequency_error=np.inf)
+    if len(pairing.measured) < measured.n:
+        raise np.linalg.LinAlgError("not every measured mode pairs with a mode of the model")
+    pick = np.asarray(pairing.analytical)[np.argsort(pairing.measured)]
+    modes = Modes.starting(found.eigenvalues[pick], found.shapes[:, pick])
+    follow(pm, x, modes)
+    return modes
+
+
+# ----------------------------------------------------------------------------- the data side
+
+class Likelihood:
+    """Whitened residual of the measured quantities and its Jacobian, for coefficients x."""
+
+    def __init__(self, pm: ParameterizedModel, measured: Measurement, noise: Noise,
+                 modes: Modes):
+        self.pm, self.measured, self.modes = pm, measured, modes
+        lam = measured.eigenvalues
+        self.f, self.z = np.abs(lam) / 2 / np.pi, -lam.real / np.abs(lam)
+        self.sf = np.maximum(noise.std_frequency_hz, 1e-12 * self.f)
+        self.sz = np.maximum(noise.std_damping_ratio, 1e-9)
+        s = np.asarray(noise.std_shape, float)
+        floor = FLOOR * s.max(axis=0, keepdims=True) + 1e-300
+        self.informative = s > floor  # entries that carry data
+        self.w = np.sqrt(2.0) / np.maximum(s, floor)  # Re and Im each have std s/√2
+        self.y = self.w * measured.shapes
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        md = self.modes
+        before = md.phi
+        if md.x is None or not np.array_equal(md.x, x):  # else: followed there already
+            md.predict(x)
+            follow(self.pm, x, md)
+        if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
+                np.sum(np.abs(before) ** 2, axis=0) * np.sum(np.abs(md.phi) ** 2, axis=0))) \
+                < SAME_MODE_MAC:
+            raise np.linalg.LinAlgError("a followed mode turned into another one")
+        lam, dlam = md.lam, md.dlam
+        a = np.abs(lam)
+        da = (np.conj(lam)[:, None] * dlam).real / a[:, None]
+        r_f = (a / 2 / np.pi - self.f) / self.sf
+        j_f = da / (2 * np.pi * self.sf[:, None])
+        r_z = (-lam.real / a - self.z) / self.sz
+        j_z = (-dlam.real / a[:, None] + (lam.real / a**2)[:, None] * da) / self.sz[:, None]
+        m = self.measured.dof_index
+        v = self.w * md.phi[m]  # (m, Nⱼ)
+        vv = np.sum(np.abs(v) ** 2, axis=0)
+        c = np.sum(v.conj() * self.y, axis=0) / vv
+        r = c * v - self.y
+        dv = self.w[:, :, None] * md.dphi[m]  # (m, Nⱼ, p)
+        along = np.einsum("mj,mjk->jk", v.conj(), dv) / vv[:, None]
+        jac = c[None, :, None] * (dv - v[:, :, None] * along[None])  # Kaufman's projection
+        r_s = np.concatenate([r.real.T.ravel(), r.imag.T.ravel()])
+        j_s = np.concatenate([jac.real.transpose(1, 0, 2).reshape(-1, len(x)),
+                              jac.imag.transpose(1, 0, 2).reshape(-1, len(x))])
+        return np.concatenate([r_f, r_z, r_s]), np.vstack([j_f, j_z, j_s])
+
+
+def refine(model: Model, measured: Measurement, noise: Noise,
+           entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
+           shapes: np.ndarray | None = None, max_evaluations: int = 40,
+           tol: float = 1e-2) -> Refinement:
+    """Maximum-likelihood coefficients from ``x0`` (the CMCM answer) with ``A x = b`` exact.
+
+    ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
+    eigen-solve). Levenberg–Marquardt in the null space of the constraints, its steps scaled by
+    the Jacobian's columns, stopped when the next Gauss–Newton step would lower T by less than
+    ``tol`` (in χ² units: within √(2·tol) σ of the minimum; that step is then taken without a
+    model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
+    longer definite) is rejected like one that raises T. MINPACK's relative tests would cost
+    one more model evaluation per estimate, a third of the time from a warm start.
+    """
+    p = len(entries)
+    null = sl.null_space(A) if len(A) else np.eye(p)
+    xc = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
+    pm = ParameterizedModel(model, entries)
+    z = null.T @ (np.asarray(x0, float) - xc)
+    lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
+    r, J = lik.evaluate(xc + null @ z)
+    J = J @ null
+    evaluations, converged, message = 1, False, "stopped at the evaluation limit"
+    damping, grow = 1e-6, 2.0  # Marquardt's λ relative to the largest eigenvalue of JᵀJ
+    normal = _Normal(J, r)
+    while evaluations < max_evaluations:
+        step, predicted = normal.step(damping)
+        if predicted <= tol:
+            converged, message = True, f"the next step lowers T by {predicted:.2g} ≤ {tol:g}"
+            break
+        saved = lik.modes.copy()
+        evaluations += 1
+        try:
+            r_new, J_new = lik.evaluate(xc + null @ (z + step))
+            gain = (r @ r - r_new @ r_new) / predicted  # actual over predicted decrease
+        except np.linalg.LinAlgError:
+            gain = -1.0
+        if gain > 0:  # Nielsen's update of the damping
+            z, r, J = z + step, r_new, J_new @ null
+            normal = _Normal(J, r)
+            damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
+            grow = 2.0
+        else:
+            lik.modes = saved
+            damping, grow = damping * grow, 2 * grow
+    if converged:  # the last Gauss–Newton step, to first order
+        delta = normal.step(0.0)[0]
+        z, r = z + delta, r + J @ delta
+    covariance = null @ normal.inverse() @ null.T
+    keep = normal.keep
+    rank = int(np.count_nonzero(keep))
+    dof = 2 * int(np.count_nonzero(lik.informative)) - rank
+    return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
+                      converged, message, lik.modes.lam.copy(), lik.modes.phi.copy(), r)
+
+
+class _Normal:
+    """The normal equations JᵀJ δ = −Jᵀr of one point, column-scaled and diagonalized once for
+    every damped step tried there and for the covariance (JᵀJ)⁻¹ (rank-revealing)."""
+
+    def __init__(self, J: np.ndarray, r: np.ndarray):
+        self.J, self.r = J, r
+        scale = np.linalg.norm(J, axis=0)
+        self.scale = np.where(scale > 0, scale, 1.0)
+        Js = J / self.scale
+        self.s2, self.v = np.linalg.eigh(Js.T @ Js)
+        self.keep = self.s2 > 1e-20 * (self.s2.max() if len(self.s2) else 0.0)
+        self.g = self.v.T @ (Js.T @ r)
+
+    def step(self, damping: float) -> tuple[np.ndarray, float]:
+        """argmin ‖r + Jδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and the
+        decrease of ‖r + Jδ‖² it predicts."""
+        s2 = np.where(self.keep, self.s2, np.inf)
+        top = self.s2.max() if len(self.s2) else 0.0
+        y = -self.g / (s2 + damping * top)
+        step = (self.v @ y) / self.scale
+        predicted = float(-np.sum(y * (2 * self.g + self.s2 * y)))
+        return step, predicted
+
+    def inverse(self) -> np.ndarray:
+        """(JᵀJ)⁺, the covariance of a whitened least-squares fit."""
+        inv = np.where(self.keep, 1.0 / np.where(self.keep, self.s2, 1.0), 0.0)
+        return ((self.v * inv) @ self.v.T) / np.outer(self.scale, self.scale)

@@ -1,0 +1,410 @@
+"""One update of a model from measured modes: the CMCM answer (Eqs. 10–27) as the fast global
+start, refined to the maximum-likelihood one (:mod:`shm.engine.likelihood`), with a standard
+deviation on every coefficient and a χ² test of the fit — ``success`` only when the updated model
+reproduces the measured modes within their noise.
+
+The noise is what the estimate states (``std_frequency_hz``, ``std_damping_ratio``, top-level
+``std_shape``), else the scatter of several estimates of one state, else assumed defaults,
+flagged as such (:mod:`shm.engine.measurement`, :mod:`shm.engine.noise`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sl
+from scipy import stats
+
+from shm.engine.cmcm import (
+    Baseline,
+    CmcmSolution,
+    Parameters,
+    constraint_rows,
+    expansion_method,
+    prepare,
+    solve_cmcm,
+)
+from shm.engine.joint import JointProblem
+from shm.engine.likelihood import Refinement, refine
+from shm.engine.measurement import Measurement, Noise
+from shm.engine.modal import Modes, mac, model_modes, pair_modes
+from shm.engine.model import FAMILIES, Model
+from shm.engine.noise import combine
+from shm.engine.propagate import (
+    fixed_shape_noise_covariance,
+    gram_tail_probability,
+    noise_map,
+    statistics,
+)
+from shm.engine.solve import LstsqResult, describe_direction
+from shm.errors import ShmError
+from shm.estimates import ModalEstimate
+
+ESTIMATORS = ("ml", "cmcm")
+UNDETERMINED_STD = 0.5  # a coefficient with a larger std is not determined by the modes
+# With the noise (partly) assumed, a misfit up to this many times its degrees of freedom is put
+# down to the guess (noise up to 10× the assumed levels) and the std is scaled by √(χ²/ν); the
+# χ² test at ``significance`` applies when the estimate states all of its noise.
+ASSUMED_NOISE_LIMIT = 100.0
+START_TOL = 1e-6  # tolerance of the CMCM start's dynamic expansion under the 'ml' estimator
+
+
+@dataclass(frozen=True)
+class ModeFit:
+    """How the updated model reproduces one measured mode."""
+
+    measured: int
+    frequency_hz: float
+    predicted_frequency_hz: float
+    frequency_error: float  # relative
+    damping_ratio: float
+    predicted_damping_ratio: float
+    damping_error: float  # relative to the measured ζ (absolute when ζ = 0)
+    mac: float
+
+    def to_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """One update: the coefficients with their uncertainty, how they were found, how they fit.
+
+    ``alpha``, ``beta``, ``gamma`` map parameter ids to corrections and ``std`` holds their 1σ
+    under the same keys (empty when the family was not updated). ``success`` is False when the
+    system was rank deficient, an iteration did not converge or the fit fails its χ² test;
+    ``message`` says why. ``estimator`` is 'ml' (maximum likelihood, the default) or 'cmcm'.
+    """
+
+    alpha: dict[str, float]
+    beta: dict[str, float]
+    gamma: dict[str, float]
+    std: dict[str, dict[str, float]]
+    x: np.ndarray
+    labels: list[str]
+    solve: LstsqResult  # the CMCM least-squares solve (rank, condition, null directions)
+    success: bool
+    message: str
+    estimator: str
+    fit_ok: bool  # the χ² test of the fit passed (or did not apply)
+    problems: tuple[str, ...]  # why success is False, one line each
+    expansion: str
+    iterations: int
+    n_equations: int
+    chi2: float  # the fit's misfit statistic
+    chi2_dof: float  # its degrees of freedom
+    p_value: float  # P(a misfit this large | the stated noise)
+    baseline: Baseline = field(repr=False)
+    measurement: Measurement = field(repr=False)
+    noise: Noise = field(repr=False)
+    expanded_shapes: np.ndarray = field(repr=False)
+    dofs: tuple[str, ...] = field(repr=False, default=())
+    cov: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+    start: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # CMCM answer
+    evaluations: int = 0  # model evaluations of the maximum-likelihood refinement
+    model_modes: Modes | None = field(repr=False, default=None)  # paired with the measured
+
+    def covariance(self) -> np.ndarray:
+        """(p, p) covariance of ``x`` (order of ``labels``); zero rows for fixed coefficients."""
+        return self.cov
+
+    @property
+    def undetermined(self) -> list[str]:
+        """Combinations the modes cannot determine: null directions of the CMCM system and
+        coefficients whose std exceeds their plausible range."""
+        out = [describe_direction(d, self.labels) for d in self.solve.null_directions]
+        sd = np.sqrt(np.clip(np.diag(self.cov), 0, None)) if len(self.cov) else []
+        out += [f"{lab} (std {s:.2g})" for lab, s in zip(self.labels, sd, strict=False)
+                if s > UNDETERMINED_STD]
+        return out
+
+    def matrices(self):
+        """Updated K', C', M' (scipy.sparse)."""
+        return self.baseline.model.matrices(self.alpha, self.beta, self.gamma)
+
+    @cached_property
+    def modes(self) -> Modes:
+        """Modes of the updated model (enough to pair every measured mode)."""
+        n = min(self.baseline.model.ndof, max(2 * self.measurement.n + 10, 20))
+        return model_modes(self.baseline.model, n, self.alpha, self.beta, self.gamma)
+
+    @cached_property
+    def fit(self) -> list[ModeFit]:
+        if self.model_modes is not None:
+            return mode_fit(self.model_modes, self.measurement, self.baseline.model,
+                            paired=True)
+        return mode_fit(self.modes, self.measurement, self.baseline.model)
+
+    @property
+    def noise_source(self) -> dict[str, str]:
+        return dict(self.noise.source)
+
+    def diagnostics(self) -> dict[str, Any]:
+        s = self.solve
+        return {
+            "success": self.success, "message": self.message, "estimator": self.estimator,
+            "fit_ok": self.fit_ok,
+            "rank": s.rank, "unknowns": len(self.labels), "free_unknowns": s.n_free,
+            "equations": self.n_equations, "condition": s.condition,
+            "singular_values": s.singular_values.tolist(), "residual_norm": s.residual_norm,
+            "relative_residual": s.relative_residual, "constraint_error": s.constraint_error,
+            "undetermined": self.undetermined, "expansion": self.expansion,
+            "iterations": self.iterations, "evaluations": self.evaluations,
+            "chi2": self.chi2, "chi2_dof": self.chi2_dof, "p_value": self.p_value,
+            "noise": self.noise_source,
+        }
+
+    def to_dict(self, covariance: bool = False) -> dict[str, Any]:
+        out = {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma, "std": self.std,
+               "fit": [f.to_dict() for f in self.fit], "diagnostics": self.diagnostics()}
+        if covariance:
+            out["covariance"] = {"labels": self.labels, "matrix": self.cov.tolist()}
+        return out
+
+
+def mode_fit(modes: Modes, measurement: Measurement, model: Model,
+             paired: bool = False) -> list[ModeFit]:
+    """Each measured mode beside its partner in ``modes`` (MAC on measured DOFs); ``paired``:
+    ``modes`` are already the partners, in the measured order."""
+    dofs = [model.dofs[i] for i in measurement.dof_index]
+    if paired:
+        idx = np.arange(measurement.n)
+        macs = [float(mac(modes.on(dofs)[:, j], measurement.shapes[:, j])) for j in idx]
+        triples = zip(idx, idx, macs, strict=True)
+    else:
+        p = pair_modes(measurement.eigenvalues, measurement.shapes, modes, dofs, mac_min=0.0,
+                       max_frequency_error=np.inf)
+        triples = zip(p.measured, p.analytical, p.mac, strict=True)
+    out = []
+    for j, a, m in triples:
+        lm, la = measurement.eigenvalues[j], modes.eigenvalues[a]
+        fm, fa = abs(lm) / 2 / np.pi, abs(la) / 2 / np.pi
+        zm, za = -lm.real / abs(lm), -la.real / abs(la)
+        out.append(ModeFit(int(j), fm, fa, (fa - fm) / fm, zm, za,
+                           (za - zm) / zm if zm else za - zm, float(m)))
+    return out
+
+
+# ----------------------------------------------------------------------------- update
+
+def measured_with_noise(model: Model, measured, noise: Noise | None
+                        ) -> tuple[Measurement, Noise]:
+    """The measurement and its noise from an estimate, several estimates of one state (averaged,
+    noise from their scatter unless stated), or a :class:`Measurement` (its own noise, else
+    assumed); ``noise`` overrides."""
+    if isinstance(measured, ModalEstimate):
+        meas = Measurement.from_estimate(model, measured)
+        return meas, noise or meas.noise_or_assumed()
+    if isinstance(measured, Measurement):
+        return measured, noise or measured.noise_or_assumed()
+    estimates = list(measured)
+    if not estimates or not all(isinstance(e, ModalEstimate) for e in estimates):
+        raise ShmError("measured modes must be an estimate, a list of estimates or a "
+                       "Measurement", model.source)
+    meas, scatter, _ = combine(model, estimates)
+    return meas, noise or scatter
+
+
+def update(model: Model | Baseline,
+           measured: ModalEstimate | Sequence[ModalEstimate] | Measurement, *,
+           families: Sequence[str] = ("stiffness", "damping"),
+           fix: Mapping[str, float] | None = None, total_mass_change: float | None = None,
+           expansion: str = "auto", estimator: str = "ml", noise: Noise | None = None,
+           weighting: str = "sensitivity", shape_noise: float = 1e-3,
+           significance: float = 1e-3, regularization: float = 0.0, rcond: float = 1e-12,
+           max_iterations: int = 200, tol: float = 1e-13,
+           initial: Mapping[str, float] | None = None) -> UpdateResult:
+    """Update ``families`` of ``model`` from measured complex modes.
+
+    ``estimator``: 'ml' refines the CMCM answer to the maximum-likelihood one (unbiased, at the
+    precision the data hold); 'cmcm' keeps the CMCM answer, its std by first-order propagation.
+    A rank-deficient or regularized CMCM system is not refined (there is no unique answer).
+    ``expansion`` completes shapes measured on a subset of DOFs for the CMCM solve: 'complete'
+    (all measured), 'guyan', 'serep' or 'dynamic'; 'auto' picks 'complete' when every DOF is
+    measured, else 'dynamic' (iterated with the update; the 'ml' refinement itself needs no
+    expansion, but starts best from there). ``initial`` ({label: value}, labels like
+    'e4.alpha') warm-starts both, e.g. from the previous estimate's answer. ``weighting`` of the
+    cross equations: 'sensitivity' (each divided by its noise sensitivity) or 'none'.
+    ``significance``: the χ² test's level (0 turns it off); it applies when the noise is stated
+    (see :data:`ASSUMED_NOISE_LIMIT` otherwise).
+    """
+    baseline = model if isinstance(model, Baseline) else prepare(model)
+    mdl = baseline.model
+    meas, noise = measured_with_noise(mdl, measured, noise)
+    bad = [f for f in families if f not in FAMILIES]
+    if bad:
+        raise ShmError(f"unknown family {bad[0]!r} (use {', '.join(FAMILIES)})", "--update")
+    if weighting not in ("sensitivity", "none"):
+        raise ShmError(f"unknown weighting {weighting!r} (use sensitivity or none)", "weighting")
+    if estimator not in ESTIMATORS:
+        raise ShmError(f"unknown estimator {estimator!r} (use {' or '.join(ESTIMATORS)})",
+                       "estimator")
+    params = Parameters.of(mdl, families)
+    if not params.entries:
+        raise ShmError("no parameter to update in the chosen families", mdl.source)
+    A, b = constraint_rows(mdl, params, fix, total_mass_change)
+    method = expansion_method(expansion, meas.complete(mdl.ndof), mdl.ndof, len(meas.dof_index))
+    start = None if initial is None else np.array([initial.get(lab, 0.0)
+                                                   for lab in params.labels])
+    ml = estimator == "ml" and regularization == 0
+    settings = dict(weighting=weighting, shape_noise=shape_noise, regularization=regularization,
+                    rcond=rcond, max_iterations=max_iterations,
+                    tol=max(tol, START_TOL) if ml else tol)  # a start need not be at round-off
+    # warm: refined from the caller's start (on a DOF subset after a one-shot CMCM solve, for
+    # the diagnostics); from the CMCM answer, iterated where it must be, only if that fails
+    warm = ml and start is not None
+    step = _solve(baseline, meas, noise, params, A, b,
+                  "serep" if warm and method == "dynamic" else method, ml, start, warm,
+                  significance, settings)
+    if warm and not (step.ref is not None and step.fit_ok and step.ref.converged):
+        again = _solve(baseline, meas, noise, params, A, b, method, ml, start, False,
+                       significance, settings)
+        if again.ref is not None and (again.fit_ok or again.chi2 < step.chi2 or
+                                      step.ref is None):
+            step = again  # under a misfit, the better of the two fits
+    sol, ref = step.sol, step.ref
+    coeffs = params.split(step.x)
+    std = params.split(np.sqrt(np.clip(np.diag(step.cov), 0, None)))
+    notes = [f"std scaled by √(χ²/ν) = {np.sqrt(step.scale):.3g}"] if step.scale > 1 else []
+    return UpdateResult(
+        alpha=coeffs["alpha"], beta=coeffs["beta"], gamma=coeffs["gamma"], std=std, x=step.x,
+        labels=params.labels, solve=sol.solve, success=not step.problems,
+        message="; ".join(step.problems) or "; ".join(
+            [_fits(step.chi2, step.dof, step.p, noise), *notes]),
+        estimator="ml" if ref is not None else "cmcm", fit_ok=step.fit_ok,
+        problems=tuple(step.problems), expansion=sol.expansion, iterations=sol.iterations,
+        n_equations=sol.n_equations, chi2=step.chi2, chi2_dof=step.dof, p_value=step.p,
+        baseline=sol.baseline, measurement=meas, noise=noise, expanded_shapes=sol.shapes,
+        dofs=mdl.dofs, cov=step.cov, start=sol.x,
+        evaluations=0 if ref is None else ref.evaluations,
+        model_modes=None if ref is None else Modes(ref.eigenvalues, ref.shapes, mdl.dofs,
+                                                   np.zeros(meas.n)))
+
+
+@dataclass
+class _Step:
+    """One way through an update: the CMCM solve, its refinement, the fit test."""
+
+    sol: CmcmSolution
+    ref: Refinement | None
+    x: np.ndarray
+    cov: np.ndarray
+    chi2: float
+    dof: float
+    p: float
+    fit_ok: bool
+    scale: float  # the covariance was multiplied by this (assumed noise, χ²/ν > 1)
+    problems: list[str]
+
+
+def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
+           A: np.ndarray, b: np.ndarray, method: str, ml: bool, start: np.ndarray | None,
+           from_start: bool, significance: float, settings: dict) -> _Step:
+    """The CMCM solve by ``method``, refined to maximum likelihood when ``ml`` (from ``start``
+    when ``from_start``, else from the CMCM answer), and the χ² test of the fit."""
+    sol = solve_cmcm(baseline, meas, params, A, b, method, start=start, **settings)
+    problems = []
+    if not sol.solve.full_rank:
+        problems.append(f"rank deficient: rank {sol.solve.rank} of {sol.solve.n_free} free "
+                        "unknowns; undetermined: " + "; ".join(
+                            describe_direction(d, params.labels)
+                            for d in sol.solve.null_directions))
+    if not sol.converged:
+        problems.append(f"the {method} expansion did not converge in {sol.iterations} "
+                        "evaluations")
+    ref = None
+    if ml and sol.solve.full_rank:
+        starts = [start] if from_start else [sol.x, np.zeros_like(sol.x)]  # the baseline next,
+        failure = None  # if the first does not fit: the misfit of a biased start's local
+        for k, x0 in enumerate(starts):  # minimum (a tip element at 3 % shape noise) is no
+            try:  # reason to refuse an estimate
+                found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
+                               sol.shapes if k == 0 else None)
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                failure = failure or exc
+                continue
+            if ref is None or found.chi2 < ref.chi2:
+                ref = found
+            if _tail(ref.chi2, ref.dof, noise.dof) >= significance and ref.converged:
+                break
+        if ref is None:
+            problems.append(f"the maximum-likelihood refinement failed ({failure}); the CMCM "
+                            "answer is given")
+        elif not ref.converged:
+            problems.append(f"the maximum-likelihood refinement did not converge in "
+                            f"{ref.evaluations} evaluations ({ref.message})")
+    if ref is not None:
+        x, cov, chi2, dof = ref.x, ref.covariance, ref.chi2, float(ref.dof)
+        p = _tail(chi2, dof, noise.dof)
+    else:
+        x, cov, chi2, dof, p = _cmcm_statistics(sol, meas, noise, params, A)
+    assumed = any(v == "assumed" for v in noise.source.values())
+    scale = chi2 / dof if assumed and 0 < dof < chi2 else 1.0  # the noise levels are a guess:
+    fit_ok = not (significance > 0 and (chi2 > ASSUMED_NOISE_LIMIT * dof if assumed  # the fit
+                                        else p < significance))  # scales them
+    if not fit_ok:
+        limit = (f"χ²/ν above {ASSUMED_NOISE_LIMIT:g}, the limit for assumed noise" if assumed
+                 else f"p = {p:.2g} < {significance:g}")
+        problems.append(f"the updated model does not fit the measured modes within their "
+                        f"{_noise_words(noise)}: misfit χ² = {chi2:.4g} for {dof:.4g} degrees "
+                        f"of freedom ({limit})")
+    return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
+
+
+def _tail(chi2: float, dof: float, noise_dof: float) -> float:
+    """P(misfit ≥ chi2): χ²(dof), or F(dof, noise_dof) when the noise is itself estimated."""
+    if dof <= 0:
+        return 1.0
+    if np.isfinite(noise_dof):
+        return float(stats.f.sf(chi2 / dof, dof, noise_dof))
+    return float(stats.chi2.sf(chi2, dof))
+
+
+def _noise_words(noise: Noise) -> str:
+    kinds = sorted(set(noise.source.values()))
+    if kinds == ["stated"]:
+        return "stated noise"
+    return "noise (" + ", ".join(f"{k} {v}" for k, v in sorted(noise.source.items())) + ")"
+
+
+def _fits(chi2: float, dof: float, p: float, noise: Noise) -> str:
+    words = _noise_words(noise)
+    if "assumed" in words:
+        return (f"fit χ² = {chi2:.4g} for {dof:.4g} degrees of freedom under {words}: state the "
+                "estimate's std_frequency_hz, std_damping_ratio and std_shape for a test of the "
+                "fit")
+    return (f"fits the measured modes within their {words} (χ² = {chi2:.4g} for {dof:.4g} "
+            f"degrees of freedom, p = {p:.2g})")
+
+
+def _cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,
+                     A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    """The CMCM answer with its first-order covariance J⁺NNᵀJ⁺ᵀ and the cross-equation
+    misfit against what the noise explains (:mod:`shm.engine.propagate`). With fixed expanded
+    shapes the final least-squares solve's own SVD gives J⁺ and the residual's projector."""
+    mdl = sol.baseline.model
+    split = params.split(sol.x)
+    mats = mdl.dense_matrices(split["alpha"], split["beta"], split["gamma"])
+    phi = sol.baseline.test_vectors
+    if sol.expansion == "dynamic":  # the expansion moves with x: the joint problem's Jacobian
+        N = noise_map(phi, sol.weights, mats, meas, noise, sol.shapes, "dynamic")
+        problem = JointProblem(sol.baseline, meas, params, lambda s: sol.weights)
+        r, J = problem.real_residual(sol.x)
+        null = sl.null_space(A) if len(A) else np.eye(len(sol.x))
+        mis = statistics(r, J @ null, N, noise.dof)
+        return sol.x, null @ mis.covariance @ null.T, mis.T, mis.dof, mis.p_value
+    S = fixed_shape_noise_covariance(phi, sol.weights, mats, meas, noise, sol.shapes,
+                                     sol.transform)
+    J, f = sol.system
+    r = J @ sol.x - f
+    P, U = sol.solve.operator, sol.solve.range_basis  # δx = −J⁺δr; the range of J
+    SU = S @ U
+    gram = S - U @ SU.T - SU @ U.T + U @ (U.T @ SU) @ U.T  # (I − UUᵀ) S (I − UUᵀ)
+    mean, var = float(np.trace(gram)), float(2 * np.sum(gram**2))
+    T = float(r @ r)
+    dof = 2 * mean**2 / var if var > 0 else float("inf")
+    return sol.x, P @ S @ P.T, T, dof, gram_tail_probability(T, gram, noise.dof)

@@ -1,0 +1,133 @@
+"""Trustworthy α and γ: every coefficient's std is checked against Monte Carlo on random chains,
+shrinks as 1/√n with n estimates of one state, and a model that does not fit its data within the
+stated noise is refused by the χ² test — never `success` on a wrong answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shm.engine import generate
+from shm.engine.cmcm import prepare
+from shm.engine.modal import model_modes
+from shm.engine.model import load_model, model_from_dict
+from shm.engine.update import update
+from shm.simulate.estimates import NoiseLevels, add_noise, stated_estimate
+
+LEVELS = NoiseLevels(frequency=5e-4, damping=0.02, shape=5e-3)
+
+
+def draws(model, modes, dofs, levels, n, seed):
+    """``n`` noisy estimates of ``modes`` on ``dofs``, each stating its noise."""
+    rng = np.random.default_rng(seed)
+    shapes = modes.on(dofs)
+    out = []
+    for _ in range(n):
+        f, z, phi = add_noise(modes.frequency_hz, modes.damping_ratio, shapes, levels, rng)
+        out.append(stated_estimate(model.name, dofs, f, z, phi, levels))
+    return out
+
+
+@st.composite
+def chains(draw):
+    n = draw(st.integers(3, 6))
+    masses = draw(st.lists(st.floats(1.0, 20.0), min_size=n, max_size=n))
+    k = draw(st.lists(st.floats(0.5, 5.0), min_size=n, max_size=n))
+    c = draw(st.lists(st.floats(0.01, 0.05), min_size=n, max_size=n))
+    model = model_from_dict(generate.chain(masses, k, c))
+    alpha = {e: draw(st.floats(-0.2, 0.2)) for e in model.stiffness.names}
+    gamma = {e: draw(st.floats(-0.3, 0.3)) for e in model.damping.names}
+    return model, alpha, gamma
+
+
+@settings(max_examples=6, deadline=None)
+@given(chains(), st.integers(0, 2**16))
+def test_reported_std_matches_the_monte_carlo_scatter_on_random_chains(case, seed):
+    model, alpha, gamma = case
+    modes = model_modes(model, alpha=alpha, gamma=gamma)
+    truth = np.array([alpha[e] for e in model.stiffness.names]
+                     + [gamma[e] for e in model.damping.names])
+    z, fails = [], 0
+    for est in draws(model, modes, list(model.dofs), LEVELS, 60, seed):
+        r = update(model, est)
+        fails += not r.success
+        x = np.array(list(r.alpha.values()) + list(r.gamma.values()))
+        sd = np.array(list(r.std["alpha"].values()) + list(r.std["gamma"].values()))
+        z.append((x - truth) / sd)
+    z = np.array(z)
+    assert fails <= 3  # the χ² test at 10⁻³ refuses a correct fit now and then, rarely
+    assert np.all(np.abs(z.mean(0)) < 0.5)  # unbiased, within what 60 draws can show
+    assert np.all((z.std(0) > 0.65) & (z.std(0) < 1.4))  # std as stated
+    assert 0.88 <= np.mean(np.abs(z) <= 2) <= 1.0  # 2σ coverage over every coefficient
+
+
+@pytest.fixture(scope="module")
+def beam():
+    model = load_model("paper-beam")
+    rng = np.random.default_rng(1)
+    alpha = {e: 0.01 * rng.standard_normal() for e in model.stiffness.names}
+    gamma = {e: rng.uniform(0.015, 0.025) for e in model.damping.names}
+    modes = model_modes(model, 4, family="bending", alpha=alpha, gamma=gamma)
+    return model, prepare(model, n_modes=10, family="bending"), modes, alpha
+
+
+UY = [f"n{k}.uy" for k in range(1, 11)]
+
+
+def test_std_shrinks_as_one_over_root_n_with_n_estimates_of_one_state(beam):
+    model, base, modes, _ = beam
+    estimates = draws(model, modes, UY, LEVELS, 16, seed=4)
+    one = update(base, estimates[0])
+    four, sixteen = update(base, estimates[:4]), update(base, estimates)
+    assert one.success and four.success and sixteen.success
+    for p in ("alpha", "gamma"):
+        for e in one.std[p]:
+            assert four.std[p][e] / one.std[p][e] == pytest.approx(0.5, rel=0.15)
+            assert sixteen.std[p][e] / one.std[p][e] == pytest.approx(0.25, rel=0.15)
+    # without stated noise the scatter of the estimates is the noise: still about 1/√n
+    bare = [type(e)(e.structure, e.time, e.dofs, tuple(
+        type(m)(m.eigenvalue, m.shape) for m in e.modes)) for e in estimates]
+    scatter = update(base, bare)
+    assert scatter.noise_source == {"eigenvalues": "scatter", "shapes": "scatter"}
+    ratio = np.array([scatter.std["alpha"][e] / sixteen.std["alpha"][e]
+                      for e in sixteen.std["alpha"]])
+    assert np.all((ratio > 0.5) & (ratio < 2.0))
+
+
+def test_a_frequency_off_by_more_than_its_noise_is_refused_not_called_success(beam):
+    model, base, modes, _ = beam
+    (est,) = draws(model, modes, UY, LEVELS, 1, seed=9)
+    good = update(base, est)
+    assert good.success and good.fit_ok, good.message
+    bad_modes = list(est.modes)
+    m = bad_modes[1]
+    bad_modes[1] = type(m)(m.eigenvalue * 1.01, m.shape, m.std_frequency_hz,
+                           m.std_damping_ratio)  # 1 % off; the estimate states 0.05 %
+    bad = update(base, type(est)(est.structure, est.time, est.dofs, tuple(bad_modes),
+                                 extra=est.extra))
+    assert not bad.success and not bad.fit_ok
+    assert "does not fit the measured modes within their stated noise" in bad.message
+    assert bad.p_value < 1e-3
+
+
+def test_chi2_refuses_a_model_that_lacks_the_physics(beam):
+    """A clamp that is not rigid (rotational spring at the root) measured with stated noise:
+    the model without it cannot fit within noise, whatever its element coefficients."""
+    model, base, _, _ = beam
+    doc = load_model("paper-beam")
+    from shm.diagnosis.adopt import find_candidate, with_effect
+    from shm.diagnosis.physics import element_rows
+
+    c = find_candidate(doc, "support-spring", "n0", "rz")
+    rows = {f: element_rows(doc, f) for f in ("stiffness", "damping", "mass")}
+    truth = with_effect(doc, c, 2e6, rows)
+    modes = model_modes(truth, 4, family="bending", gamma={e: 0.02 for e in doc.damping.names})
+    on_model = type(modes)(modes.eigenvalues, modes.shapes[[truth.dof_position[d]
+                                                            for d in model.dofs]], model.dofs,
+                           modes.residuals)
+    (est,) = draws(model, on_model, UY, LEVELS, 1, seed=2)
+    r = update(base, est)
+    assert not r.success and not r.fit_ok and r.p_value < 1e-6, r.message
+    assert r.chi2 > 10 * r.chi2_dof
