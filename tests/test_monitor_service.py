@@ -85,9 +85,13 @@ def test_demo_recording_holds_series_alarms_and_damage_map(demo):
     macs = column(batches["/paper-beam/fit/mac"], "Scalars:scalars")
     assert len(macs) == updated and min(min(v) for v in macs if all(x == x for x in v)) > 0.9
     for entity in ("/paper-beam/fit/residual", "/paper-beam/fit/frequency_error",
-                   "/paper-beam/fit/modes",
+                   "/paper-beam/fit/modes", "/paper-beam/fit/chi2",
                    "/paper-beam/input/counts"):
         assert rows[entity] > 0, entity
+    band = column(batches["/paper-beam/elements/e4/alpha/band"], "Scalars:scalars")
+    alpha = column(batches["/paper-beam/elements/e4/alpha"], "Scalars:scalars")
+    assert len(band) == len(alpha) == updated  # ±2σ around every α of the update
+    assert all(lo < a[0] < hi for (lo, hi), a in zip(band, alpha, strict=True))
 
 
 def test_history_rebuilds_the_same_series(demo, tmp_path):
@@ -122,6 +126,11 @@ def test_healthy_estimates_raise_no_alarm_and_state_answers(tmp_path):
             assert e[p]["control_limit"] is not None and not e[p]["alarms"]["statistical"][
                 "active"]
     assert state["active_alarms"] == []
+    latest = state["latest"]  # the last update: every coefficient with its std, its fit test
+    assert set(latest["std"]["alpha"]) == set(latest["alpha"]) == set(state["elements"])
+    assert 0 < latest["std"]["alpha"]["e4"] < latest["std"]["alpha"]["e10"] < 0.05
+    assert latest["fit_test"]["noise"] == {"eigenvalues": "stated", "shapes": "stated"}
+    assert state["counters"]["misfit"] <= 3  # the χ² test at 10⁻³ refuses ~1 in 1,000
 
 
 def test_every_bad_message_kind_is_rejected_counted_and_published(tmp_path):

@@ -41,7 +41,7 @@ from shm.monitor.stages import (
 from shm.monitor.workers import InlineWorker, Worker
 
 log = logging.getLogger(__name__)
-COUNTERS = ("received", "accepted", "updated", "unusable", "rejected", "duplicates")
+COUNTERS = ("received", "accepted", "updated", "unusable", "misfit", "rejected", "duplicates")
 
 
 @dataclass(frozen=True)
@@ -220,6 +220,8 @@ class Pipeline:
         else:
             counts["accepted"] += 1
             counts[out.status] += 1
+            if out.record.get("fit_test", {}).get("ok") is False:
+                counts["misfit"] += 1  # its update does not fit it within noise (χ² test)
             self._last_seen[structure] = (out.time, out.sequence)
             if self.inline:
                 self._advise_inline(out)
@@ -458,6 +460,7 @@ class Pipeline:
         out = {"structure": structure, "time": iso(_time.time()),
                "counters": dict(self.counters[structure]), "dropped": dropped,
                "learning": det.learning, "estimates_charted": det.used,
+               "latest": self._latest(structure),
                "elements": det.state(),
                "active_alarms": [{"element": e, "parameter": p, "kind": k}
                                  for e, p, k in det.active() if (e, p, k) not in
@@ -468,6 +471,13 @@ class Pipeline:
         if self.workers:
             out["advisories"]["workers"] = {w.name: w.counters() for w in self.workers}
         return out
+
+    def _latest(self, structure: str) -> dict[str, Any] | None:
+        """The last usable update: α and γ with their 1σ, and its fit test."""
+        r = self._last.get(structure)
+        if r is None:
+            return None
+        return {"alpha": r.alpha, "gamma": r.gamma, "std": r.std, "fit_test": r.fit_test}
 
     def _partial_state(self, structure: str) -> dict[str, list[str]]:
         """Per configured mode: the '<element>.<parameter>' charts an estimate without it

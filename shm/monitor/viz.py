@@ -64,6 +64,7 @@ def blueprint(structures: Mapping[str, Monitored]):
         fit = rrb.Grid(series(f"/{s}/fit/mac", "MAC (updated model)"),
                        series(f"/{s}/fit/frequency_error", "frequency error"),
                        series(f"/{s}/fit/residual", "CMCM relative residual"),
+                       series(f"/{s}/fit/chi2", "fit χ²/ν (about 1 within noise)"),
                        series(f"/{s}/fit/modes", "modes paired / unpaired / missing"),
                        series(f"/{s}/input", "input counts"), name=f"{s}: fit & input")
         (x0, x1), (y0, y1) = _bounds(m)
@@ -164,11 +165,15 @@ class RerunSink:
                     self.rec.log(f"/{s}/elements/{e}/{p}", rr.SeriesLines(
                         names=[f"{e} {p} {n}" for n in SERIES], colors=SERIES_COLORS[p],
                         widths=[1.0, 2.5, 1.5, 1.5]), static=True)
+                    self.rec.log(f"/{s}/elements/{e}/{p}/band", rr.SeriesLines(
+                        names=[f"{e} {p} −2σ", f"{e} {p} +2σ"], colors=[[160, 160, 160]] * 2,
+                        widths=[0.5, 0.5]), static=True)
             modes = [f"mode {n}" for n in m.cfg.modes]
             self.rec.log(f"/{s}/fit/mac", rr.SeriesLines(names=modes), static=True)
             self.rec.log(f"/{s}/fit/frequency_error", rr.SeriesLines(names=modes), static=True)
             self.rec.log(f"/{s}/fit/modes", rr.SeriesLines(
                 names=["paired", "unpaired", "missing"]), static=True)
+            self.rec.log(f"/{s}/fit/chi2", rr.SeriesLines(names=["χ²/ν"]), static=True)
             self.rec.log(f"/{s}/input/counts", rr.SeriesLines(names=COUNTS), static=True)
 
     # -- data -----------------------------------------------------------------------------
@@ -206,11 +211,15 @@ class RerunSink:
         times = [_time64(r["time"]) for r in updated]
         for e in m.elements:
             for p in ("alpha", "gamma"):
-                rows = []
+                rows, band = [], []
                 for r in updated:
                     chart = r.get("charts", {}).get(e, {}).get(p, [None] * 4)
-                    rows.append([_nan(r[p].get(e)), *(_nan(v) for v in chart[1:])])
+                    value = _nan(r[p].get(e))
+                    rows.append([value, *(_nan(v) for v in chart[1:])])
+                    sd = _nan(r.get("std", {}).get(p, {}).get(e))
+                    band.append([value - 2 * sd, value + 2 * sd])
                 self._series(f"/{s}/elements/{e}/{p}", times, rows)
+                self._series(f"/{s}/elements/{e}/{p}/band", times, band)  # ±2σ of the update
         self._fit(s, m, updated, times)
         all_times = [_time64(r["time"]) for r in recs]
         pairing = [r["pairing"] for r in recs]
@@ -227,6 +236,9 @@ class RerunSink:
     def _fit(self, s: str, m: Monitored, updated: Sequence[Mapping[str, Any]],
              times: list[np.datetime64]) -> None:
         self._series(f"/{s}/fit/residual", times, [[_nan(r["residual"])] for r in updated])
+        tests = [r.get("fit_test") or {} for r in updated]
+        self._series(f"/{s}/fit/chi2", times, [[_nan(t.get("chi2")) / _nan(t.get("dof"))
+                                                 if t.get("dof") else math.nan] for t in tests])
         macs, errors = [], []
         for r in updated:
             by_mode = dict(zip(r["pairing"]["modes"], r.get("fit") or [], strict=False))

@@ -370,7 +370,8 @@ class Service:
             self._put(a.structure, "updates", {
                 "structure": a.structure, "sequence": a.sequence, "time": a.time,
                 "status": rec["status"], "reason": rec["reason"], "alpha": rec["alpha"],
-                "gamma": rec["gamma"], "charted": rec["detection"]["charted"],
+                "gamma": rec["gamma"], "std": rec.get("std", {}),
+                "fit_test": rec.get("fit_test", {}), "charted": rec["detection"]["charted"],
                 "alarms": rec["alarms"]})
         for r in refused:
             body = r.row()
