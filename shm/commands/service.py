@@ -38,7 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a damage step (repeatable); default: e4 losing 5/10/25 %%")
     p.add_argument("--healthy", action="store_true", help="no damage at all")
     p.add_argument("--modes", type=int, default=4, help="truth modes per estimate")
-    p.add_argument("--dofs", default="all", help="'all', a DOF type such as 'uy', or a list")
+    p.add_argument("--dofs", default="ux,uy",
+                   help="measured DOFs: 'ux,uy' (translations, the default), 'all' (rotations "
+                        "too), a DOF type such as 'uy', or a list of names")
     p.add_argument("--noise-frequency", type=float, default=5e-4)
     p.add_argument("--noise-damping", type=float, default=0.02)
     p.add_argument("--noise-shape", type=float, default=2e-3)
@@ -86,8 +88,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", help="keep the history in this SQLite file (default: temporary)")
     p.add_argument("--days", type=float, default=140.0)
     p.add_argument("--rate", type=float, default=400.0, help="estimates per second")
-    p.add_argument("--dofs", default="all", help="measured DOFs (see simulate); subsets use "
-                   "dynamic expansion, which is slow")
+    p.add_argument("--dofs", default="ux,uy",
+                   help="measured DOFs (see simulate; default the translations, 'all' for "
+                        "rotations too)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_demo)

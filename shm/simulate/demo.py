@@ -20,15 +20,29 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
+from shm.engine.model import load_model
 from shm.monitor.config import DetectionConfig, MonitorConfig, RerunConfig, StructureConfig
-from shm.simulate.estimates import Scenario, beam_damage, describe, first_index_after, publish
+from shm.simulate.estimates import (
+    TRANSLATIONS,
+    Scenario,
+    beam_damage,
+    describe,
+    first_index_after,
+    publish,
+    subset_dofs,
+)
 from shm.site.service import Service
 from shm.site.transport import free_port, loopback, open_session
 
 
 def demo_scenario(days: float = 140.0, interval_hours: float = 2.0, seed: int = 1,
                   bad_every: int = 97, p_missing: float = 0.02, p_spurious: float = 0.05,
-                  dofs: tuple[str, ...] | None = None) -> Scenario:
+                  dofs: tuple[str, ...] | str | None = TRANSLATIONS) -> Scenario:
+    """The paper beam's e4 losing stiffness (:func:`beam_damage`), measured at ``dofs`` (a
+    spec like 'ux,uy' — the translations accelerometers measure, the default —, names, or
+    None for every DOF, rotations included)."""
+    if isinstance(dofs, str):
+        dofs = subset_dofs(load_model("paper-beam").dofs, dofs)
     interval = timedelta(hours=interval_hours)
     return Scenario(count=int(days * 24 / interval_hours), interval=interval,
                     damage=beam_damage(), seed=seed, bad_every=bad_every, p_missing=p_missing,
@@ -68,6 +82,8 @@ class DemoResult:
             "simulated_days": self.scenario.count * self.scenario.interval.total_seconds()
             / 86400,
             "damage": describe(self.scenario),
+            "dofs": list(self.scenario.dofs) if self.scenario.dofs else "all",
+            "latest": self.state.get("latest"),
             "published": self.published,
             "counters": self.state.get("counters", {}),
             "dropped": self.state.get("dropped", 0),
@@ -178,9 +194,21 @@ def summary_table(result: DemoResult) -> str:
              f"{d['simulated_days']:.0f} simulated days in {d['seconds']:.1f} s",
              "scripted damage:"]
     lines += [f"  {line}" for line in d["damage"]]
+    dofs = d["dofs"]
+    kinds = ", ".join(sorted({x.rsplit(".", 1)[1] for x in dofs})) if dofs != "all" else ""
+    lines.append("measured: " + ("every DOF (rotations too)" if dofs == "all" else
+                                 f"{len(dofs)} DOFs ({kinds})"))
     lines.append(f"input: {c.get('accepted', 0)} accepted ({c.get('updated', 0)} updated, "
-                 f"{c.get('unusable', 0)} unusable), {c.get('rejected', 0)} rejected, "
-                 f"{c.get('duplicates', 0)} duplicates, {d['dropped']} dropped")
+                 f"{c.get('unusable', 0)} unusable, {c.get('misfit', 0)} beyond noise), "
+                 f"{c.get('rejected', 0)} rejected, {c.get('duplicates', 0)} duplicates, "
+                 f"{d['dropped']} dropped")
+    latest = d.get("latest")
+    if latest:
+        flagged = sorted({a["element"] for a in d["alerts"]}) or ["e4"]
+        lines.append("last update: " + "; ".join(
+            f"{e} α {latest['alpha'][e]:+.3f} ± {latest['std']['alpha'][e]:.3f}, "
+            f"γ {latest['gamma'][e]:+.4f} ± {latest['std']['gamma'][e]:.4f}" for e in flagged
+            if e in latest["alpha"]))
     lines.append("")
     head = ("element", "parameter", "kind", "state", "time", "seq", "EWMA", "limit", "after")
     rows = [(a["element"], a["parameter"], a["kind"], a["state"], a["time"],

@@ -358,6 +358,9 @@ def first_index_after(scenario: Scenario, day: float) -> int:
     return math.ceil(day * per_day - 1e-9)
 
 
+TRANSLATIONS = "ux,uy"  # what accelerometers measure: the default of the demo and simulator
+
+
 def subset_dofs(model_dofs: Sequence[str], spec: str) -> tuple[str, ...]:
     """'uy' → every '<node>.uy'; 'n2.uy,n4.uy' → those; 'all' → all."""
     if spec == "all":
