@@ -2,8 +2,9 @@
 
     python benchmarks/bench_service.py [--estimates 3000] [--alarm-estimates 2000]
 
-1. *Sustained rate*: N complete-shape estimates published as fast as zenoh takes them (BLOCK
-   congestion control); rate = N / (time from the first publish to the last update received).
+1. *Sustained rate*: N estimates (shapes at the translations unless ``--dofs all``) published
+   as fast as zenoh takes them (BLOCK congestion control); rate = N / (time from the first
+   publish to the last update received).
 2. *Latency*: estimates at a steady rate (default 100/s) of a beam whose e4 is damaged and
    repaired every 20 estimates, so alarms are raised and cleared over and over; for each alert,
    the time from publishing the estimate that triggered it to receiving the alert. Also the
@@ -32,7 +33,14 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shm.simulate.estimates import Damage, Scenario, Simulator  # noqa: E402
+from shm.engine.model import load_model  # noqa: E402
+from shm.simulate.estimates import (  # noqa: E402
+    TRANSLATIONS,
+    Damage,
+    Scenario,
+    Simulator,
+    subset_dofs,
+)
 from shm.site.transport import free_port, loopback, open_session  # noqa: E402
 
 
@@ -112,7 +120,7 @@ def publish(session, payloads: list[bytes], rate: float) -> list[float]:
     return sent
 
 
-def toggling(count: int, first: int, baseline: int, period: int = 40) -> Scenario:
+def toggling(count: int, first: int, baseline: int, dofs, period: int = 40) -> Scenario:
     """e4 damaged (α −0.1, γ 0.02) and healed every period/2 estimates after the baseline."""
     per_day = 12  # two-hour interval
     steps = []
@@ -120,7 +128,7 @@ def toggling(count: int, first: int, baseline: int, period: int = 40) -> Scenari
         steps.append(Damage(start / per_day, "e4", -0.1, 0.02))
         steps.append(Damage((start + period // 2) / per_day, "e4", 0.0, 0.002))
     return Scenario(count=count, interval=timedelta(hours=2), damage=tuple(steps), seed=3,
-                    first_sequence=first)
+                    first_sequence=first, dofs=dofs)
 
 
 def percentiles(ms: list[float]) -> str:
@@ -136,7 +144,10 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="latency run: estimates/s")
     ap.add_argument("--no-advisories", action="store_true",
                     help="without the misfit checks (an alarm then waits for no check)")
+    ap.add_argument("--dofs", default=TRANSLATIONS,
+                    help="measured DOFs: 'ux,uy' (translations, the default) or 'all'")
     args = ap.parse_args()
+    dofs = None if args.dofs == "all" else subset_dofs(load_model("paper-beam").dofs, args.dofs)
     baseline = 50
     tmp = Path(tempfile.mkdtemp(prefix="shm-bench-"))
     port = free_port()
@@ -146,19 +157,23 @@ def main() -> int:
         wait_alive(session)
         timings = Timings(session)
         # 2. latency (first, so the charts learn their baseline on healthy data)
-        sc = toggling(args.alarm_estimates, 0, baseline)
-        sim = Simulator(sc)
+        warm = baseline + 10  # the baseline period (also learning what each mode's absence
+        sc = toggling(warm + args.alarm_estimates, 0, warm, dofs)  # does) costs 5–10× more:
+        sim = Simulator(sc)  # it is published and processed first, not timed
         payloads = [sim.estimate(k).to_json().encode() for k in range(sc.count)]
-        sent = publish(session, payloads, args.rate)
+        publish(session, payloads[:warm], args.rate)
+        if not timings.wait_updates(set(range(warm)), 60):
+            raise SystemExit("latency run: baseline updates missing")
+        sent = [0.0] * warm + publish(session, payloads[warm:], args.rate)
         if not timings.wait_updates(set(range(sc.count)), 60):
             raise SystemExit("latency run: updates missing")
         time.sleep(0.2)
-        update_ms = [(timings.updates[k] - sent[k]) * 1e3 for k in range(sc.count)]
-        alert_ms = [(t - sent[seq]) * 1e3 for seq, t, _state in timings.alerts]
-        states = [s for _q, _t, s in timings.alerts]
+        update_ms = [(timings.updates[k] - sent[k]) * 1e3 for k in range(warm, sc.count)]
+        alert_ms = [(t - sent[seq]) * 1e3 for seq, t, _state in timings.alerts if seq >= warm]
+        states = [s for q, _t, s in timings.alerts if q >= warm]
         # 1. sustained rate
         first = 10**6
-        sim = Simulator(Scenario(count=args.estimates, seed=4, first_sequence=first))
+        sim = Simulator(Scenario(count=args.estimates, seed=4, first_sequence=first, dofs=dofs))
         payloads = [sim.estimate(k).to_json().encode() for k in range(args.estimates)]
         t0 = time.perf_counter()
         publish(session, payloads, 0)
@@ -172,7 +187,7 @@ def main() -> int:
         session.close()
         proc.send_signal(signal.SIGTERM)
         proc.wait(60)
-    print(f"shm service benchmark (paper beam, 4 complete-shape modes, {os.cpu_count()} cores,"
+    print(f"shm service benchmark (paper beam, 4 modes at {args.dofs} DOFs, {os.cpu_count()} cores,"
           " one service process, SQLite synchronous=full, Rerun file sink, advisories "
           f"{'off' if args.no_advisories else 'on'})")
     print(f"sustained: {args.estimates} estimates in {t_all:.2f} s = "

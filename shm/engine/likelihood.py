@@ -286,7 +286,7 @@ class Likelihood:
 def refine(model: Model, measured: Measurement, noise: Noise,
            entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
            shapes: np.ndarray | None = None, max_evaluations: int = 40,
-           tol: float = 1e-2) -> Refinement:
+           tol: float = 0.1) -> Refinement:
     """Maximum-likelihood coefficients from ``x0`` (the CMCM answer) with ``A x = b`` exact.
 
     ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
