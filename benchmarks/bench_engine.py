@@ -16,7 +16,7 @@ import scipy.optimize as so
 
 import shm  # noqa: F401  (single-threaded BLAS before numpy loads)
 from shm.engine import generate
-from shm.engine.cmcm import Measurement, prepare
+from shm.engine.cmcm import Measurement, Parameters, constraint_rows, prepare, solve_cmcm
 from shm.engine.modal import complex_modes, model_modes
 from shm.engine.model import model_from_dict
 from shm.engine.paper import beam, beam_baseline
@@ -42,14 +42,29 @@ def beam_updates(repeat: int) -> None:
     truth = {"alpha": truth["alpha"], "gamma": truth["gamma"]}
     sk = model_modes(model, 4, family="bending", **truth)  # masses exact: a fair comparison
     base = beam_baseline()
+    params = Parameters.of(model, ("stiffness", "damping"))
+    A, b = constraint_rows(model, params, None, None)
     print("== paper beam (30 DOFs), stiffness+damping (20 unknowns), masses fixed")
     for label, dofs, n in (("4 complete modes", None, 4), ("2 complete modes", None, 2),
+                           ("4 modes, 10 transverse DOFs", [f"n{k}.uy" for k in range(1, 11)],
+                            4),
                            ("1 mode, 10 transverse DOFs", [f"n{k}.uy" for k in range(1, 11)],
                             1)):
         index = np.arange(model.ndof) if dofs is None else model.dof_indices(dofs)
         meas = Measurement.of(sk.eigenvalues[:n], sk.shapes[index][:, :n], index)
-        t, r = median_time(lambda m=meas: update(base, m, weighting="none"), repeat)
-        print(f"  {label:<28} median {t * 1e3:8.3f} ms   max |error| {max_error(r, truth):.2e}")
+        method = "complete" if dofs is None else "dynamic"
+        t_bare, _ = median_time(lambda m=meas, k=method: solve_cmcm(
+            base, m, params, A, b, k, "none"), repeat)
+        t_cmcm, r = median_time(lambda m=meas: update(base, m, weighting="none",
+                                                      estimator="cmcm"), repeat)
+        t_ml, rm = median_time(lambda m=meas: update(base, m), repeat)
+        warm = dict(zip(rm.labels, rm.x, strict=True))
+        t_warm, _ = median_time(lambda m=meas, w=warm: update(base, m, initial=w), repeat)
+        print(f"  {label:<28} CMCM alone {t_bare * 1e3:7.3f} ms; with its std and fit test "
+              f"{t_cmcm * 1e3:7.3f} ms ({t_cmcm / t_bare:.1f}×); maximum likelihood "
+              f"{t_ml * 1e3:7.3f} ms ({rm.evaluations} model evaluations), warm-started "
+              f"{t_warm * 1e3:6.3f} ms; max |error| {max_error(r, truth):.1e} / "
+              f"{max_error(rm, truth):.1e}")
     t, _ = median_time(lambda: prepare(model, n_modes=10, family="bending"), repeat)
     print(f"  baseline precompute (10 bending modes): median {t * 1e3:.3f} ms")
 
@@ -84,8 +99,9 @@ def sensitivity_comparison(repeat: int) -> None:
     est = {"alpha": dict(zip(model.stiffness.names, sol.x[:n_a], strict=True)),
            "gamma": dict(zip(model.damping.names, sol.x[n_a:], strict=True))}
     err_s = max(abs(est[s][k] - v) for s in truth for k, v in truth[s].items())
-    t_c, r = median_time(lambda: update(base, meas, weighting="none"), repeat)
+    t_c, r = median_time(lambda: update(base, meas, weighting="none", estimator="cmcm"), repeat)
     err_c = max_error(r, truth)
+    t_m, rm = median_time(lambda: update(base, meas), repeat)
     print("== beam, 2 complete modes, stiffness+damping: CMCM vs sensitivity-based updating")
     print(f"  sensitivity (least_squares, {sol.nfev} evaluations + Jacobians, eigen-solve each):"
           f" {t_s * 1e3:9.1f} ms   max |error| {err_s:.2e}")
@@ -93,6 +109,9 @@ def sensitivity_comparison(repeat: int) -> None:
           f"{err_c:.2e}")
     print(f"  CMCM is {t_s / t_c:,.0f}x faster, error ratio sensitivity/CMCM "
           f"{err_s / max(err_c, 1e-300):.3g}")
+    print(f"  CMCM refined to maximum likelihood (exact modal derivatives, followed modes):"
+          f" {t_m * 1e3:7.3f} ms ({t_s / t_m:,.0f}x faster than least_squares), max |error| "
+          f"{max_error(rm, truth):.2e}")
 
 
 def large_frame(repeat: int, quick: bool) -> None:
@@ -121,7 +140,8 @@ def large_frame(repeat: int, quick: bool) -> None:
     t0 = time.perf_counter()
     base = prepare(model, n_modes=40)
     t_base = time.perf_counter() - t0
-    t_upd, r = median_time(lambda: update(base, meas), repeat)
+    t_upd, r = median_time(lambda: update(base, meas, estimator="cmcm"), repeat)
+    t_ml, rm = median_time(lambda: update(base, meas), max(1, repeat // 3))
     print(f"== plane frame: {model.ndof} DOFs, {len(model.elements)} elements, "
           f"{len(groups)} parameter groups × (stiffness, damping) = {len(r.labels)} unknowns")
     print(f"  40 analytical × 4 measured modes = {r.n_equations} real equations; rank "
@@ -129,8 +149,10 @@ def large_frame(repeat: int, quick: bool) -> None:
     print(f"  model build {t_build:.2f} s; truth modes {t_truth:.2f} s (residual "
           f"{measured.residuals.max():.1e})")
     print(f"  one-time baseline cost (40 modes by shift-invert + projections): {t_base:.2f} s")
-    print(f"  one stiffness+damping update: median {t_upd * 1e3:.2f} ms   max |error| "
-          f"{max_error(r, truth):.2e}")
+    print(f"  one stiffness+damping update, CMCM with its std: median {t_upd * 1e3:.2f} ms   "
+          f"max |error| {max_error(r, truth):.2e}")
+    print(f"  maximum likelihood (the default): median {t_ml:.2f} s, {rm.evaluations} model "
+          f"evaluations (sparse LU per mode and step)   max |error| {max_error(rm, truth):.2e}")
 
 
 def main() -> None:

@@ -67,6 +67,8 @@ def test_false_alarm_is_gone(outcomes):
     d = outcomes("beam-clamp-rz").diagnosis
     assert d.alpha_before["e1"] < -0.2  # the element-wise update blames e1
     assert abs(d.alpha_after["e1"]) < 0.05  # the clamp explains it
+    assert abs(d.alpha_after["e1"]) < 3 * d.std_after["alpha"]["e1"] + 0.01  # within its std
+    assert 0 < d.std_after["alpha"]["e1"] < 0.05 and "±" in d.text()
     assert d.fit_after.relative_residual < 0.5 * d.fit_before.relative_residual
 
 
@@ -89,7 +91,7 @@ def test_report_shapes(outcomes):
     d = outcomes("beam-mass-n6").diagnosis
     out = json.loads(json.dumps(d.to_dict(), allow_nan=False))
     for key in ("mismatch", "explained", "effects", "location", "fit_before", "fit_after",
-                "alpha_before", "alpha_after"):
+                "alpha_before", "alpha_after", "std_before", "std_after"):
         assert key in out
     e = out["effects"][0]
     assert {"effect", "location", "dof", "value", "units", "std"} <= set(e)

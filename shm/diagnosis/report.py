@@ -90,6 +90,8 @@ class Diagnosis:
     alpha_after: dict[str, float]
     gamma_before: dict[str, float] = field(default_factory=dict)
     gamma_after: dict[str, float] = field(default_factory=dict)
+    std_before: dict[str, dict[str, float]] = field(default_factory=dict)  # alpha, gamma: 1σ
+    std_after: dict[str, dict[str, float]] = field(default_factory=dict)
     partial: list[Effect] = field(default_factory=list)  # accepted, but not enough
     tried: list[dict[str, Any]] = field(default_factory=list)
     noise: dict[str, str] = field(default_factory=dict)
@@ -130,6 +132,7 @@ def to_dict(d) -> dict[str, Any]:
         "fit_after": d.fit_after.to_dict() if d.fit_after else None,
         "alpha_before": d.alpha_before, "alpha_after": d.alpha_after,
         "gamma_before": d.gamma_before, "gamma_after": d.gamma_after,
+        "std_before": d.std_before, "std_after": d.std_after,
         "modal_force_residual": d.residual_map,
         "partial": [e.to_dict() for e in d.partial], "tried": d.tried, "noise": d.noise,
         "notes": d.notes, "seconds": d.seconds,
@@ -160,13 +163,20 @@ def _modes_table(report, title: str) -> list[str]:
     return lines
 
 
-def _coefficients(before: dict, after: dict, symbol: str) -> list[str]:
+def _coefficients(before: dict, after: dict, symbol: str, std_before: dict | None = None,
+                  std_after: dict | None = None) -> list[str]:
     keys = sorted(set(before) | set(after), key=lambda k: -abs(before.get(k, 0.0)))
     big = [k for k in keys if abs(before.get(k, 0.0)) > 0.05 or abs(after.get(k, 0.0)) > 0.05]
     if not big:
         return [f"  element {symbol}: all within ±5% before and after"]
+
+    def value(v: dict, sd: dict | None, k: str) -> str:
+        s = (sd or {}).get(k)
+        return f"{v.get(k, 0.0):+.1%}" + ("" if s is None else f" ± {s:.1%}")
+
     return [f"  element {symbol} beyond ±5%: " + ", ".join(
-        f"{k} {before.get(k, 0.0):+.1%} → {after.get(k, 0.0):+.1%}" for k in big[:8])]
+        f"{k} {value(before, std_before, k)} → {value(after, std_after, k)}"
+        for k in big[:8])]
 
 
 def text(d) -> str:
@@ -198,7 +208,8 @@ def text(d) -> str:
     lines += _modes_table(d.fit_before, "fit before")
     if d.fit_after is not None:
         lines += _modes_table(d.fit_after, "fit after")
-        lines += _coefficients(d.alpha_before, d.alpha_after, "α (stiffness)")
+        lines += _coefficients(d.alpha_before, d.alpha_after, "α (stiffness)",
+                               d.std_before.get("alpha"), d.std_after.get("alpha"))
     lines += [f"  note: {n}" for n in d.notes]
     lines.append(f"  ({d.seconds:.2f} s)")
     return "\n".join(lines)

@@ -185,7 +185,8 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
                  for n, v in sorted(forces.items(), key=lambda kv: -kv[1])[:5]]
     alpha0, gamma0 = _element_coefficients(ctx, naive)
     out = Diagnosis(mismatch, False, "no mismatch beyond noise", [], location, before, None,
-                    alpha0, alpha0, gamma0, gamma0, noise=dict(ctx.noise.source),
+                    alpha0, alpha0, gamma0, gamma0, _element_std(ctx, naive),
+                    _element_std(ctx, naive), noise=dict(ctx.noise.source),
                     model=ctx.model.name, residual_map=forces)
     if naive.misfit.dof < 10:
         out.notes.append(f"the measured modes leave about {naive.misfit.dof:.0f} degrees of "
@@ -204,6 +205,7 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     alpha1, gamma1 = _element_coefficients(ctx, current)
     out.fit_after = ctx.report(current, current_held)
     out.alpha_after, out.gamma_after = alpha1, gamma1
+    out.std_after = _element_std(ctx, current)
     worse = held0 and sum(p.deviance for p in current_held) >= sum(p.deviance for p in held0)
     if not beyond_noise(ctx, current, current_held) and not worse:
         out.explained, out.verdict, out.effects = True, "explained", effects
@@ -485,6 +487,12 @@ def _change(ctx: Context, a: Fit, b: Fit) -> float:
         c = cov[x.measured] + 1e-30 * np.eye(2)
         worst = max(worst, float(np.sqrt(d @ np.linalg.solve(c, d))))
     return worst
+
+
+def _element_std(ctx: Context, f: Fit) -> dict[str, dict[str, float]]:
+    """1σ of the model's own α and γ in fit ``f`` (its first-order covariance)."""
+    return {"alpha": {k: f.std_of("stiffness", k) for k in ctx.base_model.stiffness.names},
+            "gamma": {k: f.std_of("damping", k) for k in ctx.base_model.damping.names}}
 
 
 def _element_coefficients(ctx: Context, f: Fit) -> tuple[dict[str, float], dict[str, float]]:
