@@ -41,17 +41,19 @@ def beam_updates(repeat: int) -> None:
     model, modes, truth = beam()
     truth = {"alpha": truth["alpha"], "gamma": truth["gamma"]}
     sk = model_modes(model, 4, family="bending", **truth)  # masses exact: a fair comparison
+    light = {"alpha": truth["alpha"], "gamma": {e: 0.02 for e in truth["gamma"]}}
+    lk = model_modes(model, 4, family="bending", **light)  # ζ 0.3–8 %, not 7–27 %
     base = beam_baseline()
     params = Parameters.of(model, ("stiffness", "damping"))
     A, b = constraint_rows(model, params, None, None)
     print("== paper beam (30 DOFs), stiffness+damping (20 unknowns), masses fixed")
-    for label, dofs, n in (("4 complete modes", None, 4), ("2 complete modes", None, 2),
-                           ("4 modes, 10 transverse DOFs", [f"n{k}.uy" for k in range(1, 11)],
-                            4),
-                           ("1 mode, 10 transverse DOFs", [f"n{k}.uy" for k in range(1, 11)],
-                            1)):
+    uy = [f"n{k}.uy" for k in range(1, 11)]
+    for label, dofs, n, case, true in (
+            ("4 complete modes", None, 4, sk, truth), ("2 complete modes", None, 2, sk, truth),
+            ("1 mode, 10 transverse DOFs", uy, 1, sk, truth),
+            ("4 modes, 10 uy, light damping", uy, 4, lk, light)):
         index = np.arange(model.ndof) if dofs is None else model.dof_indices(dofs)
-        meas = Measurement.of(sk.eigenvalues[:n], sk.shapes[index][:, :n], index)
+        meas = Measurement.of(case.eigenvalues[:n], case.shapes[index][:, :n], index)
         method = "complete" if dofs is None else "dynamic"
         t_bare, _ = median_time(lambda m=meas, k=method: solve_cmcm(
             base, m, params, A, b, k, "none"), repeat)
@@ -63,8 +65,8 @@ def beam_updates(repeat: int) -> None:
         print(f"  {label:<28} CMCM alone {t_bare * 1e3:7.3f} ms; with its std and fit test "
               f"{t_cmcm * 1e3:7.3f} ms ({t_cmcm / t_bare:.1f}×); maximum likelihood "
               f"{t_ml * 1e3:7.3f} ms ({rm.evaluations} model evaluations), warm-started "
-              f"{t_warm * 1e3:6.3f} ms; max |error| {max_error(r, truth):.1e} / "
-              f"{max_error(rm, truth):.1e}")
+              f"{t_warm * 1e3:6.3f} ms; max |error| {max_error(r, true):.1e} / "
+              f"{max_error(rm, true):.1e}")
     t, _ = median_time(lambda: prepare(model, n_modes=10, family="bending"), repeat)
     print(f"  baseline precompute (10 bending modes): median {t * 1e3:.3f} ms")
 

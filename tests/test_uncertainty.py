@@ -131,3 +131,17 @@ def test_chi2_refuses_a_model_that_lacks_the_physics(beam):
     r = update(base, est)
     assert not r.success and not r.fit_ok and r.p_value < 1e-6, r.message
     assert r.chi2 > 10 * r.chi2_dof
+
+
+def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
+    """The 'cmcm' estimator's std (first-order propagation through the cross equations)
+    matches its Monte-Carlo scatter; the default maximum likelihood is more precise."""
+    model, base, modes, alpha = beam
+    estimates = draws(model, modes, list(model.dofs), LEVELS, 60, seed=12)
+    cm = [update(base, e, estimator="cmcm") for e in estimates[:60]]
+    ml = [update(base, e) for e in estimates[:20]]
+    for e in ("e2", "e4", "e6"):
+        scatter = np.std([r.alpha[e] for r in cm], ddof=1)
+        stated = np.mean([r.std["alpha"][e] for r in cm])
+        assert stated == pytest.approx(scatter, rel=0.35), e
+        assert np.mean([r.std["alpha"][e] for r in ml]) < 0.7 * stated

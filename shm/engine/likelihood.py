@@ -38,6 +38,9 @@ POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 NEWTON_STEPS = 8
 NEWTON_TOL = 1e-12  # a Newton step of relative size δ leaves an error of about δ²
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
+STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
+POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
+MAX_STEP = 0.5  # no step changes a coefficient x by more than this × max(1, |x|)
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
 
 
@@ -302,6 +305,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     xc = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
     pm = ParameterizedModel(model, entries)
     z = null.T @ (np.asarray(x0, float) - xc)
+    floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
     r, J = lik.evaluate(xc + null @ z)
     J = J @ null
@@ -310,13 +314,20 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     normal = _Normal(J, r)
     while evaluations < max_evaluations:
         step, predicted = normal.step(damping)
-        if predicted <= tol:
+        x = xc + null @ z
+        while np.any(np.abs(null @ step) > MAX_STEP * np.maximum(1.0, np.abs(x))):
+            damping, grow = max(damping, 1e-9) * grow, 2 * grow  # a trust region: no step
+            step, predicted = normal.step(damping)  # moves a coefficient by more than half
+        if predicted <= tol:  # itself (or 0.5)
             converged, message = True, f"the next step lowers T by {predicted:.2g} ≤ {tol:g}"
             break
         saved = lik.modes.copy()
         evaluations += 1
+        trial = xc + null @ (z + step)
         try:
-            r_new, J_new = lik.evaluate(xc + null @ (z + step))
+            if np.any(trial <= floor):  # an element without stiffness or mass: not a model
+                raise np.linalg.LinAlgError("a coefficient left its physical range")
+            r_new, J_new = lik.evaluate(trial)
             gain = (r @ r - r_new @ r_new) / predicted  # actual over predicted decrease
         except np.linalg.LinAlgError:
             gain = -1.0
@@ -328,12 +339,11 @@ def refine(model: Model, measured: Measurement, noise: Noise,
         else:
             lik.modes = saved
             damping, grow = damping * grow, 2 * grow
-    if converged:  # the last Gauss–Newton step, to first order
-        delta = normal.step(0.0)[0]
-        z, r = z + delta, r + J @ delta
+    delta = normal.step(0.0)[0]
+    if converged and np.max(np.abs(null @ delta), initial=0.0) <= POLISH_LIMIT:
+        z, r = z + delta, r + J @ delta  # the last Gauss–Newton step, to first order
     covariance = null @ normal.inverse() @ null.T
-    keep = normal.keep
-    rank = int(np.count_nonzero(keep))
+    rank = int(np.count_nonzero(normal.moves))
     dof = 2 * int(np.count_nonzero(lik.informative)) - rank
     return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
                       converged, message, lik.modes.lam.copy(), lik.modes.phi.copy(), r)
@@ -349,13 +359,15 @@ class _Normal:
         self.scale = np.where(scale > 0, scale, 1.0)
         Js = J / self.scale
         self.s2, self.v = np.linalg.eigh(Js.T @ Js)
-        self.keep = self.s2 > 1e-20 * (self.s2.max() if len(self.s2) else 0.0)
+        top = self.s2.max() if len(self.s2) else 0.0
+        self.keep = self.s2 > 1e-20 * top  # for the covariance: huge where barely determined
+        self.moves = self.s2 > STEP_RCOND**2 * top  # directions a step may move along
         self.g = self.v.T @ (Js.T @ r)
 
     def step(self, damping: float) -> tuple[np.ndarray, float]:
         """argmin ‖r + Jδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and the
         decrease of ‖r + Jδ‖² it predicts."""
-        s2 = np.where(self.keep, self.s2, np.inf)
+        s2 = np.where(self.moves, self.s2, np.inf)
         top = self.s2.max() if len(self.s2) else 0.0
         y = -self.g / (s2 + damping * top)
         step = (self.v @ y) / self.scale

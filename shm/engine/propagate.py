@@ -198,11 +198,12 @@ def fixed_shape_noise_covariance(phi: np.ndarray, weights: np.ndarray, matrices,
     """NNᵀ of :func:`noise_map` for shapes completed by a fixed map (complete, SEREP, Guyan),
     all modes at once: per mode, the complex map A = W Φᵀ Q(λ) T of the shape noise gives the
     block [[Re H, −Im H], [Im H, Re H]] with H = A diag(σ²/2) Aᴴ, plus the eigenvalue terms."""
-    K, C, M = (a.toarray() if hasattr(a, "toarray") else np.asarray(a) for a in matrices)
+    K, C, M = matrices  # dense, or sparse for a large model: only products with Φ are formed
     lam = measured.eigenvalues
     ni, nj = phi.shape[1], measured.n
     w = np.asarray(weights).reshape(ni, nj)
-    pk, pc, pm = phi.T @ K, phi.T @ C, phi.T @ M  # (Nᵢ, ndof)
+    pk, pc, pm = (np.asarray(X @ phi).T for X in (K, C, M))  # ΦᵀX (Nᵢ, ndof), X symmetric
+    dq = w.T * ((pc @ shapes).T + 2 * lam[:, None] * (pm @ shapes).T)  # W Φᵀ(C + 2λM)φ
     if transform is not None:
         pk, pc, pm = pk @ transform, pc @ transform, pm @ transform
     else:
@@ -210,7 +211,6 @@ def fixed_shape_noise_covariance(phi: np.ndarray, weights: np.ndarray, matrices,
     A = (pk[None] + lam[:, None, None] * pc[None] + (lam**2)[:, None, None] * pm[None])
     A = A * w.T[:, :, None] * (noise.std_shape.T / np.sqrt(2))[:, None, :]  # (Nⱼ, Nᵢ, m)
     H = A @ A.conj().transpose(0, 2, 1)  # shapes
-    dq = w.T * ((phi.T @ C @ shapes).T + 2 * lam[:, None] * (phi.T @ M @ shapes).T)
     g = dq[:, :, None] * (eigenvalue_derivatives(lam) * np.column_stack(
         [noise.std_frequency_hz, noise.std_damping_ratio]))[:, None, :]  # (Nⱼ, Nᵢ, 2)
     parts = np.concatenate([g.real, g.imag], axis=1)  # (Nⱼ, 2Nᵢ, 2)

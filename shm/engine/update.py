@@ -31,7 +31,7 @@ from shm.engine.cmcm import (
 from shm.engine.joint import JointProblem
 from shm.engine.likelihood import Refinement, refine
 from shm.engine.measurement import Measurement, Noise
-from shm.engine.modal import Modes, mac, model_modes, pair_modes
+from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
 from shm.engine.noise import combine
 from shm.engine.propagate import (
@@ -337,6 +337,9 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         elif not ref.converged:
             problems.append(f"the maximum-likelihood refinement did not converge in "
                             f"{ref.evaluations} evaluations ({ref.message})")
+        elif ref.rank < sol.solve.n_free:
+            problems.append(f"the measured frequencies, damping ratios and shapes determine "
+                            f"{ref.rank} of the {sol.solve.n_free} free coefficients")
     if ref is not None:
         x, cov, chi2, dof = ref.x, ref.covariance, ref.chi2, float(ref.dof)
         p = _tail(chi2, dof, noise.dof)
@@ -344,8 +347,8 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         x, cov, chi2, dof, p = _cmcm_statistics(sol, meas, noise, params, A)
     assumed = any(v == "assumed" for v in noise.source.values())
     scale = chi2 / dof if assumed and 0 < dof < chi2 else 1.0  # the noise levels are a guess:
-    fit_ok = not (significance > 0 and (chi2 > ASSUMED_NOISE_LIMIT * dof if assumed  # the fit
-                                        else p < significance))  # scales them
+    fit_ok = not (significance > 0 and dof > 0 and (  # no test without degrees of freedom
+        chi2 > ASSUMED_NOISE_LIMIT * dof if assumed else p < significance))  # the fit scales
     if not fit_ok:
         limit = (f"χ²/ν above {ASSUMED_NOISE_LIMIT:g}, the limit for assumed noise" if assumed
                  else f"p = {p:.2g} < {significance:g}")
@@ -388,7 +391,8 @@ def _cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params:
     shapes the final least-squares solve's own SVD gives J⁺ and the residual's projector."""
     mdl = sol.baseline.model
     split = params.split(sol.x)
-    mats = mdl.dense_matrices(split["alpha"], split["beta"], split["gamma"])
+    mats = (mdl.dense_matrices if mdl.ndof <= DENSE_LIMIT else mdl.matrices)(
+        split["alpha"], split["beta"], split["gamma"])
     phi = sol.baseline.test_vectors
     if sol.expansion == "dynamic":  # the expansion moves with x: the joint problem's Jacobian
         N = noise_map(phi, sol.weights, mats, meas, noise, sol.shapes, "dynamic")
