@@ -59,9 +59,10 @@ def beam_updates(repeat: int) -> None:
             base, m, params, A, b, k, "none"), repeat)
         t_cmcm, r = median_time(lambda m=meas: update(base, m, weighting="none",
                                                       estimator="cmcm"), repeat)
-        t_ml, rm = median_time(lambda m=meas: update(base, m), repeat)
+        t_ml, rm = median_time(lambda m=meas: update(base, m, weighting="none"), repeat)
         warm = dict(zip(rm.labels, rm.x, strict=True))
-        t_warm, _ = median_time(lambda m=meas, w=warm: update(base, m, initial=w), repeat)
+        t_warm, _ = median_time(lambda m=meas, w=warm: update(base, m, initial=w,
+                                                            weighting="none"), repeat)
         print(f"  {label:<28} CMCM alone {t_bare * 1e3:7.3f} ms; with its std and fit test "
               f"{t_cmcm * 1e3:7.3f} ms ({t_cmcm / t_bare:.1f}×); maximum likelihood "
               f"{t_ml * 1e3:7.3f} ms ({rm.evaluations} model evaluations), warm-started "

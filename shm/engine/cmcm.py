@@ -23,7 +23,7 @@ from shm.engine import expansion as ex
 from shm.engine.basis import Projector
 from shm.engine.joint import JointProblem, solve_joint
 from shm.engine.measurement import Measurement
-from shm.engine.modal import Modes, real_modes, with_families
+from shm.engine.modal import DENSE_LIMIT, Modes, real_modes, with_families
 from shm.engine.model import COEFFICIENT, FAMILIES, Model
 from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
@@ -195,8 +195,10 @@ class CmcmSolution:
 
 def expansion_method(expansion: str, complete: bool, ndof: int, measured: int) -> str:
     """The expansion a request means: 'auto' → 'complete' when every DOF is measured, else
-    'dynamic'; an unknown name or 'complete' on a DOF subset is a :class:`ShmError`."""
-    method = ("complete" if complete else "dynamic") if expansion == "auto" else expansion
+    'dynamic' (dense models) or 'serep' (above :data:`DENSE_LIMIT` DOFs); an unknown name or
+    'complete' on a DOF subset is a :class:`ShmError`."""
+    subset = "dynamic" if ndof <= DENSE_LIMIT else "serep"
+    method = ("complete" if complete else subset) if expansion == "auto" else expansion
     if method not in ex.METHODS:
         raise ShmError(f"unknown expansion {method!r} (use {', '.join(ex.METHODS)} or auto)",
                        "expansion")

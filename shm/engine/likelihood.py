@@ -254,6 +254,8 @@ class Likelihood:
         self.informative = s > floor  # entries that carry data
         self.w = np.sqrt(2.0) / np.maximum(s, floor)  # Re and Im each have std s/√2
         self.y = self.w * measured.shapes
+        index = measured.dof_index  # every DOF in model order: a view, not a copy
+        self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         md = self.modes
@@ -272,7 +274,7 @@ class Likelihood:
         j_f = da / (2 * np.pi * self.sf[:, None])
         r_z = (-lam.real / a - self.z) / self.sz
         j_z = (-dlam.real / a[:, None] + (lam.real / a**2)[:, None] * da) / self.sz[:, None]
-        m = self.measured.dof_index
+        m = self.rows
         v = self.w * md.phi[m]  # (m, Nⱼ)
         vv = np.sum(np.abs(v) ** 2, axis=0)
         c = np.sum(v.conj() * self.y, axis=0) / vv
@@ -343,7 +345,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     if converged and np.max(np.abs(null @ delta), initial=0.0) <= POLISH_LIMIT:
         z, r = z + delta, r + J @ delta  # the last Gauss–Newton step, to first order
     covariance = null @ normal.inverse() @ null.T
-    rank = int(np.count_nonzero(normal.moves))
+    rank = int(np.count_nonzero(normal.keep))
     dof = 2 * int(np.count_nonzero(lik.informative)) - rank
     return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
                       converged, message, lik.modes.lam.copy(), lik.modes.phi.copy(), r)

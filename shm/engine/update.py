@@ -268,13 +268,20 @@ def update(model: Model | Baseline,
             step = again  # under a misfit, the better of the two fits
     sol, ref = step.sol, step.ref
     coeffs = params.split(step.x)
-    std = params.split(np.sqrt(np.clip(np.diag(step.cov), 0, None)))
     notes = [f"std scaled by √(χ²/ν) = {np.sqrt(step.scale):.3g}"] if step.scale > 1 else []
+    sd = np.sqrt(np.clip(np.diag(step.cov), 0, None))
+    vague = [f"{lab} (std {v:.2g})" for lab, v in zip(params.labels, sd, strict=True)
+             if v > UNDETERMINED_STD]
+    if vague:
+        notes.append("not determined by these modes: " + ", ".join(vague))
+    if step.dof <= 0:
+        notes.append("no degrees of freedom are left to test the fit")
     return UpdateResult(
-        alpha=coeffs["alpha"], beta=coeffs["beta"], gamma=coeffs["gamma"], std=std, x=step.x,
+        alpha=coeffs["alpha"], beta=coeffs["beta"], gamma=coeffs["gamma"],
+        std=params.split(sd), x=step.x,
         labels=params.labels, solve=sol.solve, success=not step.problems,
-        message="; ".join(step.problems) or "; ".join(
-            [_fits(step.chi2, step.dof, step.p, noise), *notes]),
+        message="; ".join([*step.problems, *notes] if step.problems else
+                          [_fits(step.chi2, step.dof, step.p, noise), *notes]),
         estimator="ml" if ref is not None else "cmcm", fit_ok=step.fit_ok,
         problems=tuple(step.problems), expansion=sol.expansion, iterations=sol.iterations,
         n_equations=sol.n_equations, chi2=step.chi2, chi2_dof=step.dof, p_value=step.p,
