@@ -174,12 +174,12 @@ class Service:
                                                         m.cfg.detection, state), counts)
         if self.cfg.rerun.history:
             self.drawer.add(list(self.store.records(structure)), {})
-        self.fleet.claim(structure)
         key = self.cfg.key(structure, "modal")
         self.links[structure] = Link(self.session, self.cfg.key_prefix, structure).open(
             self._answer(structure), intake=lambda: self._subscribe(key),
             control=self._control(structure))
-        self._refresh_state(structure)  # after the link: the state names it as owned
+        self._refresh_state(structure)  # the restored state, naming it as owned, before the
+        self.fleet.claim(structure)  # owner token tells the others
         if self.cfg.recovery.enabled:
             catch_up(self.session, key, self._on_sample, CATCH_UP)
 
