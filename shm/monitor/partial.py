@@ -1,14 +1,14 @@
 """Charting estimates in which one configured mode did not pair.
 
 The charts learn each element's α and γ from updates on all configured modes. An update on
-one mode fewer reads the same state differently: another bias (leaving the fourth bending
-mode out shifts the paper beam's tip by −0.14 ± 0.19, `benchmarks/bench_detection.py`) and
-more scatter. Over the baseline period every complete estimate is therefore also updated with
-each mode left out in turn; the mean difference Δₖ = α₋ₖ − α (per element and coefficient)
-and its scatter are learned with the charts. After it, an estimate missing mode k is charted
-as α₋ₖ − Δₖ for the elements whose difference scatters by at most ``MAX_EXTRA`` of the
-chart's own σ (the others are left out of that estimate), so that a mode dropping out now
-and then neither blinds the charts nor moves them.
+one mode fewer reads the same state differently: another offset (leaving the fourth bending
+mode out shifts the paper beam's tip by +0.04 ± 0.12 at the translations,
+`benchmarks/bench_detection.py`) and more scatter. Over the baseline period every complete
+estimate is therefore also updated with each mode left out in turn; the mean difference
+Δₖ = α₋ₖ − α (per element and coefficient) and its scatter are learned with the charts. After
+it, an estimate missing mode k is charted as α₋ₖ − Δₖ for the elements whose difference
+scatters by at most ``MAX_EXTRA`` of the chart's own σ (the others are left out of that
+estimate), so that a mode dropping out now and then neither blinds the charts nor moves them.
 """
 
 from __future__ import annotations
