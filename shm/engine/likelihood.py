@@ -36,7 +36,7 @@ from shm.engine.model import Model
 
 POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 NEWTON_STEPS = 8
-NEWTON_TOL = 1e-12  # a Newton step of relative size δ leaves an error of about δ²
+NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
 STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large

@@ -38,6 +38,7 @@ class Entry:
     time: str
     estimate: ModalEstimate
     values: dict[str, dict[str, float]] | None = None
+    fit: tuple[float, float] | None = None  # the update's own fit test: (p-value, χ²/ν)
 
 
 @dataclass

@@ -85,6 +85,7 @@ class Advisor:
         # transient
         self.window: deque[Entry] = deque(maxlen=max(4 * cfg.window, 24))
         self.held: list[HeldAlert] = []
+        self.ready: list[CheckResult] = []  # checks that needed no computation, to apply
         self.pending: DiagnosisJob | None = None
         self.checking = False
         self.last_check = -math.inf
@@ -165,8 +166,14 @@ class Advisor:
             self._diagnose("periodic", list(self.window)[-self.cfg.window:])
 
     def _check(self, entry: Entry, now: bool = False) -> None:
-        """Submit a misfit check of ``entry`` (``now``: computed at once on this thread, for
-        an estimate whose alarm waits for it; otherwise at most one in flight)."""
+        """Check ``entry``'s misfit: the update's own χ² test when the entry carries it (taken
+        at once, nothing to compute); else submit a misfit check (``now``: computed at once on
+        this thread, for an estimate whose alarm waits for it; otherwise one in flight)."""
+        if entry.fit is not None:
+            self.last_check = time.monotonic()
+            self.ready.append(CheckResult(self.name, self.generation, entry.sequence,
+                                          entry.fit[0], entry.fit[1], 0.0, None, now))
+            return
         if self.checking and not now:
             self.counters["checks_skipped"] += 1
             return

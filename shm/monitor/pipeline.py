@@ -310,7 +310,9 @@ class Pipeline:
                 entry = at_reference(entry, comp.relation, comp.cfg.channel)
             values = {k: dict(v) for k, v in feed[-1].coefficients.items()} \
                 if feed and feed[-1].sequence == record["sequence"] else None
-            adv.observe(Entry(record["sequence"], record["time"], entry, values),
+            test = record.get("fit_test") or {}
+            fit = (test["p_value"], test["chi2"] / test["dof"]) if test.get("dof") else None
+            adv.observe(Entry(record["sequence"], record["time"], entry, values, fit),
                         learning and not det.learning)
         record["detection"] = {"charted": note is None, "note": note,
                                "learning": det.learning, "estimates_charted": det.used}
@@ -380,7 +382,10 @@ class Pipeline:
             return []
         outs: dict[str, Advice] = {}
         checks, diagnoses = self.workers
-        for r in checks.take():
+        ready = [r for adv in self.advisors.values() for r in adv.ready]
+        for adv in self.advisors.values():
+            adv.ready = []
+        for r in ready + checks.take():
             if r.structure in self.advisors:
                 outs.setdefault(r.structure, Advice()).extend(
                     self.advisors[r.structure].checked(r, self.detectors[r.structure]))
