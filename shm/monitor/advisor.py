@@ -4,13 +4,14 @@ physics the model leaves out, and keep the element alarms it explains from going
 Per structure, on the service's worker thread (the computations run on their own workers,
 :mod:`shm.monitor.checks`):
 
-1. **Check.** Charted estimates get a misfit check — the model's own stiffness+damping fit
-   against the estimate's stated noise (p-value) — at most one in flight per structure, at
-   least ``check_interval`` apart, and at once for an estimate that raised an alarm.
-2. **Hold.** A raised alarm waits for the check of its estimate, computed at once on the
-   worker thread: within noise, the elements' own α and γ explain the data and the alarm goes
-   out (about 10 ms later); beyond noise, it waits for the diagnosis (at most
-   ``hold_seconds``).
+1. **Check.** Every charted estimate's misfit is checked: its own update's χ² test of the
+   model's stiffness+damping fit against the estimate's stated noise (p-value), taken at once.
+   (Entries without one get the diagnosis's own fit as a check, computed on the check worker:
+   at most one in flight per structure, at least ``check_interval`` apart, and at once for an
+   estimate that raised an alarm.)
+2. **Hold.** A raised alarm waits for the check of its estimate: within noise, the elements'
+   own α and γ explain the data and the alarm goes out in the same round; beyond noise, it
+   waits for the diagnosis (at most ``hold_seconds``).
 3. **Diagnose** (:func:`shm.diagnosis.search.diagnose` on a window of recent estimates) after
    ``persistence`` consecutive checks beyond noise, for a held alarm beyond noise, at the end of
    the baseline period (commissioning) and every ``rediagnose_every`` charted estimates.
