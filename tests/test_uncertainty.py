@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_properties import chains
 
-from shm.engine import generate
 from shm.engine.cmcm import prepare
 from shm.engine.modal import model_modes
-from shm.engine.model import load_model, model_from_dict
+from shm.engine.model import load_model
 from shm.engine.update import update
 from shm.simulate.estimates import NoiseLevels, add_noise, stated_estimate
 
@@ -30,22 +30,10 @@ def draws(model, modes, dofs, levels, n, seed):
     return out
 
 
-@st.composite
-def chains(draw):
-    n = draw(st.integers(3, 6))
-    masses = draw(st.lists(st.floats(1.0, 20.0), min_size=n, max_size=n))
-    k = draw(st.lists(st.floats(0.5, 5.0), min_size=n, max_size=n))
-    c = draw(st.lists(st.floats(0.01, 0.05), min_size=n, max_size=n))
-    model = model_from_dict(generate.chain(masses, k, c))
-    alpha = {e: draw(st.floats(-0.2, 0.2)) for e in model.stiffness.names}
-    gamma = {e: draw(st.floats(-0.3, 0.3)) for e in model.damping.names}
-    return model, alpha, gamma
-
-
 @settings(max_examples=6, deadline=None)
 @given(chains(), st.integers(0, 2**16))
 def test_reported_std_matches_the_monte_carlo_scatter_on_random_chains(case, seed):
-    model, alpha, gamma = case
+    model, alpha, _beta, gamma = case  # the property tests' random chains; masses exact
     modes = model_modes(model, alpha=alpha, gamma=gamma)
     truth = np.array([alpha[e] for e in model.stiffness.names]
                      + [gamma[e] for e in model.damping.names])
