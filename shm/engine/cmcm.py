@@ -28,9 +28,6 @@ from shm.engine.model import COEFFICIENT, FAMILIES, Model
 from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
 
-SYMBOLS = {v: k for k, v in COEFFICIENT.items()}  # alpha → stiffness, …
-
-
 # ----------------------------------------------------------------------------- baseline
 
 @dataclass(frozen=True)

@@ -88,8 +88,10 @@ def statistics(r: np.ndarray, J: np.ndarray, N: np.ndarray, noise_dof: float = n
 
 
 def gram_tail_probability(T: float, gram: np.ndarray, noise_dof: float = np.inf) -> float:
-    """:func:`tail_probability` for Q = ξᵀGξ, its cumulants from traces of G (no
-    eigen-decomposition): κ₁ = tr G, κ₂ = 2 tr G², κ₃ = 8 tr G³."""
+    """P(Q > T) for Q = ξᵀGξ, ξ ~ N(0, I): Pearson's three-cumulant χ², which keeps the
+    heavier tail when a few noise directions dominate, its cumulants from traces of G (no
+    eigen-decomposition: κ₁ = tr G, κ₂ = 2 tr G², κ₃ = 8 tr G³); with an estimated noise level
+    (``noise_dof``), the F distribution of the two-cumulant approximation when that is larger."""
     top = float(np.abs(gram).max(initial=0.0))
     if top <= 0:
         return 0.0 if T > 0 else 1.0
@@ -97,18 +99,6 @@ def gram_tail_probability(T: float, gram: np.ndarray, noise_dof: float = np.inf)
     g2 = g @ g
     return _pearson(T / top, float(np.trace(g)), 2 * float(np.trace(g2)),
                     8 * float(np.sum(g2 * g.T)), noise_dof)
-
-
-def tail_probability(T: float, mu: np.ndarray, noise_dof: float = np.inf) -> float:
-    """P(Q > T) for Q = Σ μₖχ²₁: Pearson's three-cumulant χ², which keeps the heavier tail
-    when a few noise directions dominate; with an estimated noise level (``noise_dof``), the
-    F distribution of the two-cumulant approximation when that is larger."""
-    mu = np.clip(np.asarray(mu, float), 0.0, None)
-    top = mu.max(initial=0.0)
-    if top <= 0:
-        return 0.0 if T > 0 else 1.0
-    mu = mu / top
-    return _pearson(T / top, mu.sum(), 2 * np.sum(mu**2), 8 * np.sum(mu**3), noise_dof)
 
 
 def _pearson(t: float, k1: float, k2: float, k3: float, noise_dof: float) -> float:
