@@ -94,15 +94,27 @@ class Family:
                                                             self.dense_stack(), 1)
 
     def times(self, vector: np.ndarray) -> np.ndarray:
-        """[X₁v, …, Xₙv] as columns (ndof, n), vectorized over elements: what modal
-        sensitivities need, without forming one matrix per parameter."""
+        """[X₁v, …, Xₙv] as columns (ndof, n): one sparse product with every element's matrix
+        scattered to (row, parameter) — what modal sensitivities need, without forming one
+        matrix per parameter. ``vector`` (ndof, k) gives (ndof·n, k), rows (dof, parameter)."""
+        if "times" not in self._cache:
+            rows, cols, vals = [], [], []
+            for b in self.blocks:
+                n, d = b.dofs.shape
+                r = np.repeat(b.dofs, d, axis=1)  # (n, d·d): global row of entry (a, c)
+                c = np.tile(b.dofs, (1, d))
+                g = np.broadcast_to(b.group[:, None], r.shape)
+                keep = (r >= 0) & (c >= 0) & (g >= 0)
+                rows.append((r * self.n + g)[keep])
+                cols.append(c[keep])
+                vals.append(b.mats.reshape(n, d * d)[keep])
+            rows, cols, vals = (np.concatenate(a) if a else np.zeros(0)
+                                for a in (rows, cols, vals))
+            self._cache["times"] = sp.csr_array(
+                (vals, (rows.astype(int), cols.astype(int))), shape=(self.ndof * self.n, self.ndof))
         v = np.asarray(vector)
-        out = np.zeros((self.ndof + 1, self.n + 1), np.result_type(v, float))
-        for b in self.blocks:
-            local = np.einsum("nab,nb->na", b.mats, _gather(v[:, None], b.dofs)[..., 0])
-            rows = np.where(b.dofs >= 0, b.dofs, self.ndof)
-            np.add.at(out, (rows, np.broadcast_to(b.group[:, None], rows.shape)), local)
-        return out[: self.ndof, : self.n]
+        out = self._cache["times"] @ v  # rows (dof, parameter); columns as v's
+        return out.reshape(self.ndof, self.n) if v.ndim == 1 else out
 
     def sizes(self) -> np.ndarray:
         """Physical size of each parameter (sum over its elements), e.g. its mass."""

@@ -74,10 +74,14 @@ class Refinement:
 class ParameterizedModel:
     """K', C', M' for coefficients x over ``entries``, and the derivative terms (∂Q/∂xₖ)φ."""
 
-    def __init__(self, model: Model, entries: tuple[tuple[str, str], ...]):
+    def __init__(self, model: Model, entries: tuple[tuple[str, str], ...],
+                 rows: np.ndarray | None = None):
         self.model, self.entries = model, entries
+        self.rows = rows  # large models keep ∂φ/∂x at these DOFs only (the measured ones)
         self.power = np.array([POWER[f] for f, _ in entries], int)
         self.index = [(f, model.family(f).names.index(n)) for f, n in entries]
+        families = list(dict.fromkeys(f for f, _ in self.index))  # entries come family by family
+        self.columns = [(f, [k for g, k in self.index if g == f]) for f in families]
         self.dense = model.ndof <= DENSE_LIMIT
         self.stack = None
         if self.dense:
@@ -97,14 +101,13 @@ class ParameterizedModel:
         if self.stack is not None:
             p, n, _ = self.stack.shape
             xphi = (self.stack.reshape(p * n, n) @ phi).reshape(p, n, -1).transpose(2, 1, 0)
-        else:
-            times = {}
-            for f, _ in self.index:
-                if f not in times:
-                    fam = self.model.family(f)
-                    times[f] = np.stack([fam.times(phi[:, j]) for j in range(phi.shape[1])])
-            xphi = np.stack([times[f][:, :, k] for f, k in self.index], axis=2) if self.index \
-                else np.zeros((phi.shape[1], phi.shape[0], 0))
+        else:  # per family one sparse product for every mode at once, its columns picked
+            parts = []
+            for f, ks in self.columns:
+                t = self.model.family(f).times(phi)  # (ndof·n_f, Nⱼ) → (Nⱼ, ndof, n_f)
+                parts.append(t.reshape(phi.shape[0], -1, phi.shape[1])[:, ks].transpose(2, 0, 1))
+            xphi = np.concatenate(parts, axis=2) if parts else \
+                np.zeros((phi.shape[1], phi.shape[0], 0), complex)
         return xphi * lam[:, None, None] ** self.power[None, None, :]
 
 
@@ -130,11 +133,12 @@ class Modes:
 
     def predict(self, x: np.ndarray) -> None:
         """First-order prediction at ``x`` from the last derivatives (Newton then has little
-        left to do)."""
+        left to do; of a large model's shapes only the measured entries are derived)."""
         if self.x is not None and self.dlam is not None:
             dx = x - self.x
             self.lam = self.lam + self.dlam @ dx
-            self.phi = self.phi + self.dphi @ dx
+            if self.dphi.shape[0] == self.phi.shape[0]:
+                self.phi = self.phi + self.dphi @ dx
 
 
 def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
@@ -182,7 +186,8 @@ def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
 def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
     """Mode by mode, one sparse LU of the bordered matrix per Newton step."""
     n, nj = modes.phi.shape
-    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((n, nj, len(x)), complex)
+    rows = np.arange(n) if pm.rows is None else pm.rows
+    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((len(rows), nj, len(x)), complex)
     for j in range(nj):
         for _ in range(NEWTON_STEPS):
             lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
@@ -200,7 +205,7 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
         if derivatives:
             d = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1])[0]
             sol = lu.solve(np.vstack([-d, np.zeros((1, d.shape[1]))]).astype(complex))
-            dlam[j], dphi[:, j] = sol[n], sol[:n]
+            dlam[j], dphi[:, j] = sol[n], sol[rows]
     if derivatives:
         modes.dlam, modes.dphi = dlam, dphi
 
@@ -279,7 +284,8 @@ class Likelihood:
         vv = np.sum(np.abs(v) ** 2, axis=0)
         c = np.sum(v.conj() * self.y, axis=0) / vv
         r = c * v - self.y
-        dv = self.w[:, :, None] * md.dphi[m]  # (m, Nⱼ, p)
+        dphi = md.dphi if self.pm.rows is not None else md.dphi[m]  # at the measured DOFs
+        dv = self.w[:, :, None] * dphi  # (m, Nⱼ, p)
         along = np.einsum("mj,mjk->jk", v.conj(), dv) / vv[:, None]
         jac = c[None, :, None] * (dv - v[:, :, None] * along[None])  # Kaufman's projection
         r_s = np.concatenate([r.real.T.ravel(), r.imag.T.ravel()])
@@ -305,7 +311,8 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
     xc = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
-    pm = ParameterizedModel(model, entries)
+    pm = ParameterizedModel(model, entries, None if model.ndof <= DENSE_LIMIT
+                            else measured.dof_index)
     z = null.T @ (np.asarray(x0, float) - xc)
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
