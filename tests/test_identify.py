@@ -445,3 +445,25 @@ def test_cli_simulate_recordings(tmp_path, capsys):
         assert list(data["channels"]) == dofs and data["data"].shape == (2000, 3)
     assert main(["simulate-recordings", "paper-beam", "-o", str(path), "--alpha", "e4"]) == 2
     assert "ID=VALUE" in capsys.readouterr().err
+
+
+def test_stated_shape_std_matches_the_true_shape_error():
+    """The bootstrap's per-entry shape std against the truth over independent records (the
+    chain, 10 min each at 50 Hz, 5 % sensor noise): the rms error of every mode within a factor
+    1.5 of its stated std; the estimate carries it (relative, per mode and channel)."""
+    K, C, M = chain()
+    _, phi = exact_modes(K, C, M)
+    model = ambient_model(K, C, M, DOFS, 50.0, inputs=["m1.ux", "m3.ux", "m5.ux"])
+    errors, stated = [], []
+    for seed in range(8):
+        result = identify(simulate(model, 600.0, 5.0, seed=100 + seed))
+        assert len(result.modes) == 5
+        errors.append([np.sqrt(np.mean(np.abs(m.shape - t * (np.vdot(t, m.shape) / np.vdot(t, t)))
+                                       ** 2)) for m, t in zip(result.modes, phi.T, strict=True)])
+        stated.append([np.sqrt(np.mean(m.std_shape**2)) for m in result.modes])
+    ratio = np.sqrt(np.mean(np.array(errors) ** 2, axis=0)) / np.mean(stated, axis=0)
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+    est = parse_estimate(result.to_estimate("chain").to_json())
+    np.testing.assert_allclose(est.std_shape[:, 0] * np.maximum(np.abs(result.modes[0].shape),
+                                                                1e-3),
+                               result.modes[0].std_shape, rtol=1e-9)

@@ -39,6 +39,8 @@ class IdentifiedMode:
     mpc: float
     std_frequency_hz: float | None = None
     std_damping_ratio: float | None = None
+    std_shape: np.ndarray | None = field(default=None, repr=False)  # |δφ| per entry (1σ, on
+    #   this normalisation), from the bootstrap
     order: int = 0  # model order the shape comes from
     n_orders: int = 0  # model orders at which the mode was stable
     orders: tuple[int, ...] = field(default=(), repr=False)  # those orders
@@ -86,7 +88,11 @@ class IdentificationResult:
             sequence=sequence, std_frequency_hz=[m.std_frequency_hz for m in self.modes],
             std_damping_ratio=[m.std_damping_ratio for m in self.modes],
             mpc=[min(1.0, m.mpc) for m in self.modes])
-        return estimate_from_dict(estimate.to_dict(), "identified estimate")
+        doc = estimate.to_dict()
+        if all(m.std_shape is not None for m in self.modes):  # relative, per mode and channel
+            doc["std_shape"] = [(m.std_shape / np.maximum(np.abs(m.shape), 1e-3)).tolist()
+                                for m in self.modes]
+        return estimate_from_dict(doc, "identified estimate")
 
     def table(self) -> str:
         """A plain-text table of the modes."""
@@ -201,19 +207,24 @@ def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_boo
     all_orders = sorted(set().union(*chosen))
     n_seg = segments.shape[0]
     samples: list[list[tuple[float, float]]] = [[] for _ in result.modes]
+    shapes: list[list[np.ndarray]] = [[] for _ in result.modes]
     for _ in range(n_bootstrap):
         cov = segments[rng.integers(0, n_seg, n_seg)].mean(axis=0)
         poles = poles_at(cov, result.sample_rate, all_orders, ssi.block_rows, ssi.block_cols)
         for k, mode in enumerate(result.modes):
             found = [m for m in (_match(poles[o], mode) for o in chosen[k]) if m is not None]
             if len(found) > len(chosen[k]) // 2:
-                samples[k].append(tuple(np.median(np.array(found), axis=0)))
+                samples[k].append(tuple(np.median(np.array([f[:2] for f in found]), axis=0)))
+                shapes[k].append(np.mean([f[2] for f in found], axis=0))
     modes = []
-    for mode, values in zip(result.modes, samples, strict=True):
+    for mode, values, phis in zip(result.modes, samples, shapes, strict=True):
         if len(values) >= max(3, n_bootstrap // 2):
             f, z = np.array(values).T
+            spread = np.array(phis) - np.mean(phis, axis=0)
             mode = replace(mode, std_frequency_hz=float(np.std(f, ddof=1)),
-                           std_damping_ratio=float(np.std(z, ddof=1)))
+                           std_damping_ratio=float(np.std(z, ddof=1)),
+                           std_shape=np.sqrt(np.sum(np.abs(spread) ** 2, axis=0)
+                                             / (len(phis) - 1)))
         modes.append(mode)
     return replace(result, modes=tuple(modes))
 
@@ -224,8 +235,10 @@ def _spread(orders: Sequence[int], count: int) -> tuple[int, ...]:
     return tuple(orders[i] for i in index)
 
 
-def _match(poles, mode: IdentifiedMode, tolerance: float = 0.05) -> tuple[float, float] | None:
-    """Frequency and damping of the pole nearest to ``mode`` (|Δλ|/|λ| + 1 − MAC)."""
+def _match(poles, mode: IdentifiedMode, tolerance: float = 0.05
+           ) -> tuple[float, float, np.ndarray] | None:
+    """Frequency, damping and shape (scaled by the complex factor that best matches the mode's)
+    of the pole nearest to ``mode`` (|Δλ|/|λ| + 1 − MAC)."""
     if poles.eigenvalues.size == 0:
         return None
     lam = poles.eigenvalues
@@ -234,5 +247,7 @@ def _match(poles, mode: IdentifiedMode, tolerance: float = 0.05) -> tuple[float,
     k = int(np.argmin(d))
     if d[k] > tolerance:
         return None
-    return float(abs(lam[k]) / (2 * math.pi)), float(-lam[k].real / abs(lam[k]))
+    phi = poles.shapes[:, k]
+    phi = phi * (np.vdot(phi, mode.shape) / np.vdot(phi, phi))
+    return float(abs(lam[k]) / (2 * math.pi)), float(-lam[k].real / abs(lam[k])), phi
 
