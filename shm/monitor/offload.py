@@ -176,7 +176,11 @@ def serve(target: str) -> None:
             key, job = read_frame(stdin)
         except EOFError:
             return
-        write_frame(stdout, (key, handler(job)))
+        result = handler(job)
+        try:
+            write_frame(stdout, (key, result))
+        except (BrokenPipeError, ValueError):  # the parent is gone (killed): so is the answer
+            return
 
 
 if __name__ == "__main__":  # shm/__init__ (BLAS threads) ran as this module's parent
