@@ -180,7 +180,8 @@ def serve(target: str) -> None:
         try:
             write_frame(stdout, (key, result))
         except (BrokenPipeError, ValueError):  # the parent is gone (killed): so is the answer
-            return
+            os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())  # (no flush error at
+            return  # exit either, as Python's documentation on SIGPIPE advises)
 
 
 if __name__ == "__main__":  # shm/__init__ (BLAS threads) ran as this module's parent
