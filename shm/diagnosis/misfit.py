@@ -20,7 +20,7 @@ from shm.engine.joint import JointProblem
 from shm.engine.measurement import Noise, eigenvalue_covariance
 from shm.engine.modal import Modes, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
-from shm.engine.propagate import Misfit, joint_noise_map, statistics
+from shm.engine.propagate import Misfit, noise_map, statistics
 from shm.errors import ShmError
 
 # ----------------------------------------------------------------------------- fitting
@@ -113,7 +113,7 @@ def fit(model: Model, baseline: Baseline, measurement: Measurement, noise: Noise
     r, J = problem.real_residual(x)
     shapes = problem.shapes(x)
     split = params.split(x)
-    N = joint_noise_map(problem, model.dense_matrices(split["alpha"], split["beta"],
+    N = noise_map(problem, model.dense_matrices(split["alpha"], split["beta"],
                                                       split["gamma"]), shapes, noise)
     prior = inv > 0
     P = np.diag(inv)[prior]
@@ -135,7 +135,7 @@ def exact_weights(baseline: Baseline, meas: Measurement, params: Parameters,
     """
     unit = JointProblem(baseline, meas, params, lambda shapes: np.ones(baseline.n_test * meas.n))
     x = np.zeros(len(params.entries))
-    N = joint_noise_map(unit, baseline.model.dense_matrices(), unit.shapes(x), noise)
+    N = noise_map(unit, baseline.model.dense_matrices(), unit.shapes(x), noise)
     n = N.shape[0] // 2
     var = (np.sum(N[:n] ** 2, axis=1) + np.sum(N[n:] ** 2, axis=1)) / 2
     return 1.0 / np.sqrt(var + 1e-12 * var.max() + 1e-300)

@@ -37,7 +37,7 @@ from shm.engine.joint import JointProblem
 from shm.engine.measurement import Noise, stated_noise
 from shm.engine.model import COEFFICIENT, FAMILIES, Model
 from shm.engine.noise import paired
-from shm.engine.propagate import Misfit, joint_noise_map, statistics
+from shm.engine.propagate import Misfit, noise_map, statistics
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
 
@@ -191,7 +191,7 @@ def fit_series(series: Series, with_temperature: bool, passes: int = 2) -> Serie
         r, J = p.real_residual(x)
         rs.append(r)
         js.append(J)
-        ns.append(joint_noise_map(p, m.matrices(*coeffs), p.shapes(x), noise))
+        ns.append(noise_map(p, m.matrices(*coeffs), p.shapes(x), noise))
     P = np.diag(inv)[inv > 0]
     N = sl.block_diag(*ns)
     mis = statistics(np.concatenate(rs + [P @ x]), np.vstack(js + [P]),

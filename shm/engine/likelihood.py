@@ -62,11 +62,6 @@ class Refinement:
     message: str
     eigenvalues: np.ndarray  # the model's eigenvalue paired with each measured mode
     shapes: np.ndarray = field(repr=False)  # its shape on every DOF (ndof, Nⱼ)
-    residual: np.ndarray = field(repr=False)  # whitened: f (Nⱼ), ζ (Nⱼ), shapes (2·m·Nⱼ)
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
 
 
 # ----------------------------------------------------------------------------- the model side
@@ -355,7 +350,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     rank = int(np.count_nonzero(normal.keep))
     dof = 2 * int(np.count_nonzero(lik.informative)) - rank
     return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
-                      converged, message, lik.modes.lam.copy(), lik.modes.phi.copy(), r)
+                      converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
 
 
 class _Normal:

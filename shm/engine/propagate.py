@@ -112,22 +112,19 @@ def _pearson(t: float, k1: float, k2: float, k3: float, noise_dof: float) -> flo
     return p
 
 
-def noise_map(phi: np.ndarray, weights: np.ndarray, matrices, measured: Measurement,
-              noise: Noise, shapes: np.ndarray, method: str = "dynamic",
-              transform: np.ndarray | None = None) -> np.ndarray:
-    """N with Σ_r = NNᵀ: columns for each shape entry (re, im) and each mode's δf, δζ.
+def noise_map(problem, matrices, shapes: np.ndarray, noise: Noise) -> np.ndarray:
+    """N with Σ_r = NNᵀ for a :class:`~shm.engine.joint.JointProblem`'s residual: columns for
+    each shape entry (re, im) and each mode's δf, δζ; the unmeasured entries follow the measured
+    ones through the model at λ (none are when every DOF is measured).
 
-    ``phi``: the test vectors (ndof, Nᵢ); ``weights``: 1/σ of each cross equation (Nᵢ·Nⱼ);
     ``matrices``: the fitted K', C', M' (dense, or sparse to be made dense); ``shapes`` the
-    measured shapes as the solve completed them; ``method`` how: 'complete', 'dynamic' (the
-    unmeasured entries follow the measured ones through the model at λ), or 'serep'/'guyan'
-    with the fixed expansion ``transform`` T (φ = T φ_m).
+    measured shapes as the problem expanded them.
     """
     K, C, M = (a.toarray() if hasattr(a, "toarray") else np.asarray(a) for a in matrices)
-    m_idx = measured.dof_index
-    u_idx = np.setdiff1d(np.arange(K.shape[0]), m_idx) if method == "dynamic" else []
+    measured, phi = problem.measured, problem.phi
+    m_idx, u_idx = measured.dof_index, problem.unmeasured
     ni, nj, m = phi.shape[1], measured.n, len(m_idx)
-    w = np.asarray(weights).reshape(ni, nj)
+    w = np.asarray(problem.weights(shapes)).reshape(ni, nj)
     dlam = eigenvalue_derivatives(measured.eigenvalues)  # ∂λ/∂f, ∂λ/∂ζ
     cols = []
     for j, lam in enumerate(measured.eigenvalues):
@@ -136,7 +133,7 @@ def noise_map(phi: np.ndarray, weights: np.ndarray, matrices, measured: Measurem
             q, _ = sl.qr(Q[:, u_idx], mode="economic")
             A = Q[:, m_idx] - q @ (q.conj().T @ Q[:, m_idx])
         else:
-            A = Q @ transform if transform is not None else Q[:, m_idx]
+            A = Q[:, m_idx]
         A = w[:, j, None] * (phi.T @ A) * (noise.std_shape[:, j] / np.sqrt(2))[None, :]
         block = np.zeros((ni, nj, 2 * m + 2), complex)
         block[:, j, :m] = A
@@ -176,16 +173,11 @@ def _eigenvalue_columns(K, C, M, phi, w, measured: Measurement, j: int,
     return out
 
 
-def joint_noise_map(problem, matrices, shapes: np.ndarray, noise: Noise) -> np.ndarray:
-    """:func:`noise_map` of a :class:`~shm.engine.joint.JointProblem`'s residual."""
-    return noise_map(problem.phi, problem.weights(shapes), matrices, problem.measured, noise,
-                     shapes, "dynamic")
-
-
 def fixed_shape_noise_covariance(phi: np.ndarray, weights: np.ndarray, matrices,
                                  measured: Measurement, noise: Noise, shapes: np.ndarray,
                                  transform: np.ndarray | None = None) -> np.ndarray:
-    """NNᵀ of :func:`noise_map` for shapes completed by a fixed map (complete, SEREP, Guyan),
+    """NNᵀ of the cross equations' noise for shapes completed by a fixed map (complete,
+    SEREP, Guyan: φ = T φ_m, ``transform`` T; None: every DOF measured),
     all modes at once: per mode, the complex map A = W Φᵀ Q(λ) T of the shape noise gives the
     block [[Re H, −Im H], [Im H, Re H]] with H = A diag(σ²/2) Aᴴ, plus the eigenvalue terms."""
     K, C, M = matrices  # dense, or sparse for a large model: only products with Φ are formed

@@ -116,11 +116,8 @@ class UpdateResult:
     def undetermined(self) -> list[str]:
         """Combinations the modes cannot determine: null directions of the CMCM system and
         coefficients whose std exceeds their plausible range."""
-        out = [describe_direction(d, self.labels) for d in self.solve.null_directions]
-        sd = np.sqrt(np.clip(np.diag(self.cov), 0, None)) if len(self.cov) else []
-        out += [f"{lab} (std {s:.2g})" for lab, s in zip(self.labels, sd, strict=False)
-                if s > UNDETERMINED_STD]
-        return out
+        return [describe_direction(d, self.labels) for d in self.solve.null_directions] + \
+            vague(self.labels, np.sqrt(np.clip(np.diag(self.cov), 0, None)))
 
     def matrices(self):
         """Updated K', C', M' (scipy.sparse)."""
@@ -166,6 +163,12 @@ class UpdateResult:
         return out
 
 
+def vague(labels: Sequence[str], std: np.ndarray) -> list[str]:
+    """The coefficients whose std exceeds :data:`UNDETERMINED_STD`, as 'label (std …)'."""
+    return [f"{lab} (std {v:.2g})" for lab, v in zip(labels, std, strict=True)
+            if v > UNDETERMINED_STD]
+
+
 def mode_fit(modes: Modes, measurement: Measurement, model: Model,
              paired: bool = False) -> list[ModeFit]:
     """Each measured mode beside its partner in ``modes`` (MAC on measured DOFs); ``paired``:
@@ -173,7 +176,7 @@ def mode_fit(modes: Modes, measurement: Measurement, model: Model,
     dofs = [model.dofs[i] for i in measurement.dof_index]
     if paired:
         idx = np.arange(measurement.n)
-        macs = [float(mac(modes.on(dofs)[:, j], measurement.shapes[:, j])) for j in idx]
+        macs = np.diag(np.atleast_2d(mac(modes.on(dofs), measurement.shapes)))
         triples = zip(idx, idx, macs, strict=True)
     else:
         p = pair_modes(measurement.eigenvalues, measurement.shapes, modes, dofs, mac_min=0.0,
@@ -225,9 +228,12 @@ def update(model: Model | Baseline,
     A rank-deficient or regularized CMCM system is not refined (there is no unique answer).
     ``expansion`` completes shapes measured on a subset of DOFs for the CMCM solve: 'complete'
     (all measured), 'guyan', 'serep' or 'dynamic'; 'auto' picks 'complete' when every DOF is
-    measured, else 'dynamic' (iterated with the update; the 'ml' refinement itself needs no
-    expansion, but starts best from there). ``initial`` ({label: value}, labels like
-    'e4.alpha') warm-starts both, e.g. from the previous estimate's answer. ``weighting`` of the
+    measured, else 'dynamic' (iterated with the update; above the dense limit 'serep'; the
+    'ml' refinement itself needs no expansion, but starts best from there). ``initial``
+    ({label: value}, labels like 'e4.alpha') warm-starts it, e.g. from the previous estimate's
+    answer: a monitored state changes slowly, so the refinement starts there (on a DOF subset
+    after a one-shot SEREP solve for the diagnostics) and the CMCM start is taken only if that
+    does not fit. ``weighting`` of the
     cross equations: 'sensitivity' (each divided by its noise sensitivity) or 'none'.
     ``significance``: the χ² test's level (0 turns it off); it applies when the noise is stated
     (see :data:`ASSUMED_NOISE_LIMIT` otherwise).
@@ -270,10 +276,8 @@ def update(model: Model | Baseline,
     coeffs = params.split(step.x)
     notes = [f"std scaled by √(χ²/ν) = {np.sqrt(step.scale):.3g}"] if step.scale > 1 else []
     sd = np.sqrt(np.clip(np.diag(step.cov), 0, None))
-    vague = [f"{lab} (std {v:.2g})" for lab, v in zip(params.labels, sd, strict=True)
-             if v > UNDETERMINED_STD]
-    if vague:
-        notes.append("not determined by these modes: " + ", ".join(vague))
+    if vague(params.labels, sd):
+        notes.append("not determined by these modes: " + ", ".join(vague(params.labels, sd)))
     if step.dof <= 0:
         notes.append("no degrees of freedom are left to test the fit")
     return UpdateResult(
@@ -325,10 +329,13 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                         "evaluations")
     ref = None
     if ml and sol.solve.full_rank:
-        starts = [start] if from_start else [sol.x, np.zeros_like(sol.x)]  # the baseline next,
-        failure = None  # if the first does not fit: the misfit of a biased start's local
-        for k, x0 in enumerate(starts):  # minimum (a tip element at 3 % shape noise) is no
-            try:  # reason to refuse an estimate
+        # from the CMCM answer, then — if that does not fit — from the baseline: the local
+        # minimum of a biased start (a tip element at 3 % shape noise) is no reason to refuse
+        # an estimate
+        starts = [start] if from_start else [sol.x, np.zeros_like(sol.x)]
+        failure = None
+        for k, x0 in enumerate(starts):
+            try:
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
                                sol.shapes if k == 0 else None)
             except (np.linalg.LinAlgError, ValueError) as exc:
@@ -352,10 +359,12 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         p = _tail(chi2, dof, noise.dof)
     else:
         x, cov, chi2, dof, p = _cmcm_statistics(sol, meas, noise, params, A)
+    # assumed noise levels are a guess: the fit scales them, and only an absurd misfit fails;
+    # without degrees of freedom there is nothing to test
     assumed = any(v == "assumed" for v in noise.source.values())
-    scale = chi2 / dof if assumed and 0 < dof < chi2 else 1.0  # the noise levels are a guess:
-    fit_ok = not (significance > 0 and dof > 0 and (  # no test without degrees of freedom
-        chi2 > ASSUMED_NOISE_LIMIT * dof if assumed else p < significance))  # the fit scales
+    scale = chi2 / dof if assumed and 0 < dof < chi2 else 1.0
+    fit_ok = not (significance > 0 and dof > 0 and (
+        chi2 > ASSUMED_NOISE_LIMIT * dof if assumed else p < significance))
     if not fit_ok:
         limit = (f"χ²/ν above {ASSUMED_NOISE_LIMIT:g}, the limit for assumed noise" if assumed
                  else f"p = {p:.2g} < {significance:g}")
@@ -402,8 +411,8 @@ def _cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params:
         split["alpha"], split["beta"], split["gamma"])
     phi = sol.baseline.test_vectors
     if sol.expansion == "dynamic":  # the expansion moves with x: the joint problem's Jacobian
-        N = noise_map(phi, sol.weights, mats, meas, noise, sol.shapes, "dynamic")
         problem = JointProblem(sol.baseline, meas, params, lambda s: sol.weights)
+        N = noise_map(problem, mats, sol.shapes, noise)
         r, J = problem.real_residual(sol.x)
         null = sl.null_space(A) if len(A) else np.eye(len(sol.x))
         mis = statistics(r, J @ null, N, noise.dof)
