@@ -6,7 +6,9 @@ simulation and for ``shm.identify.identify`` (with and without the bootstrap unc
 how well the identified modes match the exact ones. Then the paper beam with a damage
 correction at e4 (α = −0.25, γ = 1), 10 transverse sensors at 2.5 kHz, 300 s, 2 % noise: its
 modes found, their errors and MAC, and the number of spurious modes — with the default
-(anti-aliased) acquisition and with an ideal sampler. Run: ``python benchmarks/bench_identify.py``.
+(anti-aliased) acquisition and with an ideal sampler. The stated shape std is checked against
+the true shape error over 12 independent 10-minute records of the frame.
+Run: ``python benchmarks/bench_identify.py``.
 """
 
 from __future__ import annotations
@@ -121,6 +123,29 @@ def file_times(rec, per_hour: float) -> None:
                   f"{path.stat().st_size * per_hour / 1e6:6.1f} MB per hour")
 
 
+def shape_std_check(model, lam: np.ndarray, phi: np.ndarray, records: int = 12,
+                    minutes: float = 10.0) -> None:
+    """The bootstrap's stated shape std against the true shape error, per mode, over
+    independent records: rms |φ_identified − φ_exact| (best complex scale) / mean stated std."""
+    errors, stated = [], []
+    for seed in range(records):
+        result = identify(simulate(model, 60.0 * minutes, 2.0, seed=100 + seed))
+        f0 = np.abs(lam) / (2 * math.pi)
+        pick = [int(np.argmin(np.abs(f0 - m.frequency_hz))) for m in result.modes]
+        for m, k in zip(result.modes, pick, strict=True):
+            t = phi[:, k] * (np.vdot(phi[:, k], m.shape) / np.vdot(phi[:, k], phi[:, k]))
+            errors.append((k, np.sqrt(np.mean(np.abs(m.shape - t) ** 2))))
+            stated.append((k, np.sqrt(np.mean(m.std_shape**2))))
+    print(f"shape std, {records} records of {minutes:g} min: per mode, true rms error / stated")
+    ratios = []
+    for k in sorted({k for k, _ in errors}):
+        e = np.array([v for j, v in errors if j == k])
+        sd = np.array([v for j, v in stated if j == k])
+        ratios.append(np.sqrt(np.mean(e**2)) / sd.mean())
+        print(f"  mode {k + 1}: {ratios[-1]:.2f} (stated {sd.mean():.2e}, {len(e)} records)")
+    print(f"  range {min(ratios):.2f}–{max(ratios):.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0, help="record length (default 1 h)")
@@ -153,6 +178,7 @@ def main() -> None:
     print(f"{len(result.modes)} modes identified, {len(lam)} exist "
           f"({int(np.sum(f0 < 40))} below 0.8 x Nyquist)")
     print_accuracy(result, lam, phi)
+    shape_std_check(model, lam, phi)
     if not args.no_beam:
         beam_case()
 

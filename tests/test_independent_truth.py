@@ -66,3 +66,34 @@ def test_default_update_of_an_independent_truth_fits_no_worse_than_the_baseline(
         assert not r.fit_ok and "does not fit the measured modes" in r.message
     print(f"baseline T {t0:.4g}, updated T {r.chi2:.4g} for {r.chi2_dof:.0f} degrees of freedom"
           f" (p = {r.p_value:.2g}); success {r.success}")
+
+
+def test_from_a_recording_of_the_independent_truth():
+    """The realistic path: the Timoshenko beam recorded (120 s at 2 kHz, forces at every third
+    sensor, 2 % sensor noise), ``identify`` (its bootstrap states every std), then the default
+    update — better than the baseline, and refused as beyond noise (the shear it leaves out)."""
+    from shm.engine.modal import pair_modes
+    from shm.identify import identify
+    from shm.simulate.ambient import ambient_model, simulate
+
+    K, C, M, sensors = timoshenko_beam.matrices()
+    names = [f"x{i}.{d}" for i in range(1, K.shape[0] // 3 + 1) for d in ("ux", "uy", "rz")]
+    for name, k in zip(UY, sensors, strict=True):
+        names[k] = name
+    lam, _ = timoshenko_beam.modes(n_modes=3)
+    model = calibrated_model(np.abs(lam) / 2 / np.pi)
+    record = simulate(ambient_model(K, C, M, names, 2000.0, inputs=UY[::3], outputs=UY), 120.0,
+                      2.0, seed=0)
+    est = identify(record).to_estimate(model.name)
+    reference = model_modes(model, 3, family="bending")
+    pairing = pair_modes(est.eigenvalues, est.shapes, reference, UY, mac_min=0.9,
+                         max_frequency_error=0.1)
+    assert len(pairing.measured) == len(est.modes) == 3
+    r = update(prepare(model, n_modes=10, family="bending"), est)
+    assert r.noise_source == {"eigenvalues": "stated", "shapes": "stated"}
+    t0 = misfit_at(model, est, np.zeros(len(r.x)))
+    assert r.chi2 < 0.5 * t0
+    assert not r.success and "does not fit the measured modes within their stated noise" in \
+        r.message
+    print(f"from a recording: baseline T {t0:.4g}, updated T {r.chi2:.4g} for "
+          f"{r.chi2_dof:.0f} degrees of freedom")

@@ -4,7 +4,8 @@ assembled here with numpy and solved with scipy's state-space eigensolver — no
 
 Steel bar 25 mm × 50 mm, 1 m, bending in the 50 mm direction (L/h = 20), clamped at x = 0;
 stiffness-proportional damping C = βK. :func:`modes` returns its lowest bending modes sampled
-at x = 0.1 … 1.0 m, as transverse displacements (the model's ``n1.uy`` … ``n10.uy``).
+at x = 0.1 … 1.0 m, as transverse displacements (the model's ``n1.uy`` … ``n10.uy``);
+:func:`matrices` its K, C, M and those sensors' DOFs (to record it).
 """
 
 from __future__ import annotations
@@ -39,9 +40,10 @@ def element(h: float) -> tuple[np.ndarray, np.ndarray]:
     return k, m
 
 
-def modes(n_elements: int = 40, beta: float = 2e-5, n_modes: int = 4
-          ) -> tuple[np.ndarray, np.ndarray]:
-    """(eigenvalues, shapes at x = 0.1 … 1.0 m, transverse) of the lowest bending modes."""
+def matrices(n_elements: int = 40, beta: float = 2e-5
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """(K, C, M) on the free DOFs (u, w, θ per node from x = h on) and the positions of the
+    transverse DOFs at x = 0.1 … 1.0 m."""
     h = LENGTH / n_elements
     n = 3 * (n_elements + 1)
     K, M = np.zeros((n, n)), np.zeros((n, n))
@@ -51,7 +53,14 @@ def modes(n_elements: int = 40, beta: float = 2e-5, n_modes: int = 4
         K[np.ix_(idx, idx)] += k
         M[np.ix_(idx, idx)] += m
     K, M = K[3:, 3:], M[3:, 3:]  # clamped at x = 0
-    C = beta * K
+    sensors = [3 * (round(j * n_elements / 10) - 1) + 1 for j in range(1, 11)]
+    return K, beta * K, M, sensors
+
+
+def modes(n_elements: int = 40, beta: float = 2e-5, n_modes: int = 4
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """(eigenvalues, shapes at x = 0.1 … 1.0 m, transverse) of the lowest bending modes."""
+    K, C, M, sensors = matrices(n_elements, beta)
     size = K.shape[0]
     z = np.zeros((size, size))
     lam, vec = sl.eig(np.block([[z, np.eye(size)],
@@ -60,7 +69,6 @@ def modes(n_elements: int = 40, beta: float = 2e-5, n_modes: int = 4
     lam, phi = lam[keep], vec[:size, keep]
     w, u = phi[1::3], phi[0::3]
     bending = np.linalg.norm(w, axis=0) > np.linalg.norm(u, axis=0)
-    lam, w = lam[bending], w[:, bending]
+    lam, phi = lam[bending], phi[:, bending]
     order = np.argsort(np.abs(lam))[:n_modes]
-    nodes = [round(j * n_elements / 10) - 1 for j in range(1, 11)]  # node j·L/10 (free DOFs)
-    return lam[order], w[nodes][:, order]
+    return lam[order], phi[sensors][:, order]
