@@ -133,3 +133,20 @@ def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
         stated = np.mean([r.std["alpha"][e] for r in cm])
         assert stated == pytest.approx(scatter, rel=0.35), e
         assert np.mean([r.std["alpha"][e] for r in ml]) < 0.7 * stated
+
+
+def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monkeypatch):
+    """Above DENSE_LIMIT DOFs the modes are followed by sparse LU, mode by mode, and only the
+    measured rows of ∂φ/∂x are kept: the same answer, std and χ² as the dense path."""
+    import shm.engine.likelihood as likelihood
+
+    model, base, modes, _ = beam
+    (est,) = draws(model, modes, UY, LEVELS, 1, seed=21)
+    dense = update(base, est)
+    monkeypatch.setattr(likelihood, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
+    sparse = update(base, est)
+    assert dense.success and sparse.success, (dense.message, sparse.message)
+    assert np.allclose(sparse.x, dense.x, atol=1e-9)
+    sd = np.sqrt(np.diag(dense.covariance()))
+    assert np.all(np.abs(sparse.covariance() - dense.covariance()) <= 1e-5 * np.outer(sd, sd))
+    assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)

@@ -96,14 +96,17 @@ class ParameterizedModel:
         if self.stack is not None:
             p, n, _ = self.stack.shape
             xphi = (self.stack.reshape(p * n, n) @ phi).reshape(p, n, -1).transpose(2, 1, 0)
-        else:  # per family one sparse product for every mode at once, its columns picked
-            parts = []
-            for f, ks in self.columns:
-                t = self.model.family(f).times(phi)  # (ndof·n_f, Nⱼ) → (Nⱼ, ndof, n_f)
-                parts.append(t.reshape(phi.shape[0], -1, phi.shape[1])[:, ks].transpose(2, 0, 1))
-            xphi = np.concatenate(parts, axis=2) if parts else \
-                np.zeros((phi.shape[1], phi.shape[0], 0), complex)
-        return xphi * lam[:, None, None] ** self.power[None, None, :]
+            return xphi * lam[:, None, None] ** self.power[None, None, :]
+        out = np.empty((phi.shape[1], phi.shape[0], len(self.entries)), complex)
+        start = 0  # per family one sparse product for every mode at once, its columns picked
+        for f, ks in self.columns:
+            t = self.model.family(f).times(phi)  # (ndof·n_f, Nⱼ) → (ndof, n_f, Nⱼ)
+            t = t.reshape(phi.shape[0], -1, phi.shape[1])
+            pick = slice(None) if ks == list(range(t.shape[1])) else ks
+            for j, lj in enumerate(lam):
+                out[j, :, start:start + len(ks)] = t[:, pick, j] * lj ** POWER[f]
+            start += len(ks)
+        return out
 
 
 @dataclass
@@ -115,7 +118,7 @@ class Modes:
     v: np.ndarray  # normalization vectors, vᵀφ = 1
     x: np.ndarray | None = None
     dlam: np.ndarray | None = None  # (Nⱼ, p)
-    dphi: np.ndarray | None = None  # (ndof, Nⱼ, p)
+    dphi: np.ndarray | None = None  # (Nⱼ, ndof or the measured DOFs, p)
 
     @classmethod
     def starting(cls, lam: np.ndarray, phi: np.ndarray) -> Modes:
@@ -132,8 +135,8 @@ class Modes:
         if self.x is not None and self.dlam is not None:
             dx = x - self.x
             self.lam = self.lam + self.dlam @ dx
-            if self.dphi.shape[0] == self.phi.shape[0]:
-                self.phi = self.phi + self.dphi @ dx
+            if self.dphi.shape[1] == self.phi.shape[0]:
+                self.phi = self.phi + (self.dphi @ dx).T
 
 
 def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
@@ -175,14 +178,15 @@ def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
     else:
         raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
     if derivatives:
-        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(1, 0, 2)
+        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:]
 
 
 def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
     """Mode by mode, one sparse LU of the bordered matrix per Newton step."""
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
-    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((len(rows), nj, len(x)), complex)
+    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(rows), len(x)), complex)
+    rhs = np.zeros((n + 1, len(x)), complex) if derivatives else None
     for j in range(nj):
         for _ in range(NEWTON_STEPS):
             lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
@@ -198,9 +202,9 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
         else:
             raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
         if derivatives:
-            d = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1])[0]
-            sol = lu.solve(np.vstack([-d, np.zeros((1, d.shape[1]))]).astype(complex))
-            dlam[j], dphi[:, j] = sol[n], sol[rows]
+            rhs[:n] = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1])[0]
+            sol = lu.solve(-rhs)
+            dlam[j], dphi[j] = sol[n], sol[rows]
     if derivatives:
         modes.dlam, modes.dphi = dlam, dphi
 
@@ -279,14 +283,18 @@ class Likelihood:
         vv = np.sum(np.abs(v) ** 2, axis=0)
         c = np.sum(v.conj() * self.y, axis=0) / vv
         r = c * v - self.y
-        dphi = md.dphi if self.pm.rows is not None else md.dphi[m]  # at the measured DOFs
-        dv = self.w[:, :, None] * dphi  # (m, Nⱼ, p)
-        along = np.einsum("mj,mjk->jk", v.conj(), dv) / vv[:, None]
-        jac = c[None, :, None] * (dv - v[:, :, None] * along[None])  # Kaufman's projection
+        dphi = md.dphi if self.pm.rows is not None else md.dphi[:, m]  # at the measured DOFs
+        nm, nj = v.shape
+        out = np.empty((2 * nj * (1 + nm), len(x)))  # rows: f, ζ, Re of each shape, Im of each
+        out[:nj], out[nj:2 * nj] = j_f, j_z
+        for j in range(nj):  # mode by mode: a large model's (m, p) blocks, one temporary each
+            dv = self.w[:, j, None] * dphi[j]
+            dv -= v[:, j, None] * ((v[:, j].conj() @ dv) / vv[j])[None]  # Kaufman's projection
+            dv *= c[j]
+            top = 2 * nj + j * nm
+            out[top:top + nm], out[top + nj * nm:top + (nj + 1) * nm] = dv.real, dv.imag
         r_s = np.concatenate([r.real.T.ravel(), r.imag.T.ravel()])
-        j_s = np.concatenate([jac.real.transpose(1, 0, 2).reshape(-1, len(x)),
-                              jac.imag.transpose(1, 0, 2).reshape(-1, len(x))])
-        return np.concatenate([r_f, r_z, r_s]), np.vstack([j_f, j_z, j_s])
+        return np.concatenate([r_f, r_z, r_s]), out
 
 
 def refine(model: Model, measured: Measurement, noise: Noise,
@@ -311,8 +319,9 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     z = null.T @ (np.asarray(x0, float) - xc)
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
+    reduce = (lambda J: J @ null) if len(A) else (lambda J: J)  # into the constraints' null space
     r, J = lik.evaluate(xc + null @ z)
-    J = J @ null
+    J = reduce(J)
     evaluations, converged, message = 1, False, "stopped at the evaluation limit"
     damping, grow = 1e-6, 2.0  # Marquardt's λ relative to the largest eigenvalue of JᵀJ
     normal = _Normal(J, r)
@@ -336,7 +345,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
         except np.linalg.LinAlgError:
             gain = -1.0
         if gain > 0:  # Nielsen's update of the damping
-            z, r, J = z + step, r_new, J_new @ null
+            z, r, J = z + step, r_new, reduce(J_new)
             normal = _Normal(J, r)
             damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
             grow = 2.0
@@ -359,14 +368,14 @@ class _Normal:
 
     def __init__(self, J: np.ndarray, r: np.ndarray):
         self.J, self.r = J, r
-        scale = np.linalg.norm(J, axis=0)
+        gram = J.T @ J  # one symmetric product, no scaled copy of a large model's J
+        scale = np.sqrt(np.diag(gram))
         self.scale = np.where(scale > 0, scale, 1.0)
-        Js = J / self.scale
-        self.s2, self.v = np.linalg.eigh(Js.T @ Js)
+        self.s2, self.v = np.linalg.eigh(gram / np.outer(self.scale, self.scale))
         top = self.s2.max() if len(self.s2) else 0.0
         self.keep = self.s2 > 1e-20 * top  # for the covariance: huge where barely determined
         self.moves = self.s2 > STEP_RCOND**2 * top  # directions a step may move along
-        self.g = self.v.T @ (Js.T @ r)
+        self.g = self.v.T @ ((J.T @ r) / self.scale)
 
     def step(self, damping: float) -> tuple[np.ndarray, float]:
         """argmin ‖r + Jδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and the
