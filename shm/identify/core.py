@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from datetime import datetime
 from typing import Any
 
@@ -20,12 +20,17 @@ import numpy as np
 from shm.engine.modal import mac, normalize_largest
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
+from shm.identify.health import ChannelReport, check_channels
+from shm.identify.plan import Plan, condition, plan
 from shm.identify.record import Recording, channel_indices
-from shm.identify.ssi import SsiResult, default_block_rows, poles_at, segment_covariances, ssi_cov
+from shm.identify.ssi import SsiResult, poles_at, segment_covariances, ssi_cov
 from shm.identify.stabilization import Criteria, StabilizationResult, interpret
 
 DEFAULT_MAX_ORDER = 80
 MAX_AUTO_BLOCK_ROWS = 150
+MIN_PERIODS = 100  # record length, periods of the lowest mode: measured in bench_identify
+MIN_MPC = 0.5  # below: not published (a 5 s record's "modes" had 0.46)
+MAX_FREQUENCY_CV = 0.02  # a frequency with a larger relative std is not determined
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,9 @@ class IdentificationResult:
     ssi: SsiResult | None = field(default=None, repr=False)
     stabilization: StabilizationResult | None = field(default=None, repr=False)
     settings: dict[str, Any] = field(default_factory=dict)
+    refused: tuple[tuple[IdentifiedMode, str], ...] = ()  # found but not published, and why
+    health: tuple[ChannelReport, ...] = ()  # every channel of the record, as checked
+    warnings: tuple[str, ...] = ()  # what a user must know about this result
 
     @property
     def frequencies(self) -> np.ndarray:
@@ -89,13 +97,27 @@ class IdentificationResult:
             std_damping_ratio=[m.std_damping_ratio for m in self.modes],
             mpc=[min(1.0, m.mpc) for m in self.modes])
         doc = estimate.to_dict()
+        doc["settings"] = self.settings_dict()
+        if self.health:
+            doc["channels"] = [c.as_dict() for c in self.health]
         if all(m.std_shape is not None for m in self.modes):  # relative, per mode and channel
             doc["std_shape"] = [(m.std_shape / np.maximum(np.abs(m.shape), 1e-3)).tolist()
                                 for m in self.modes]
         return estimate_from_dict(doc, "identified estimate")
 
+    def settings_dict(self) -> dict[str, Any]:
+        """The settings as plain JSON values (the plan's choices under ``"plan"``)."""
+        out = {}
+        for key, value in self.settings.items():
+            if hasattr(value, "as_dict"):
+                value = value.as_dict()
+            elif is_dataclass(value):
+                value = asdict(value)
+            out[key] = value
+        return out
+
     def table(self) -> str:
-        """A plain-text table of the modes."""
+        """A plain-text table of the modes (and of the ones refused, with the reason)."""
         lines = [f"{len(self.modes)} modes from {len(self.channels)} channels, "
                  f"{self.duration:.1f} s at {self.sample_rate:g} Hz",
                  " mode  f (Hz)     ±std      zeta (%)  ±std     MPC    orders"]
@@ -104,6 +126,13 @@ class IdentificationResult:
             sz = "" if m.std_damping_ratio is None else f"{100 * m.std_damping_ratio:.3f}"
             lines.append(f" {k:4d}  {m.frequency_hz:9.4f}  {sf:>8s}  {100 * m.damping_ratio:8.3f}"
                          f"  {sz:>7s}  {m.mpc:5.3f}  {m.n_orders:6d}")
+        lines += [f" not published: {m.frequency_hz:.4f} Hz, {why}" for m, why in self.refused]
+        plan = self.settings.get("plan")
+        if plan is not None:
+            lines.append(f" band {plan.band_hz[0]:.3g}–{plan.band_hz[1]:.3g} Hz "
+                         f"({plan.band_source}); decimated {plan.decimation}× to "
+                         f"{plan.rate:.4g} Hz; {plan.block_rows} block rows "
+                         f"({plan.block_rows_source})")
         return "\n".join(lines)
 
 
@@ -137,15 +166,22 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
              references: Sequence[str] | None = None, max_order: int | None = None,
              block_rows: int | None = None, criteria: Criteria | None = None,
              n_segments: int = 10, n_bootstrap: int = 40,
-             seed: int | None = 0, n_parts: int = 2) -> IdentificationResult:
+             seed: int | None = 0, n_parts: int = 2, band: tuple[float, float] | None = None,
+             model_hz: Sequence[float] | None = None, decimate: bool | None = None,
+             drop_bad: bool = False) -> IdentificationResult:
     """Identify the physical modes of a recording (channels ``dofs``, default all).
 
     ``references``: channels on the right of the covariances (default all). ``n_segments``
     consecutive segments give the bootstrap uncertainty (``n_bootstrap`` replicates; 0 for none).
     A mode must also be found again in each of ``n_parts`` consecutive parts of the record
     (0 or 1: no such check).
-    Without ``block_rows``, the time lags are lengthened once if they cover less than half a
-    period of the lowest mode found (block rows ≥ fs / 2f_min, at most ``MAX_AUTO_BLOCK_ROWS``).
+    The band of interest (``band`` in Hz, else around the model's frequencies ``model_hz``, else
+    the record's spectral peaks) sets the decimation and the time lags (:mod:`.plan`); the
+    choices are in ``result.settings["plan"]``. ``block_rows`` fixes the lags instead (at the
+    record's rate: then no decimation unless ``decimate`` or a ``band`` asks for it). Modes are
+    reported inside the band only. Every channel's health is checked first (``result.health``,
+    :mod:`.health`): dead channels are dropped, other bad ones too with ``drop_bad``, each with
+    a line in ``result.warnings``.
     """
     if dofs is not None:
         recording = recording.select(dofs)
@@ -153,23 +189,90 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     ref_names = recording.channels if references is None else tuple(references)
     ref_index = channel_indices(recording.channels, ref_names, source)
     max_order = max_order or DEFAULT_MAX_ORDER
-    p = block_rows or default_block_rows(max_order, len(ref_index))
-    result, segments = _identify_with(recording, ref_names, ref_index, max_order, p, criteria,
+    if decimate is None:
+        decimate = block_rows is None or band is not None
+    try:
+        settings = plan(recording, band, None if model_hz is None else np.asarray(model_hz),
+                        block_rows, max_order, len(ref_index), decimate)
+    except ShmError as exc:
+        raise exc.within(source) from None
+    health = check_channels(recording, settings.lowest_hz, settings.peaks_hz)
+    drop = [c.name for c in health if c.status == "dead" or (drop_bad and c.bad)]
+    warnings = [f"channel {c.name} is {c.status}: {c.reason}" + (
+        " — dropped" if c.name in drop else " — kept (--drop-bad-channels drops it)" if c.bad
+        else "") for c in health if c.status != "ok"]
+    if drop:
+        kept = [c for c in recording.channels if c not in drop]
+        if len(kept) < 1:
+            raise ShmError("no channel is left after dropping the bad ones: " + "; ".join(
+                warnings), source)
+        recording = recording.select(kept)
+        ref_names = tuple(r for r in ref_names if r in kept) or tuple(kept)
+        ref_index = channel_indices(recording.channels, ref_names, source)
+    conditioned = condition(recording, settings)
+    criteria = _in_band(criteria or Criteria(), settings)
+    p = settings.block_rows
+    result, segments = _identify_with(conditioned, ref_names, ref_index, max_order, p, criteria,
                                       n_segments, n_parts)
-    if block_rows is None and result.modes:
+    if settings.band_source == "whole record" and block_rows is None and result.modes:
         wanted = min(MAX_AUTO_BLOCK_ROWS,
-                     math.ceil(recording.sample_rate / (2 * result.frequencies.min())),
-                     recording.n_samples // 16)
-        if wanted > p:
+                     math.ceil(conditioned.sample_rate / (2 * result.frequencies.min())),
+                     conditioned.n_samples // 16)
+        if wanted > p:  # no peak said where the modes are: lengthen for the lowest one found
             p = wanted
-            result, segments = _identify_with(recording, ref_names, ref_index, max_order, p,
+            settings = replace(settings, block_rows=p,
+                               block_rows_source="half a period of the lowest mode found")
+            result, segments = _identify_with(conditioned, ref_names, ref_index, max_order, p,
                                               criteria, n_segments, n_parts)
     n_used = segments.shape[0]
     if n_bootstrap and n_used >= 4 and result.modes:
         result = with_bootstrap_std(result, segments, n_bootstrap, seed)
+    if math.isfinite(settings.lowest_hz) and settings.lowest_hz > 0:
+        periods = recording.duration * settings.lowest_hz
+        if periods < MIN_PERIODS:
+            warnings.append(f"the record ({recording.duration:.4g} s) holds {periods:.0f} "
+                            f"periods of {settings.lowest_hz:.4g} Hz, the lowest frequency of "
+                            f"interest: below {MIN_PERIODS} modes go missing and their std is "
+                            "not reliable (≈ 1,000 is common practice)")
+    bootstrapped = bool(n_bootstrap)
+    kept, refused = [], []
+    for mode in result.modes:
+        reason = refusal(mode, bootstrapped)
+        (refused.append((mode, reason)) if reason else kept.append(mode))
+    warnings += [f"{m.frequency_hz:.4g} Hz is not published: {why}" for m, why in refused]
+    if not bootstrapped:
+        warnings.append("no mode states its uncertainty (bootstrap off)")
     result.settings.update(n_segments=n_used, n_bootstrap=n_bootstrap, n_parts=n_parts,
-                           source=source)
-    return result
+                           source=source, plan=settings)
+    return replace(result, modes=tuple(kept), refused=tuple(refused), health=health,
+                   warnings=tuple(warnings))
+
+
+def refusal(mode: IdentifiedMode, bootstrapped: bool = True) -> str | None:
+    """Why ``mode`` is not a mode to publish, or None: no std although the bootstrap ran (it
+    was not found again in the resampled records), a frequency or damping its own std does not
+    determine, or a shape far from a normal mode's (MPC)."""
+    if mode.mpc < MIN_MPC:
+        return f"its shape is not a mode's (MPC {mode.mpc:.2f} < {MIN_MPC:g})"
+    if not bootstrapped:
+        return None
+    if mode.std_frequency_hz is None:
+        return "not found again in the bootstrap replicates of the record (no uncertainty)"
+    if mode.std_frequency_hz > MAX_FREQUENCY_CV * mode.frequency_hz:
+        return (f"its frequency's std is {100 * mode.std_frequency_hz / mode.frequency_hz:.2g} "
+                f"% (> {100 * MAX_FREQUENCY_CV:g} %)")
+    if mode.std_damping_ratio > mode.damping_ratio:
+        return (f"its damping ratio's std {100 * mode.std_damping_ratio:.2g} % exceeds the "
+                f"ratio itself ({100 * mode.damping_ratio:.2g} %)")
+    return None
+
+
+def _in_band(criteria: Criteria, settings: Plan) -> Criteria:
+    """``criteria`` restricted to the plan's band (a user's tighter limits stay)."""
+    lo, hi = settings.band_hz
+    top = hi if criteria.max_frequency_hz is None else min(hi, criteria.max_frequency_hz)
+    return replace(criteria, min_frequency_hz=max(lo, criteria.min_frequency_hz),
+                   max_frequency_hz=top)
 
 
 def _identify_with(recording: Recording, ref_names, ref_index, max_order: int, p: int,
