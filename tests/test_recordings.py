@@ -268,9 +268,9 @@ def test_streamed_csv_equals_simulation(tmp_path):
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("t,a.ux\n0,1\n1,2\n", "header must be 'time,<channel>"),
+    ("t,a.ux\n0,1\n1,2\n", "has no time column"),
     ("time,a.ux\n0,1\n", "at least two samples"),
-    ("time,a.ux\n0,1\n0.1,2\n0.3,3\n", "not uniformly sampled"),
+    ("time,a.ux\n0,1\n0.1,2\n0.2,3\n0.4,4\n0.5,5\n", "line 5 .t = 0.4 s. comes 0.2 s after"),
     ("time,a.ux\n0,1\n0.1,x\n", "not 2 numbers"),
     ("time,a.ux,a.ux\n0,1,1\n0.1,2,2\n", "appears more than once"),
     ("time,a.ux\n0,1\n0.1,nan\n", "not a finite number"),
@@ -307,7 +307,7 @@ def test_asc_reader(tmp_path):
     np.testing.assert_allclose(rec.data[1], [-0.3, 0.4])
     named = read_recording(path, channels=["a.ux", "b.ux"], sample_rate=20.0)
     assert named.channels == ("a.ux", "b.ux") and named.sample_rate == 20.0
-    with pytest.raises(ShmError, match="2 columns but 3 channel names"):
+    with pytest.raises(ShmError, match="3 names for 2 channels"):
         read_asc(path, channels=["a", "b", "c"])
     path.write_text("1 2\n3 x\n")
     with pytest.raises(ShmError, match="setup.asc"):

@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from shm.errors import ShmError
+from shm.estimates import DOF_PATTERN
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -48,16 +49,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--references", nargs="+", metavar="CHANNEL",
                    help="reference channels of the covariances (default: all)")
     p.add_argument("--channels", nargs="+", action="append", metavar="NAME",
-                   help="names of the columns of an .asc file (once per .asc file, in order)")
-    p.add_argument("--sample-rate", type=float, help="sample rate of .asc files (default 40)")
+                   help="channel names, one list per file in order: NAME=DOF items rename "
+                        "the file's channels (.asc columns are ch1 … chN), plain names name "
+                        "the columns in order; one list of NAME=DOF items serves every file")
+    p.add_argument("--sample-rate", type=float,
+                   help="sample rate in Hz, for any format (.asc default 40; a CSV without a "
+                        "time column needs it)")
+    p.add_argument("--band", metavar="LOW:HIGH",
+                   help="band of interest in Hz, e.g. 0.5:20: sets the decimation and lags, "
+                        "high-passes below LOW; modes are reported inside it (default: from "
+                        "--model, else the record's spectral peaks)")
+    p.add_argument("--model", help="model (YAML or built-in name) whose modes set the band")
+    p.add_argument("--drop-bad-channels", action="store_true",
+                   help="drop clipped, spiky and incoherent channels (default: warn, keep; "
+                        "dead ones are always dropped)")
+    p.add_argument("--start-time", metavar="ISO8601",
+                   help="when the record started (default: the file's time column or header; "
+                        "else the processing time, with a warning)")
+    p.add_argument("--sequence", type=int,
+                   help="sequence number of the estimate (default: the record's start, in "
+                        "whole seconds since 1970, when known)")
     p.add_argument("--structure", help="structure name in the estimate (default: file name)")
     p.add_argument("--max-order", type=int, help="largest model order (default 80)")
-    p.add_argument("--block-rows", type=int, help="block rows of the Hankel matrix")
+    p.add_argument("--block-rows", type=int,
+                   help="block rows of the Hankel matrix, at the record's rate (default: "
+                        "from the band: lags over one period of its lowest frequency)")
     p.add_argument("--max-damping", type=float, default=0.2,
                    help="largest admissible damping ratio (default 0.2)")
     p.add_argument("--min-frequency", type=float, default=0.0, help="Hz (default 0)")
     p.add_argument("--max-frequency", type=float,
-                   help="Hz (default 0.8 × Nyquist, the passband of usual anti-alias filters)")
+                   help="Hz (default: the band's top, at most 0.8 × Nyquist)")
     p.add_argument("--segments", type=int, default=10,
                    help="segments for the bootstrap uncertainty (default 10)")
     p.add_argument("--bootstrap", type=int, default=40,
@@ -147,29 +168,47 @@ def cmd_identify(args) -> int:
     from shm.identify.recordings import read_recording
 
     target = _publish_target(args) if args.publish else None
-    names = _asc_channel_names(args.recordings, args.channels)
+    band = _band(args.band)
+    model_hz = _model_frequencies(args.model) if args.model else None
+    start = _start_time(args.start_time)
+    names = _channel_lists(args.recordings, args.channels)
     criteria = Criteria(max_damping=args.max_damping, min_frequency_hz=args.min_frequency,
                         max_frequency_hz=args.max_frequency)
-    results = []
+    recordings = []
     for path, channels in zip(args.recordings, names, strict=True):
-        is_asc = Path(path).suffix.lower() == ".asc"
-        recording = read_recording(path, channels, args.sample_rate if is_asc else None)
+        recording = read_recording(path, channels, args.sample_rate)
         dofs = None
         if args.dofs:
             dofs = [d for d in args.dofs if d in recording.channels]
             if not dofs:
                 raise ShmError("none of the --dofs channels is in this recording", path)
+        recordings.append((path, recording, dofs))
+    if args.json or args.output or target:  # before the work: the estimate needs DOF names
+        for path, recording, dofs in recordings:
+            bad = [c for c in (dofs or recording.channels) if not DOF_PATTERN.match(c)]
+            if bad:
+                raise ShmError(f"channel {bad[0]!r} is not named '<node>.<dof>' (e.g. n3.ux); "
+                               f"name them with --channels {bad[0]}=n3.ux …", path)
+    results = []
+    for k, (path, recording, dofs) in enumerate(recordings, 1):
         refs = None
         if args.references:
             refs = [r for r in args.references if r in (dofs or recording.channels)]
-        results.append(identify(recording, dofs, refs or None, max_order=args.max_order,
-                                block_rows=args.block_rows, criteria=criteria,
-                                n_segments=args.segments, n_bootstrap=args.bootstrap,
-                                n_parts=args.parts))
+        _progress(f"identifying {Path(path).name} ({k} of {len(recordings)}): "
+                  f"{recording.n_samples} samples × {len(dofs or recording.channels)} channels")
+        result = identify(recording, dofs, refs or None, max_order=args.max_order,
+                          block_rows=args.block_rows, criteria=criteria,
+                          n_segments=args.segments, n_bootstrap=args.bootstrap,
+                          n_parts=args.parts, band=band, model_hz=model_hz,
+                          drop_bad=args.drop_bad_channels)
+        for line in result.warnings:
+            print(f"warning: {Path(path).name}: {line}", file=sys.stderr)
+        results.append(result)
     notes = []
     if len(results) == 1:
         result = results[0]
     else:
+        _progress(f"merging {len(results)} setups")
         merged = merge_setups(results)
         result = merged.result
         notes = [f"not on every DOF: {m.frequency_hz:.4f} Hz, seen in setups "
@@ -177,12 +216,15 @@ def cmd_identify(args) -> int:
                  f"{len(m.channels)} of {len(result.channels)} DOFs"
                  for m in merged.modes if len(m.channels) < len(result.channels)]
     structure = args.structure or Path(args.recordings[0]).stem
+    starts = [r.start for _, r, _ in recordings if r.start is not None]
+    when = start or (min(starts) if starts else None)
     if args.json or args.output or target:
-        try:
-            estimate = result.to_estimate(structure)
-        except ShmError as exc:
-            raise ShmError(f"{exc.message} (name the channels '<node>.<dof>', e.g. with "
-                           f"--channels for .asc files)", exc.source, exc.field) from None
+        if when is None:
+            print("warning: the record does not say when it was taken: the estimate is "
+                  "stamped with the processing time (give --start-time)", file=sys.stderr)
+        sequence = args.sequence if args.sequence is not None else (
+            None if when is None else int(when.timestamp()))
+        estimate = result.to_estimate(structure, time=when, sequence=sequence)
         if args.output:
             write_estimate(estimate, args.output)
         if args.json:
@@ -192,6 +234,51 @@ def cmd_identify(args) -> int:
     if not args.json:
         print("\n".join([result.table(), *notes]))
     return 0
+
+
+def _progress(text: str) -> None:
+    """A progress line on stderr when it is a terminal."""
+    if sys.stderr.isatty():
+        print(text, file=sys.stderr, flush=True)
+
+
+def _band(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    lo, sep, hi = text.partition(":")
+    try:
+        band = (float(lo), float(hi))
+        if not sep or not all(math.isfinite(v) for v in band) or not 0 <= band[0] < band[1]:
+            raise ValueError
+    except ValueError:
+        raise ShmError(f"{text!r} is not LOW:HIGH in Hz with 0 ≤ LOW < HIGH (e.g. 0.5:20)",
+                       "--band") from None
+    return band
+
+
+def _model_frequencies(name: str):
+    """Undamped natural frequencies of the model (enough of them to cover any band)."""
+    import numpy as np
+
+    from shm.engine.modal import real_modes
+    from shm.engine.model import load_model
+
+    model = load_model(name)
+    K, _, M = model.matrices()
+    return np.sqrt(np.maximum(real_modes(K, M, min(model.ndof, 30)).omega2, 0)) / (2 * np.pi)
+
+
+def _start_time(text: str | None):
+    from datetime import UTC, datetime
+
+    if text is None:
+        return None
+    try:
+        when = datetime.fromisoformat(text)
+    except ValueError:
+        raise ShmError(f"{text!r} is not an ISO 8601 time (e.g. 2026-05-01T12:00:00Z)",
+                       "--start-time") from None
+    return when if when.tzinfo else when.replace(tzinfo=UTC)
 
 
 def _publish_target(args) -> tuple[tuple[str, ...], str, str]:
@@ -230,16 +317,15 @@ def _publish(estimate, connect: tuple[str, ...], prefix: str, mode: str,
         session.close()
 
 
-def _asc_channel_names(paths: list[str], channels: list[list[str]] | None) \
+def _channel_lists(paths: list[str], channels: list[list[str]] | None) \
         -> list[list[str] | None]:
-    """--channels lists handed to the .asc files in order (None for other files)."""
+    """--channels lists handed to the files in order; one list of NAME=DOF items serves every
+    file (each takes the items that name its channels)."""
+    from shm.identify.recordings import channel_names
+
     channels = list(channels or [])
-    out: list[list[str] | None] = []
-    for path in paths:
-        if Path(path).suffix.lower() == ".asc":
-            out.append(channels.pop(0) if channels else None)
-        else:
-            out.append(None)
-    if channels:
-        raise ShmError("more --channels lists than .asc files", "--channels")
-    return out
+    if len(channels) == 1 and len(paths) > 1 and isinstance(channel_names(channels[0]), dict):
+        return [channels[0]] * len(paths)
+    if len(channels) > len(paths):
+        raise ShmError(f"{len(channels)} --channels lists for {len(paths)} files", "--channels")
+    return channels + [None] * (len(paths) - len(channels))

@@ -227,13 +227,13 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     n_used = segments.shape[0]
     if n_bootstrap and n_used >= 4 and result.modes:
         result = with_bootstrap_std(result, segments, n_bootstrap, seed)
-    if math.isfinite(settings.lowest_hz) and settings.lowest_hz > 0:
-        periods = recording.duration * settings.lowest_hz
-        if periods < MIN_PERIODS:
-            warnings.append(f"the record ({recording.duration:.4g} s) holds {periods:.0f} "
-                            f"periods of {settings.lowest_hz:.4g} Hz, the lowest frequency of "
-                            f"interest: below {MIN_PERIODS} modes go missing and their std is "
-                            "not reliable (≈ 1,000 is common practice)")
+    lowest = settings.lowest_hz if math.isfinite(settings.lowest_hz) else (
+        float(result.frequencies.min()) if result.modes else math.nan)
+    if lowest > 0 and recording.duration * lowest < MIN_PERIODS:
+        warnings.append(f"the record ({recording.duration:.4g} s) holds "
+                        f"{recording.duration * lowest:.0f} periods of {lowest:.4g} Hz, the "
+                        f"lowest frequency of interest: below {MIN_PERIODS} modes go missing "
+                        "and their std is not reliable (≈ 1,000 is common practice)")
     bootstrapped = bool(n_bootstrap)
     kept, refused = [], []
     for mode in result.modes:

@@ -40,7 +40,7 @@ PASSBAND = 0.8  # flat part of an anti-alias filter, fraction of Nyquist
 MARGIN = 1.2  # band top above the highest spectral peak
 PEAK_PROMINENCE = 1.0  # decades (10 dB) above the surrounding spectrum
 PERIODS = 1.0  # lags span this many periods of the lowest frequency of interest
-MAX_HANKEL_ROWS = 1600  # block rows × channels: the SVD's size
+MAX_HANKEL_ROWS = 800  # block rows × channels: the SVD's size (once per bootstrap replicate)
 HIGHPASS = 0.8  # corner of the high-pass, fraction of the band's lower edge
 RESOLUTION_HZ = 0.02  # finest spectral resolution sought for the peaks (Welch segments)
 
@@ -82,8 +82,8 @@ def spectrum_peaks(recording: Recording, max_hz: float | None = None) -> np.ndar
         return np.zeros(0)
     freq, psd = ss.welch(recording.data, fs, nperseg=nperseg, axis=0, detrend="linear")
     power = psd.sum(axis=0)
-    live = power > 0
-    if not live.any():
+    live = (np.ptp(recording.data, axis=0) > 0) & (power > 1e-20 * power.max(initial=0.0))
+    if not live.any():  # (a constant channel's spectrum is round-off: no peaks of its own)
         return np.zeros(0)
     mean = np.mean(psd[:, live] / power[live], axis=1)
     top = PASSBAND * fs / 2 if max_hz is None else max_hz

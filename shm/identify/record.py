@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from datetime import datetime
 
 import numpy as np
 
@@ -22,6 +23,7 @@ class Recording:
     data: np.ndarray
     units: str = UNITS
     source: str | None = None
+    start: datetime | None = None  # when the first sample was taken (UTC), if the file says
 
     def __post_init__(self) -> None:
         where = self.source or "recording"
@@ -63,8 +65,22 @@ class Recording:
     def select(self, channels: Sequence[str]) -> Recording:
         """The same recording restricted to ``channels`` (in that order)."""
         index = channel_indices(self.channels, channels, self.source or "recording")
-        return Recording(tuple(channels), self.sample_rate, self.data[:, index], self.units,
-                         self.source)
+        return replace(self, channels=tuple(channels), data=self.data[:, index])
+
+    def renamed(self, names: dict[str, str] | list[str], what: str = "--channels") -> Recording:
+        """The channels renamed: by a mapping {name in the file: new name}, or a list of new
+        names, one per column in order."""
+        where = self.source or "recording"
+        if isinstance(names, dict):
+            unknown = [n for n in names if n not in self.channels]
+            if unknown:
+                raise ShmError(f"{what}: no channel {unknown[0]!r} in this recording (channels: "
+                               f"{', '.join(self.channels)})", where)
+            return replace(self, channels=tuple(names.get(c, c) for c in self.channels))
+        if len(names) != len(self.channels):
+            raise ShmError(f"{what}: {len(names)} names for {len(self.channels)} channels",
+                           where)
+        return replace(self, channels=tuple(names))
 
 
 def channel_indices(available: Sequence[str], wanted: Sequence[str], source: str) -> list[int]:

@@ -15,6 +15,7 @@ takes other writers' files: channels named ``<node>.<dof>`` from the node number
 from __future__ import annotations
 
 import re
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +62,8 @@ def write_uff(path: str | Path, recording: Recording) -> None:
                                      recording.data.T, strict=True):
         dof = channel.split(".")[-1] if "." in channel else ""
         sets.append(pyuff.prepare_58(
-            binary=0, id1=channel, id2="shm recording", id3="", id4="", id5="",
+            binary=0, id1=channel, id2="shm recording",
+            id3="" if recording.start is None else recording.start.isoformat(), id4="", id5="",
             func_type=TIME_RESPONSE, rsp_node=node, rsp_dir=DIRECTIONS.get(dof, 0),
             ref_node=0, ref_dir=0, abscissa_spacing=1, abscissa_min=0.0, abscissa_inc=dt,
             abscissa_spec_data_type=TIME, abscissa_axis_units_lab="s",
@@ -114,7 +116,22 @@ def read_uff(path: str | Path) -> Recording:
     if max(steps) - min(steps) > 1e-9 * max(steps) or not min(steps) > 0:
         raise ShmError(f"channels have different or invalid sample steps ({sorted(set(steps))}"
                        " s)", where)
-    return Recording(tuple(names), 1.0 / steps[0], np.column_stack(columns), source=where)
+    return Recording(tuple(names), 1.0 / steps[0], np.column_stack(columns), source=where,
+                     start=_start(series[0]))
+
+
+def _start(s: dict) -> datetime | None:
+    """The record's start from ID line 3, where writers put the date and time (ISO 8601 or
+    'DD-Mon-YY HH:MM:SS'; UTC unless it says otherwise), else None."""
+    text = str(s.get("id3", "")).strip()
+    for parse in (datetime.fromisoformat,
+                  lambda v: datetime.strptime(v, "%d-%b-%y %H:%M:%S")):
+        try:
+            when = parse(text)
+        except ValueError:
+            continue
+        return when if when.tzinfo else when.replace(tzinfo=UTC)
+    return None
 
 
 def _channel(s: dict) -> tuple[str, float]:
