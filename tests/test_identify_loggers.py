@@ -20,7 +20,7 @@ import scipy.signal as ss
 
 from shm.cli import main
 from shm.errors import ShmError
-from shm.identify import identify
+from shm.identify import identify, mac
 from shm.identify.record import Recording
 from shm.identify.recordings import read_csv, read_recording, write_recording
 from shm.simulate.ambient import ambient_model, simulate
@@ -182,3 +182,54 @@ def test_files_as_loggers_write_them(record, tmp_path, capsys):
     assert doc["sequence"] == 7 and doc["time"].startswith("2026-05-01T13:00:00")
     assert doc["settings"]["plan"]["band_source"] == "spectrum peaks"
     assert len(doc["modes"]) >= N - 1
+
+
+def test_displacement_and_velocity_channels_give_shapes_in_acceleration(record):
+    """Channels 1–2 as displacement, 3 as velocity (integrated in the frequency domain): stated,
+    the shapes are those of the all-accelerometer record; unstated, they are not. (Checked on
+    the two lowest modes: a displacement channel's error at a mode grows as that mode's share of
+    its signal shrinks, ∝ 1/ω² — at 11 Hz its entries are 60× less certain than at 1.4 Hz.)"""
+    rec, _ = record
+    rec = replace(rec, data=rec.data[: int(200 * FS)])
+    X = np.fft.rfft(rec.data, axis=0)
+    X[0] = 0.0  # no mean
+    w = 2 * np.pi * np.fft.rfftfreq(rec.n_samples, 1 / FS)
+    w[0] = 1.0
+    data = rec.data.copy()
+    data[:, :2] = np.fft.irfft(X[:, :2] / -(w[:, None] ** 2), rec.n_samples, axis=0)
+    data[:, 2] = np.fft.irfft(X[:, 2] / (1j * w), rec.n_samples, axis=0)
+    mixed = replace(rec, data=data)
+    kinds = {"n1.ux": "displacement", "n2.ux": "displacement", "n3.ux": "velocity"}
+    base = identify(rec, n_bootstrap=0)
+    stated = identify(mixed, n_bootstrap=0, quantities=kinds)
+    unstated = identify(mixed, n_bootstrap=0)
+    for m in base.modes[:2]:
+        (s,) = [x for x in stated.modes if abs(x.frequency_hz / m.frequency_hz - 1) < 0.01]
+        (u,) = [x for x in unstated.modes if abs(x.frequency_hz / m.frequency_hz - 1) < 0.01]
+        assert float(mac(s.shape[:, None], m.shape[:, None])[0, 0]) > 0.98
+        assert float(mac(u.shape[:, None], m.shape[:, None])[0, 0]) < 0.9
+        assert s.mpc == pytest.approx(m.mpc, abs=0.02)
+    assert stated.settings["quantities"] == kinds
+    with pytest.raises(ShmError, match="unknown quantity 'strain'"):
+        identify(rec, n_bootstrap=0, quantities={"n1.ux": "strain"})
+
+
+def test_the_stabilization_diagram_is_drawn_and_recorded(record, tmp_path, capsys):
+    from monitor_support import column, rrd_entities
+
+    rec, _ = record
+    path = tmp_path / "frame.npz"
+    write_recording(path, replace(rec, data=rec.data[: int(120 * FS)]))
+    png, rrd = tmp_path / "diagram.png", tmp_path / "diagram.rrd"
+    assert main(["identify", str(path), "--plot", str(png), "--rerun", str(rrd),
+                 "--bootstrap", "0"]) == 0
+    table = capsys.readouterr().out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    rows, batches = rrd_entities(rrd)
+    modes = [line for line in table.splitlines()[2:] if line.strip()[:1].isdigit()]
+    labels = column(batches["/identify/diagram/modes"], "LineStrips2D:labels")
+    assert len(labels[0]) == len(modes) >= N - 1
+    assert all(label.endswith("%") and " Hz, ζ " in label for label in labels[0])
+    assert rows["/identify/diagram/stable"] == 1 and rows["/identify/diagram/poles"] == 1
+    points = column(batches["/identify/diagram/stable"], "Points2D:positions")[0]
+    assert len(points) > 10 * len(modes)  # each mode stable at many orders

@@ -60,6 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "high-passes below LOW; modes are reported inside it (default: from "
                         "--model, else the record's spectral peaks)")
     p.add_argument("--model", help="model (YAML or built-in name) whose modes set the band")
+    p.add_argument("--quantity", nargs="+", metavar="[NAME=]QUANTITY",
+                   help="what channels measure: acceleration (default), velocity or "
+                        "displacement, for all (one word) or per channel (NAME=QUANTITY); "
+                        "shapes are given in acceleration")
     p.add_argument("--drop-bad-channels", action="store_true",
                    help="drop clipped, spiky and incoherent channels (default: warn, keep; "
                         "dead ones are always dropped)")
@@ -86,6 +90,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--parts", type=int, default=2,
                    help="consecutive parts of the record in each of which every mode must be "
                         "found again (default 2; 1 for no such check)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="draw each record's stabilization diagram (needs the plot extra; "
+                        "several records: FILE-1.png, FILE-2.png, …)")
+    p.add_argument("--rerun", metavar="FILE.rrd",
+                   help="write each record's stabilization diagram to a Rerun recording")
     p.add_argument("--json", action="store_true", help="print the shm.modal/1 estimate")
     p.add_argument("-o", "--output", help="also write the estimate to this JSON file")
     p.add_argument("--publish", action="store_true",
@@ -200,9 +209,11 @@ def cmd_identify(args) -> int:
                           block_rows=args.block_rows, criteria=criteria,
                           n_segments=args.segments, n_bootstrap=args.bootstrap,
                           n_parts=args.parts, band=band, model_hz=model_hz,
-                          drop_bad=args.drop_bad_channels)
+                          drop_bad=args.drop_bad_channels,
+                          quantities=_quantities(args.quantity, recording.channels))
         for line in result.warnings:
             print(f"warning: {Path(path).name}: {line}", file=sys.stderr)
+        _diagrams(result, args, k, len(recordings))
         results.append(result)
     notes = []
     if len(results) == 1:
@@ -234,6 +245,34 @@ def cmd_identify(args) -> int:
     if not args.json:
         print("\n".join([result.table(), *notes]))
     return 0
+
+
+def _quantities(items: list[str] | None, channels) -> dict[str, str] | None:
+    """--quantity items as {channel or '*': quantity} (channels of other files are skipped)."""
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        name, sep, quantity = item.rpartition("=")
+        if sep and not name:
+            raise ShmError(f"{item!r} is not NAME=QUANTITY", "--quantity")
+        if not sep or name in channels:
+            out[name or "*"] = quantity
+    return out
+
+
+def _diagrams(result, args, k: int, n: int) -> None:
+    """--plot and --rerun for the k-th of n records."""
+    from shm.identify.diagram import log_diagram, plot_diagram
+
+    def numbered(path: str) -> Path:
+        p = Path(path)
+        return p if n == 1 else p.with_name(f"{p.stem}-{k}{p.suffix}")
+
+    if args.plot:
+        plot_diagram(result, numbered(args.plot))
+    if args.rerun:
+        log_diagram(result, numbered(args.rerun))
 
 
 def _progress(text: str) -> None:

@@ -10,7 +10,7 @@ deviation of the matched poles is reported.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from datetime import datetime
 from typing import Any
@@ -22,6 +22,7 @@ from shm.errors import ShmError
 from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
 from shm.identify.health import ChannelReport, check_channels
 from shm.identify.plan import Plan, condition, plan
+from shm.identify.quantity import as_acceleration, check_quantities
 from shm.identify.record import Recording, channel_indices
 from shm.identify.ssi import SsiResult, poles_at, segment_covariances, ssi_cov
 from shm.identify.stabilization import Criteria, StabilizationResult, interpret
@@ -168,7 +169,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
              n_segments: int = 10, n_bootstrap: int = 40,
              seed: int | None = 0, n_parts: int = 2, band: tuple[float, float] | None = None,
              model_hz: Sequence[float] | None = None, decimate: bool | None = None,
-             drop_bad: bool = False) -> IdentificationResult:
+             drop_bad: bool = False,
+             quantities: Mapping[str, str] | None = None) -> IdentificationResult:
     """Identify the physical modes of a recording (channels ``dofs``, default all).
 
     ``references``: channels on the right of the covariances (default all). ``n_segments``
@@ -181,7 +183,9 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     record's rate: then no decimation unless ``decimate`` or a ``band`` asks for it). Modes are
     reported inside the band only. Every channel's health is checked first (``result.health``,
     :mod:`.health`): dead channels are dropped, other bad ones too with ``drop_bad``, each with
-    a line in ``result.warnings``.
+    a line in ``result.warnings``. ``quantities`` ({channel or '*': 'displacement', 'velocity'
+    or 'acceleration'}, default acceleration) puts every shape entry in acceleration
+    (:mod:`.quantity`).
     """
     if dofs is not None:
         recording = recording.select(dofs)
@@ -209,6 +213,10 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
         recording = recording.select(kept)
         ref_names = tuple(r for r in ref_names if r in kept) or tuple(kept)
         ref_index = channel_indices(recording.channels, ref_names, source)
+    try:
+        powers = check_quantities(quantities or {}, recording.channels)
+    except ShmError as exc:
+        raise exc.within(source) from None
     conditioned = condition(recording, settings)
     criteria = _in_band(criteria or Criteria(), settings)
     p = settings.block_rows
@@ -227,6 +235,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     n_used = segments.shape[0]
     if n_bootstrap and n_used >= 4 and result.modes:
         result = with_bootstrap_std(result, segments, n_bootstrap, seed)
+    if powers:
+        result = replace(result, modes=as_acceleration(result.modes, result.channels, powers))
     lowest = settings.lowest_hz if math.isfinite(settings.lowest_hz) else (
         float(result.frequencies.min()) if result.modes else math.nan)
     if lowest > 0 and recording.duration * lowest < MIN_PERIODS:
@@ -243,7 +253,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     if not bootstrapped:
         warnings.append("no mode states its uncertainty (bootstrap off)")
     result.settings.update(n_segments=n_used, n_bootstrap=n_bootstrap, n_parts=n_parts,
-                           source=source, plan=settings)
+                           source=source, plan=settings,
+                           quantities={c: q for c, q in (quantities or {}).items()})
     return replace(result, modes=tuple(kept), refused=tuple(refused), health=health,
                    warnings=tuple(warnings))
 
