@@ -378,6 +378,62 @@ def test_hct_shapes_consistent_across_setups(hct):
     assert len(sub.to_estimate("heritage-court-tower").modes) >= 6
 
 
+def _hct1_with(hct, change):
+    from dataclasses import replace
+
+    rec = hct[0][1]
+    return replace(rec, data=change(rec.data.copy(), np.arange(rec.n_samples) / rec.sample_rate))
+
+
+def test_hct_a_swell_does_not_hide_the_1_29_hz_mode(hct):
+    """A 0.3 Hz swell at 5× RMS on every channel: its spectral peak would size the lags; it is
+    no mode, so the lags are sized for the lowest mode found and the swell high-passed."""
+    def swell(d, t):
+        return d + 5 * d.std(axis=0) * np.sin(2 * np.pi * 0.3 * t)[:, None]
+
+    result = identify(_hct1_with(hct, swell))
+    for target in TARGETS:
+        assert np.min(np.abs(result.frequencies / target - 1)) < 0.01, target
+    assert any("0.293 Hz is no mode" in w for w in result.warnings)
+    assert result.settings["plan"].highpass_hz > 0.3
+
+
+def test_hct_drift_is_reported_and_does_not_inflate_the_damping(hct):
+    rng = np.random.default_rng(2)
+
+    def drift(d, t):
+        return d + np.cumsum(rng.standard_normal(d.shape), axis=0) * d.std(axis=0) * 0.05
+
+    clean, drifting = hct[1][1], identify(_hct1_with(hct, drift))
+    assert any(c.status == "drifting" for c in drifting.health)
+    for m in clean.modes[:3]:
+        (d,) = [x for x in drifting.modes if abs(x.frequency_hz / m.frequency_hz - 1) < 0.01]
+        assert d.damping_ratio == pytest.approx(m.damping_ratio, rel=0.1)
+
+
+def test_hct_a_dead_channel_is_reported_and_dropped(hct):
+    def dead(d, t):
+        d[:, 2] = 0.0
+        return d
+
+    result = identify(_hct1_with(hct, dead))
+    assert "s1.ch3" not in result.channels
+    assert "channel s1.ch3 is dead: every sample is 0 — dropped" in result.warnings
+    assert len(result.modes) >= 5
+
+
+def test_hct_five_seconds_give_a_warning_and_no_confident_wrong_mode(hct):
+    rec = hct[0][1]
+    from dataclasses import replace
+
+    result = identify(replace(rec, data=rec.data[: int(5 * rec.sample_rate)]))
+    assert any("periods of" in w for w in result.warnings)
+    for m in result.modes:  # published: with a std, and near a mode of the full record
+        assert m.std_frequency_hz is not None
+        assert np.min(np.abs(hct[1][1].frequencies - m.frequency_hz)) \
+            <= 4 * m.std_frequency_hz + 0.01 * m.frequency_hz
+
+
 # ------------------------------------------------------------------ command line
 
 

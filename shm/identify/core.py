@@ -30,6 +30,7 @@ from shm.identify.stabilization import Criteria, StabilizationResult, interpret
 DEFAULT_MAX_ORDER = 80
 MAX_AUTO_BLOCK_ROWS = 150
 MIN_PERIODS = 100  # record length, periods of the lowest mode: measured in bench_identify
+NOT_A_MODE = 1.5  # a lowest peak this far below the lowest mode found did not set the lags
 MIN_MPC = 0.5  # below: not published (a 5 s record's "modes" had 0.46)
 MAX_FREQUENCY_CV = 0.02  # a frequency with a larger relative std is not determined
 
@@ -200,7 +201,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                         block_rows, max_order, len(ref_index), decimate)
     except ShmError as exc:
         raise exc.within(source) from None
-    health = check_channels(recording, settings.lowest_hz, settings.peaks_hz)
+    health = check_channels(recording, settings.lowest_hz, settings.peaks_hz,
+                            settings.highpass_hz)
     drop = [c.name for c in health if c.status == "dead" or (drop_bad and c.bad)]
     warnings = [f"channel {c.name} is {c.status}: {c.reason}" + (
         " — dropped" if c.name in drop else " — kept (--drop-bad-channels drops it)" if c.bad
@@ -232,6 +234,23 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                                block_rows_source="half a period of the lowest mode found")
             result, segments = _identify_with(conditioned, ref_names, ref_index, max_order, p,
                                               criteria, n_segments, n_parts)
+    if settings.band_source == "spectrum peaks" and block_rows is None and result.modes \
+            and result.frequencies.min() > NOT_A_MODE * settings.lowest_hz:
+        # the lowest peak, which set the lags, is no mode (a swell, a harmonic): size them for
+        # the lowest mode found and high-pass below it, as for a band given
+        lowest = float(result.frequencies.min())
+        again = plan(recording, (0.7 * lowest, settings.band_hz[1]), None, None, max_order,
+                     len(ref_index), decimate)
+        warnings.append(f"the spectral peak at {settings.lowest_hz:.3g} Hz is no mode (a swell, "
+                        f"a harmonic?): high-passed at {again.highpass_hz:.3g} Hz and the lags "
+                        f"sized for {lowest:.4g} Hz, the lowest mode found")
+        settings = replace(again, band_source=f"spectrum peaks; the lowest, "
+                           f"{settings.lowest_hz:.3g} Hz, is no mode: below the lowest mode "
+                           f"found", peaks_hz=settings.peaks_hz)
+        conditioned = condition(recording, settings)
+        criteria = _in_band(criteria, settings)
+        result, segments = _identify_with(conditioned, ref_names, ref_index, max_order,
+                                          settings.block_rows, criteria, n_segments, n_parts)
     n_used = segments.shape[0]
     if n_bootstrap and n_used >= 4 and result.modes:
         result = with_bootstrap_std(result, segments, n_bootstrap, seed)

@@ -54,9 +54,11 @@ class ChannelReport:
 
 
 def check_channels(recording: Recording, lowest_hz: float | None = None,
-                   peaks_hz: tuple[float, ...] = ()) -> tuple[ChannelReport, ...]:
+                   peaks_hz: tuple[float, ...] = (),
+                   highpass_hz: float | None = None) -> tuple[ChannelReport, ...]:
     """The health of every channel of ``recording`` (see the module docstring); ``lowest_hz``
-    is the lowest frequency of interest, ``peaks_hz`` the record's spectral peaks."""
+    is the lowest frequency of interest, ``peaks_hz`` the record's spectral peaks,
+    ``highpass_hz`` the corner of the high-pass the identification applies (if any)."""
     data = recording.data
     flat = np.ptp(data, axis=0) == 0
     detrended = ss.detrend(data, axis=0, type="linear")
@@ -69,7 +71,7 @@ def check_channels(recording: Recording, lowest_hz: float | None = None,
             reports.append(ChannelReport(name, 0.0, "dead", f"every sample is {x[0]:g}"))
             continue
         status, reason = _clipped(x) or _spiky(detrended[:, k]) or \
-            _drifting(x, detrended[:, k], recording.sample_rate, lowest_hz) or \
+            _drifting(x, detrended[:, k], recording.sample_rate, lowest_hz, highpass_hz) or \
             _incoherent(coherence[k]) or ("ok", "")
         reports.append(ChannelReport(name, float(rms[k]), status, reason))
     return tuple(reports)
@@ -103,8 +105,8 @@ def _spiky(x: np.ndarray) -> tuple[str, str] | None:
     return None
 
 
-def _drifting(x: np.ndarray, detrended: np.ndarray, fs: float,
-              lowest_hz: float | None) -> tuple[str, str] | None:
+def _drifting(x: np.ndarray, detrended: np.ndarray, fs: float, lowest_hz: float | None,
+              highpass_hz: float | None) -> tuple[str, str] | None:
     total = np.mean((x - x.mean()) ** 2)
     trend = total - np.mean(detrended**2)
     if trend > DRIFT_FRACTION * total:
@@ -119,9 +121,10 @@ def _drifting(x: np.ndarray, detrended: np.ndarray, fs: float,
     slow = np.mean(ss.sosfiltfilt(sos, detrended) ** 2)
     power = np.mean(detrended**2)
     if slow > DRIFT_FRACTION * power:
+        fix = (f"high-passed at {highpass_hz:.3g} Hz" if highpass_hz else
+               "give --band to high-pass it")
         return "drifting", (f"{100 * slow / power:.0f} % of the power lies below "
-                            f"{corner:.3g} Hz, half the lowest frequency of interest (give "
-                            "--band to high-pass it)")
+                            f"{corner:.3g} Hz, half the lowest frequency of interest ({fix})")
     return None
 
 
