@@ -146,6 +146,85 @@ def shape_std_check(model, lam: np.ndarray, phi: np.ndarray, records: int = 12,
     print(f"  range {min(ratios):.2f}–{max(ratios):.2f}")
 
 
+def oversampled_frame(seed: int = 1, seconds: float = 300.0):
+    """A 7-storey shear frame (1.43–13.4 Hz) at 256 Hz: (record, exact frequencies)."""
+    import scipy.signal as ss
+
+    from shm.identify.record import Recording
+
+    n, m, w1 = 7, 1e3, 2 * math.pi * 1.43
+    k = m * (w1 / (2 * math.sin(math.pi / (2 * (2 * n + 1))))) ** 2
+    K = np.diag(np.r_[np.full(n - 1, 2 * k), k]) - k * (np.eye(n, k=1) + np.eye(n, k=-1))
+    M = np.eye(n) * m
+    C = 0.1 * M + 2e-4 * K
+    dofs = [f"n{i}.ux" for i in range(1, n + 1)]
+    amb = ambient_model(K, C, M, dofs, 256.0, inputs=dofs[::2], outputs=dofs)
+    rec = simulate(amb, seconds, 1.0, seed=seed)
+    data = rec.data.copy()
+    data[:, :3] *= 100.0  # another sensor type, 100× the amplitudes
+    data[:, 3:] = ss.resample_poly(ss.resample_poly(data[:, 3:], 1, 4, axis=0), 4, 1,
+                                   axis=0)[: len(data)]  # a 64 Hz sensor
+    f0 = np.sqrt(np.linalg.eigvalsh(K / m)) / (2 * math.pi)
+    return Recording(rec.channels, 256.0, data), f0
+
+
+def settings_side_by_side() -> None:
+    """Defaults against the old fixed lags (21 block rows, no decimation) and hand-tuned
+    ones (128 block rows) on the oversampled frame and, when ../shared has it, the Heritage
+    Court Tower; then modes found against record length (what MIN_PERIODS rests on)."""
+    rec, f0 = oversampled_frame()
+
+    def score(result, exact):
+        f = result.frequencies
+        hit = sum(bool(len(f)) and np.min(np.abs(f / x - 1)) < 0.01 for x in exact)
+        wrong = sum(np.min(np.abs(exact / x - 1)) >= 0.01 for x in f)
+        return hit, wrong
+
+    print("\noversampled frame, 300 s × 7 channels at 256 Hz (f₁ = 1.43 Hz, 179× below fs; "
+          "channel groups 100× apart, one at 64 Hz):")
+    print("  settings                       modes of 7  spurious  block rows  rate (Hz)  time")
+    for label, kwargs in (("defaults", {}), ("21 block rows (old default)", {"block_rows": 21}),
+                          ("128 block rows (tuned)", {"block_rows": 128})):
+        t0 = time.perf_counter()
+        r = identify(rec, **kwargs)
+        dt = time.perf_counter() - t0
+        hit, wrong = score(r, f0)
+        plan = r.settings["plan"]
+        print(f"  {label:<30} {hit:10d}  {wrong:8d}  {plan.block_rows:10d}  {plan.rate:9.4g}"
+              f"  {dt:5.1f} s")
+    hct_side_by_side()
+    print("\nrecord length (the frame, 3 records each): modes of 7 found, all with a std")
+    for seconds in (10, 20, 40, 80, 160):
+        counts = [int(score(identify(oversampled_frame(seed, seconds)[0]), f0)[0])
+                  for seed in range(3)]
+        print(f"  {seconds:4d} s = {seconds * 1.43:5.0f} periods of f₁: {counts}")
+
+
+def hct_side_by_side() -> None:
+    from pathlib import Path
+
+    from shm.identify.recordings import read_asc
+
+    root = Path(__file__).resolve().parents[2] / "shared" / "data" / "heritage-court-tower"
+    if not root.is_dir():
+        print("\nHeritage Court Tower: not found beside the checkout, skipped")
+        return
+    targets = np.array([1.23, 1.29, 1.45, 3.86, 4.26, 5.35])
+    print("\nHeritage Court Tower (40 Hz, 328 s per setup): of its 6 modes below 5.5 Hz")
+    print("  setup  defaults  21 block rows  defaults' plan")
+    for s in range(1, 5):
+        n = 6 if s == 1 else 8
+        names = [f"s{s}.ch{k + 1}" for k in range(n - 2)] + ["ref.ch1", "ref.ch2"]
+        rec = read_asc(root / f"dherita{s}.asc", names)
+        row = []
+        for kwargs in ({}, {"block_rows": 21}):
+            f = identify(rec, **kwargs).frequencies
+            row.append(sum(bool(len(f)) and np.min(np.abs(f / x - 1)) < 0.01 for x in targets))
+        plan = identify(rec, n_bootstrap=0).settings["plan"]
+        print(f"  {s:5d}  {row[0]:8d}  {row[1]:13d}  decimated {plan.decimation}×, "
+              f"{plan.block_rows} rows ({plan.block_rows_source})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0, help="record length (default 1 h)")
@@ -179,6 +258,7 @@ def main() -> None:
           f"({int(np.sum(f0 < 40))} below 0.8 x Nyquist)")
     print_accuracy(result, lam, phi)
     shape_std_check(model, lam, phi)
+    settings_side_by_side()
     if not args.no_beam:
         beam_case()
 

@@ -523,3 +523,17 @@ def test_stated_shape_std_matches_the_true_shape_error():
     np.testing.assert_allclose(est.std_shape[:, 0] * np.maximum(np.abs(result.modes[0].shape),
                                                                 1e-3),
                                result.modes[0].std_shape, rtol=1e-9)
+
+
+@pytest.mark.parametrize("shape", [(120, 60), (60, 120)])
+def test_leading_svd_of_the_bootstrap_equals_the_svd(shape):
+    from shm.identify.ssi import leading_svd
+
+    rng = np.random.default_rng(3)
+    h = rng.standard_normal((shape[0], 12)) @ rng.standard_normal((12, shape[1]))
+    h += 1e-5 * rng.standard_normal(shape)  # the noise floor beyond a model order of 12
+    u, s, _ = sla.svd(h, full_matrices=False)
+    u2, s2 = leading_svd(h, 20)
+    np.testing.assert_allclose(s2[:12], s[:12], rtol=1e-9)  # the model's order
+    np.testing.assert_allclose(s2[12:], s[12:20], rtol=1e-3)  # noise, ~10⁻⁶ of the largest
+    np.testing.assert_allclose(np.abs(np.sum(u[:, :12] * u2[:, :12], axis=0)), 1, atol=1e-9)

@@ -29,7 +29,7 @@ from shm.identify.stabilization import Criteria, StabilizationResult, interpret
 
 DEFAULT_MAX_ORDER = 80
 MAX_AUTO_BLOCK_ROWS = 150
-MIN_PERIODS = 100  # record length, periods of the lowest mode: measured in bench_identify
+MIN_PERIODS = 200  # record length, periods of the lowest mode: bench_identify (6–7 of 7 at 114)
 NOT_A_MODE = 1.5  # a lowest peak this far below the lowest mode found did not set the lags
 MIN_MPC = 0.5  # below: not published (a 5 s record's "modes" had 0.46)
 MAX_FREQUENCY_CV = 0.02  # a frequency with a larger relative std is not determined

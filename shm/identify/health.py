@@ -63,7 +63,7 @@ def check_channels(recording: Recording, lowest_hz: float | None = None,
     flat = np.ptp(data, axis=0) == 0
     detrended = ss.detrend(data, axis=0, type="linear")
     rms = np.sqrt(np.mean(detrended**2, axis=0))
-    coherence = _multiple_coherence(recording, peaks_hz, ~flat)
+    coherence = _multiple_coherence(detrended, recording.sample_rate, peaks_hz, ~flat)
     reports = []
     for k, name in enumerate(recording.channels):
         x = data[:, k]
@@ -93,10 +93,11 @@ def _clipped(x: np.ndarray) -> tuple[str, str] | None:
 
 
 def _spiky(x: np.ndarray) -> tuple[str, str] | None:
-    scale = 1.4826 * np.median(np.abs(x - np.median(x)))
+    dev = np.abs(x - np.median(x))
+    scale = 1.4826 * np.median(dev)
     if scale <= 0:
         return None
-    z = np.abs(x - np.median(x)) / scale
+    z = dev / scale
     count = int(np.count_nonzero(z > SPIKE_Z))
     if count:
         k = int(np.argmax(z))
@@ -117,8 +118,13 @@ def _drifting(x: np.ndarray, detrended: np.ndarray, fs: float, lowest_hz: float 
     corner = 0.5 * lowest_hz
     if corner >= 0.5 * fs or corner * len(x) / fs < 2:
         return None
-    sos = ss.butter(4, corner, "lowpass", fs=fs, output="sos")
-    slow = np.mean(ss.sosfiltfilt(sos, detrended) ** 2)
+    block = max(1, int(fs / (4 * corner)))  # block means first: a long record stays cheap
+    n = len(detrended) // block * block
+    means = detrended[:n].reshape(-1, block).mean(axis=1)
+    if len(means) < 32:
+        return None
+    sos = ss.butter(4, corner, "lowpass", fs=fs / block, output="sos")
+    slow = np.mean(ss.sosfiltfilt(sos, means) ** 2)
     power = np.mean(detrended**2)
     if slow > DRIFT_FRACTION * power:
         fix = (f"high-passed at {highpass_hz:.3g} Hz" if highpass_hz else
@@ -135,20 +141,19 @@ def _incoherent(value: float) -> tuple[str, str] | None:
     return None
 
 
-def _multiple_coherence(recording: Recording, peaks_hz: tuple[float, ...],
+def _multiple_coherence(detrended: np.ndarray, fs: float, peaks_hz: tuple[float, ...],
                         live: np.ndarray) -> np.ndarray:
     """Per channel, 1 − 1/(Sᵢᵢ·[S⁻¹]ᵢᵢ) of the live channels' spectral matrix S, averaged over
     the peak frequencies (NaN where it cannot be told: fewer than 2 live channels, no peaks)."""
-    out = np.full(len(recording.channels), np.nan)
+    out = np.full(detrended.shape[1], np.nan)
     index = np.flatnonzero(live)
     if len(index) < 2 or not len(peaks_hz):
         return out
-    fs, n = recording.sample_rate, recording.n_samples
+    n = detrended.shape[0]
     nperseg = int(min(2 ** math.ceil(math.log2(fs / 0.05)), n // (4 * len(index) + 8)))
     if nperseg < 32:
         return out
-    y = ss.detrend(recording.data[:, index], axis=0)
-    y = y / np.std(y, axis=0)
+    y = detrended[:, index] / np.std(detrended[:, index], axis=0)
     window = ss.get_window("hann", nperseg)
     starts = range(0, n - nperseg + 1, nperseg // 2)  # Welch: half-overlapping segments
     freq = np.fft.rfftfreq(nperseg, 1 / fs)

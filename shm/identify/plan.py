@@ -80,7 +80,7 @@ def spectrum_peaks(recording: Recording, max_hz: float | None = None) -> np.ndar
     nperseg = int(min(2 ** math.ceil(math.log2(fs / RESOLUTION_HZ)), max(n // 8, 16)))
     if n < 2 * nperseg or nperseg < 16:
         return np.zeros(0)
-    freq, psd = ss.welch(recording.data, fs, nperseg=nperseg, axis=0, detrend="linear")
+    freq, psd = ss.welch(recording.data, fs, nperseg=nperseg, axis=0)
     power = psd.sum(axis=0)
     live = (np.ptp(recording.data, axis=0) > 0) & (power > 1e-20 * power.max(initial=0.0))
     if not live.any():  # (a constant channel's spectrum is round-off: no peaks of its own)

@@ -153,9 +153,29 @@ def poles_at(covariances: np.ndarray, sample_rate: float, orders: Sequence[int],
              block_rows: int, block_cols: int) -> dict[int, Poles]:
     """The poles of a few orders only (used for the bootstrap replicates)."""
     no = covariances.shape[1]
-    u, s, _ = sla.svd(block_hankel(covariances, block_rows, block_cols), full_matrices=False)
+    u, s = leading_svd(block_hankel(covariances, block_rows, block_cols), max(orders))
     out = {}
     for order in sorted(set(orders)):
         a, c = system_matrices(u, s, order, no)
         out[order] = poles_of(a, c, sample_rate, order)
     return out
+
+
+def leading_svd(h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n`` leading left singular vectors and values of ``h``, from the eigenvectors of
+    the smaller Gram matrix (half the time of a full SVD for a bootstrap's Hankel matrices;
+    squaring costs accuracy only far below the leading values, where no order reaches)."""
+    rows, cols = h.shape
+    n = min(n, rows, cols)
+    small = min(rows, cols)
+    if n > small // 2:
+        u, s, _ = sla.svd(h, full_matrices=False)
+        return u[:, :n], s[:n]
+    gram = h @ h.T if rows <= cols else h.T @ h
+    w, v = sla.eigh(gram, subset_by_index=(small - n, small - 1), driver="evr",
+                    check_finite=False)
+    s = np.sqrt(np.maximum(w[::-1], 0.0))
+    v = v[:, ::-1]
+    if rows <= cols:
+        return v, s
+    return (h @ v) / np.where(s > 0, s, 1.0), s
