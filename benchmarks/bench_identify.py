@@ -7,7 +7,10 @@ how well the identified modes match the exact ones. Then the paper beam with a d
 correction at e4 (α = −0.25, γ = 1), 10 transverse sensors at 2.5 kHz, 300 s, 2 % noise: its
 modes found, their errors and MAC, and the number of spurious modes — with the default
 (anti-aliased) acquisition and with an ideal sampler. The stated shape std is checked against
-the true shape error over 12 independent 10-minute records of the frame.
+the true shape error over 12 independent 10-minute records of the frame. Then the settings chosen
+from the band (defaults) beside the old fixed lags and hand-tuned ones, on a 7-storey frame
+sampled at 256 Hz (179× its first mode) and on the Heritage Court Tower, and the modes found
+against record length.
 Run: ``python benchmarks/bench_identify.py``.
 """
 
