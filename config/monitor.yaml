@@ -80,8 +80,10 @@ store:
 
 queue:
   size: 1024                     # estimates waiting for the worker
-  policy: drop-oldest            # when full: drop-oldest (counted as dropped in the state) or
-                                 # block (the publisher is slowed through zenoh; nothing dropped)
+  policy: block                  # when full: block (the publisher, or the backlog recovered
+                                 # after an outage, is pulled at the worker's pace; nothing is
+                                 # lost) or drop-oldest (only the freshest kept: counted as
+                                 # dropped in the state, warned of in the log)
 
 # zenoh's advanced subscriber: nothing published during a router outage is lost, as long as
 # the publisher's cache (shm simulate --cache, default 10000) and `history` hold it; what cannot

@@ -37,12 +37,12 @@ def test_bad_site_options_name_file_and_field(top, field, words):
 
 def test_site_options_and_defaults():
     c = _cfg()
-    assert c.recovery.enabled and c.recovery.history == 10_000 and c.queue_policy == "drop-oldest"
+    assert c.recovery.enabled and c.recovery.history == 10_000 and c.queue_policy == "block"
     assert c.fleet.member is None and c.zenoh.wait_for_router
-    c = _cfg(queue={"policy": "block"}, recovery={"enabled": False, "max_age": None},
+    c = _cfg(queue={"policy": "drop-oldest"}, recovery={"enabled": False, "max_age": None},
              fleet={"member": "edge-1"}, zenoh={"mode": "client", "connect": ["tcp/r:7447"],
                                                 "retry": {"initial_ms": 50, "max_ms": 800}})
-    assert c.queue_policy == "block" and not c.recovery.enabled and c.recovery.max_age is None
+    assert c.queue_policy == "drop-oldest" and not c.recovery.enabled and c.recovery.max_age is None
     assert c.fleet.member == "edge-1"
     assert (c.zenoh.retry_initial_ms, c.zenoh.retry_max_ms) == (50, 800)
 

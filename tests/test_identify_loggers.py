@@ -91,6 +91,17 @@ def test_a_given_band_high_passes_a_swell_that_would_set_the_lags(record):
     assert min(result.frequencies) > 1.0  # nothing outside the band
 
 
+def test_a_models_modes_set_the_band(record):
+    """With the model's frequencies (``--model``) the band runs from 0.7 f₁ to 1.2 fₙ: decimated,
+    high-passed below, lags for f₁ — the same modes as from the spectrum."""
+    rec, f0 = record
+    result = identify(rec, model_hz=f0 * 1.02, n_bootstrap=0)  # a model 2 % stiff
+    plan = result.settings["plan"]
+    assert plan.band_source == "model" and plan.band_hz[0] == pytest.approx(0.7 * 1.02 * f0[0])
+    assert plan.highpass_hz == pytest.approx(0.8 * plan.band_hz[0]) and plan.decimation > 1
+    assert found(result, f0) == N
+
+
 @pytest.mark.parametrize(("defect", "status"), [
     ("dead", "dead"), ("clipped", "clipped"), ("spike", "spiky"), ("drift", "drifting"),
     ("noise", "incoherent")])

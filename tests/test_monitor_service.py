@@ -159,8 +159,9 @@ def test_every_bad_message_kind_is_rejected_counted_and_published(tmp_path):
     assert "cfg" not in reasons[0] and "Traceback" not in "".join(reasons)
 
 
-def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path):
-    with running(tmp_path, queue={"size": 8}) as (service, client, cfg):
+def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path, caplog):
+    with running(tmp_path, queue={"size": 8, "policy": "drop-oldest"}) as (service, client,
+                                                                           cfg):
         sim = Simulator(Scenario(count=300, seed=4))
         payloads = [sim.estimate(k).to_json().encode() for k in range(300)]
         pub = client.declare_publisher(cfg.key("paper-beam", "modal"),
@@ -172,6 +173,8 @@ def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path):
     assert state["queue"]["policy"] == "drop-oldest"
     assert state["dropped"] > 0
     assert state["counters"]["accepted"] + state["dropped"] == 300
+    warned = [r for r in caplog.records if "dropped so far" in r.getMessage()]
+    assert len(warned) == 1  # once a minute, with the count, not once per drop
 
 
 def test_liveliness_token_lives_while_running(tmp_path):

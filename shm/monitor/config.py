@@ -156,7 +156,8 @@ class MonitorConfig:
     store: str = "monitor-store/monitor.sqlite"
     synchronous: str = "full"
     queue_size: int = 1024
-    queue_policy: str = "drop-oldest"  # or block: a publisher that outruns us is slowed
+    queue_policy: str = "block"  # a publisher (or a recovered backlog) that outruns us is
+    #                              slowed, never dropped; drop-oldest keeps only the freshest
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
     max_message_bytes: int = 1_000_000
@@ -296,7 +297,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         store=_path(store.text("path", "monitor-store/monitor.sqlite"), base),
         synchronous=store.text("synchronous", "full", SYNCHRONOUS),
         queue_size=queue.number("size", 1024, lo=1, integer=True),
-        queue_policy=queue.text("policy", "drop-oldest", QUEUE_POLICIES),
+        queue_policy=queue.text("policy", "block", QUEUE_POLICIES),
         recovery=_recovery(top.raw("recovery"), source),
         fleet=_fleet(top.raw("fleet"), source),
         max_message_bytes=top.number("max_message_bytes", 1_000_000, lo=1, integer=True),

@@ -4,10 +4,11 @@ waits for its router, and the hand-over queue between zenoh's callback threads a
 zenoh runs each subscriber's and queryable's callbacks on one thread behind a 256-slot queue; a
 slow callback stalls every key on the link (``../shared/notes/zenoh-and-rerun.md``). The
 callbacks here only copy the payload into a :class:`HandOver` queue — bounded; when full it
-either **drops the oldest** waiting message (policy ``drop-oldest``: the freshest estimates
-matter most to a monitor; each drop counted and reported in the state and the Rerun input
-counts) or **blocks** the callback (policy ``block``: zenoh's flow control then slows a
-publisher that uses BLOCK congestion control), never silently.
+either **blocks** the callback (policy ``block``, the default: zenoh's flow control then slows a
+publisher that uses BLOCK congestion control, and the backlog recovered from a publisher's cache
+after an outage is pulled at the worker's pace — nothing is lost) or **drops the oldest**
+waiting message (policy ``drop-oldest``: only the freshest kept; each drop counted in the state
+and the Rerun input counts, and warned of in the log), never silently.
 
 Reconnection: a client or peer whose router goes away retries with the ``connect/retry``
 back-off (``zenoh.retry``); subscribers, queryables and liveliness tokens come back by
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 import threading
 import time
@@ -121,11 +123,14 @@ def free_port() -> int:
 
 
 class HandOver:
-    """A bounded FIFO from callbacks to the worker. When full: ``drop-oldest`` drops the oldest
-    item (counted in ``dropped``); ``block`` makes ``put`` wait for room (counted in
-    ``blocked``) until :meth:`close`."""
+    """A bounded FIFO from callbacks to the worker. When full: ``block`` (the default) makes
+    ``put`` wait for room (counted in ``blocked``) until :meth:`close` — a publisher, or the
+    backlog zenoh recovers after an outage, is pulled at the worker's pace; ``drop-oldest``
+    drops the oldest item (counted in ``dropped``, warned of once a minute)."""
 
-    def __init__(self, size: int, policy: str = "drop-oldest"):
+    WARN_EVERY = 60.0  # s between warnings of drops (each with the count so far)
+
+    def __init__(self, size: int, policy: str = "block"):
         if policy not in ("drop-oldest", "block"):
             raise ValueError(f"unknown queue policy {policy!r}")
         self.size, self.policy = size, policy
@@ -135,6 +140,7 @@ class HandOver:
         self.dropped = 0
         self.blocked = 0  # puts that had to wait for room
         self.put_count = 0
+        self._warned = -math.inf
 
     def put(self, item: Any) -> None:
         with self._cv:
@@ -146,6 +152,11 @@ class HandOver:
                 else:
                     self._items.popleft()
                     self.dropped += 1
+                    if time.monotonic() - self._warned >= self.WARN_EVERY:
+                        self._warned = time.monotonic()
+                        log.warning("queue full (%d): %d estimate(s) dropped so far (policy "
+                                    "drop-oldest; queue.policy: block keeps them)", self.size,
+                                    self.dropped)
             self._items.append(item)
             self.put_count += 1
             self._cv.notify_all()

@@ -1,0 +1,73 @@
+"""Months unattended: an outage of the service, with the shipped ``config/monitor.yaml``, loses
+nothing the publisher's cache still holds — the recovered backlog is pulled at the worker's pace
+(queue policy ``block``), never dropped."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import yaml
+from monitor_support import query_state, wait_token
+
+from shm.monitor.config import config_from_dict
+from shm.monitor.store import Store
+from shm.simulate.estimates import Scenario, publish
+from shm.site.service import Service
+from shm.site.transport import free_port, loopback, open_session
+
+ROOT = Path(__file__).resolve().parents[1]
+OUTAGE = 8.0  # s down while 200 estimates/s keep coming: a backlog above the shipped queue
+
+
+def shipped_config(tmp: Path, port: int):
+    """config/monitor.yaml as shipped, on a free port, storing under ``tmp``."""
+    data = yaml.safe_load((ROOT / "config" / "monitor.yaml").read_text())
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    data["store"]["path"] = str(tmp / "store.sqlite")
+    data["rerun"]["file"] = None
+    return config_from_dict(data, "config/monitor.yaml", base=ROOT / "config")
+
+
+def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(tmp_path):
+    port = free_port()
+    cfg = shipped_config(tmp_path, port)
+    assert cfg.queue_policy == "block"  # the shipped default
+    count, rate = 2400, 200.0
+    backlog = OUTAGE * rate
+    assert backlog > cfg.queue_size  # what drop-oldest lost
+    first = Service(cfg)
+    first.start()
+    session = open_session(loopback(port, listen=False))
+    stop = threading.Event()
+    sender = threading.Thread(target=publish, args=(session, Scenario(count=count, seed=8)),
+                              kwargs={"rate": rate, "stop": stop, "linger": 120,
+                                      "cache": 10_000})
+    second = None
+    try:
+        wait_token(session, cfg.key("paper-beam", "service"), timeout=30)
+        sender.start()
+        deadline = time.monotonic() + 30
+        while first.processed < 100 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        first.stop()  # the outage
+        time.sleep(OUTAGE)
+        second = Service(cfg)
+        second.start()
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            if second.pipeline.counters["paper-beam"]["accepted"] + \
+                    first.pipeline.counters["paper-beam"]["accepted"] >= count:
+                break
+            time.sleep(0.2)
+        state = query_state(session, cfg.key("paper-beam", "state"))
+    finally:
+        stop.set()
+        sender.join(10)
+        session.close()
+        if second is not None:
+            second.stop()
+    stored = {s for s, _t in Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")}
+    assert state["dropped"] == 0 and state["missed"] == 0
+    assert stored == set(range(count))  # every estimate, once
