@@ -33,6 +33,9 @@ SCHEMA = "shm.modal/1"
 MAX_BYTES = 4_000_000
 MAX_DOFS = 100_000
 MAX_MODES = 1_000
+MAX_SEQUENCE = 2**63 - 1  # what a store's integer holds
+MAX_MAGNITUDE = 1e30  # no eigenvalue (rad/s) or shape entry of a structure comes near this
+YEARS = (1970, 2200)  # a measurement's plausible year
 DOF_PATTERN = re.compile(r"^[A-Za-z0-9_\-]+\.[A-Za-z][A-Za-z0-9_]*$")
 
 
@@ -137,6 +140,9 @@ def parse_time(text: Any, source: str, name: str = "time") -> datetime:
         raise ShmError(f"{text!r} is not an RFC 3339 time", source, name) from None
     if t.tzinfo is None:
         raise ShmError(f"{text!r} has no UTC offset (add Z or +hh:mm)", source, name)
+    if not YEARS[0] <= t.year <= YEARS[1]:
+        raise ShmError(f"{text!r} is not a plausible time of a measurement (years "
+                       f"{YEARS[0]}–{YEARS[1]})", source, name)
     return t.astimezone(UTC)
 
 
@@ -149,7 +155,10 @@ def eigenvalue_from(frequency_hz: float, damping_ratio: float) -> complex:
 def _finite(value: Any, source: str, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ShmError(f"must be a number, got {type(value).__name__}", source, name)
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        raise ShmError("is out of range", source, name) from None
     if not math.isfinite(value):
         raise ShmError("must be finite", source, name)
     return value
@@ -203,6 +212,9 @@ def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
     else:
         raise ShmError("needs 'eigenvalue' or both 'frequency_hz' and 'damping_ratio'",
                        source, where)
+    if abs(lam) > MAX_MAGNITUDE:
+        raise ShmError(f"|λ| = {abs(lam):.3g} rad/s is out of range (> {MAX_MAGNITUDE:g})",
+                       source, where)
     shape_obj = obj.get("shape")
     if not isinstance(shape_obj, Sequence) or isinstance(shape_obj, str):
         raise ShmError("missing or not a list of [re, im] pairs", source, f"{where}.shape")
@@ -215,6 +227,10 @@ def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
                           for k, v in enumerate(shape_obj)], dtype=complex)
     if not np.any(shape):
         raise ShmError("is all zeros", source, f"{where}.shape")
+    if np.max(np.abs(shape)) > MAX_MAGNITUDE:
+        k = int(np.argmax(np.abs(shape)))
+        raise ShmError(f"|entry| = {abs(shape[k]):.3g} is out of range (> {MAX_MAGNITUDE:g})",
+                       source, f"{where}.shape[{k}]")
     mpc = _optional_nonnegative(obj, "mpc", source, where)
     if mpc is not None and mpc > 1 + 1e-9:
         raise ShmError(f"must be in [0, 1], got {mpc:g}", source, f"{where}.mpc")
@@ -245,8 +261,8 @@ def estimate_from_dict(obj: Any, source: str = "estimate") -> ModalEstimate:
     time = parse_time(obj["time"], source)
     sequence = obj.get("sequence")
     if sequence is not None and (isinstance(sequence, bool) or not isinstance(sequence, int)
-                                 or sequence < 0):
-        raise ShmError("must be a non-negative integer", source, "sequence")
+                                 or not 0 <= sequence <= MAX_SEQUENCE):
+        raise ShmError("must be an integer from 0 to 2⁶³ − 1", source, "sequence")
     dofs = obj["dofs"]
     if not isinstance(dofs, Sequence) or isinstance(dofs, str) or not dofs:
         raise ShmError("must be a non-empty list of DOF names", source, "dofs")

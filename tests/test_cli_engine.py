@@ -82,7 +82,10 @@ def test_modes_command(capsys):
     (["update", "--model", "paper-beam", "--modes", "missing.json"], "missing.json"),
     (["update", "--model", "paper-beam", "--modes", "{est}", "--fix", "e1.alpha"], "--fix"),
     (["update", "--model", "paper-beam", "--modes", "{est}", "--fix", "e99.alpha=0"], "e99"),
-    (["update", "--model", "paper-4dof", "--modes", "{est}"], "n1.uy"),
+    (["update", "--model", "paper-4dof", "--modes", "{est}"],
+     "is an estimate of 'paper-beam', not of the model's structure 'paper-4dof'"),
+    (["update", "--model", "paper-4dof", "--modes", "{est}", "--force"], "n1.uy"),
+    (["diagnose", "--model", "paper-4dof", "--modes", "{est}"], "--force"),
     (["update", "--model", "paper-beam", "--modes", "{est}", "--total-mass-change", "1"],
      "mass"),
 ])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import random
+import time
 from pathlib import Path
 
 import numpy as np
@@ -136,7 +137,7 @@ def test_too_few_modes_is_unusable():
     beam = Monitored.build(cfg.structures["paper-beam"])
     pipe = Pipeline(cfg, {"paper-beam": beam}, lambda *a: False)
     est = Simulator(Scenario(modes=2)).estimate(0)
-    out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), 0.0))
+    out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), time.time()))
     assert isinstance(out, Accepted) and out.status == "unusable"
     assert "fewer than min_modes 3" in out.record["reason"]
 
@@ -148,7 +149,7 @@ def test_every_bad_kind_is_rejected(beam):
     sim = Simulator(Scenario(oversized_bytes=200_000))
     for kind in BAD_KINDS:
         name, payload = sim.malformed(kind)
-        out = pipe.process(Message(f"shm/{name}/modal", payload, 0.0))
+        out = pipe.process(Message(f"shm/{name}/modal", payload, time.time()))
         assert isinstance(out, Refused), kind
     with pytest.raises(Rejected, match="oversized"):
         decode(b"x" * 101, "s", 100)
@@ -160,8 +161,8 @@ def test_pipeline_dedupes_within_a_batch(beam):
     cfg = config_from_dict({"structures": {"paper-beam": {"model": "paper-beam"}}})
     pipe = Pipeline(cfg, {"paper-beam": beam}, lambda *a: False)
     payload = Simulator(Scenario()).estimate(0).to_json().encode()
-    first = pipe.process(Message("shm/paper-beam/modal", payload, 0.0))
-    second = pipe.process(Message("shm/paper-beam/modal", payload, 0.0))
+    first = pipe.process(Message("shm/paper-beam/modal", payload, time.time()))
+    second = pipe.process(Message("shm/paper-beam/modal", payload, time.time()))
     assert isinstance(first, Accepted) and isinstance(second, Duplicate)
 
 
@@ -181,7 +182,7 @@ def test_store_dedupes_and_keeps_state(tmp_path):
 
 
 def test_handover_drops_oldest_and_counts():
-    q = HandOver(3)
+    q = HandOver(3, "drop-oldest")
     for k in range(5):
         q.put(k)
     assert q.dropped == 2 and q.take(10, 0.0) == [2, 3, 4]
@@ -196,7 +197,7 @@ def test_pipeline_never_raises_on_random_input(beam):
         doc = json.loads(json.dumps(good))
         target = rng.choice(["modes", "dofs", "time", "sequence", "structure", "schema"])
         doc[target] = rng.choice([None, -1, 1e308, "x", [], {}, [[1, 2]], True])
-        out = pipe.process(Message("shm/paper-beam/modal", json.dumps(doc).encode(), 0.0))
+        out = pipe.process(Message("shm/paper-beam/modal", json.dumps(doc).encode(), time.time()))
         assert isinstance(out, Accepted | Refused | Duplicate)
 
 
@@ -211,11 +212,11 @@ def test_dof_subsets_use_the_configured_expansion():
     dofs = subset_dofs(built["paper-beam"].model.dofs, "uy")
     sim = Simulator(Scenario(dofs=dofs, seed=6, damage=(Damage(0, "e4", -0.1, None),)))
     est = sim.estimate(0)
-    out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), 0.0))
+    out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), time.time()))
     assert isinstance(out, Accepted) and out.status == "updated"
     assert out.record["expansion"] == "dynamic"
     assert abs(out.record["alpha"]["e4"] + 0.1) < 0.03
     strict = json.loads(est.to_json())
     strict["structure"] = "strict"
-    out = pipe.process(Message("shm/strict/modal", json.dumps(strict).encode(), 0.0))
+    out = pipe.process(Message("shm/strict/modal", json.dumps(strict).encode(), time.time()))
     assert isinstance(out, Refused) and "expansion is 'complete'" in out.reason

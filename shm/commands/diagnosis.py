@@ -27,10 +27,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-effects", type=int, default=3, help="at most this many effects")
     p.add_argument("--shape-noise", type=float,
                    help="relative std of a shape entry, when the estimates do not state it")
+    p.add_argument("--force", action="store_true",
+                   help="use estimates whose structure is not the model's")
     p.set_defaults(func=cmd_diagnose)
 
 
 def cmd_diagnose(args) -> int:
+    from shm.commands.engine import check_structure
     from shm.diagnosis.physics import GENERATORS
     from shm.diagnosis.search import diagnose
     from shm.engine.model import load_model
@@ -38,6 +41,7 @@ def cmd_diagnose(args) -> int:
 
     model = load_model(args.model)
     estimates = [read_estimate(path) for path in args.modes]
+    check_structure(model, estimates, args.modes, args.force)
     effects = None
     if args.effects:
         effects = [e.strip() for e in args.effects.split(",") if e.strip()]

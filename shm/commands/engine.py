@@ -40,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--test-modes", type=int, help="analytical modes used (default: all ≤ 40)")
     p.add_argument("--family", help="use only analytical modes of this family (bending|axial)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--force", action="store_true",
+                   help="use an estimate whose structure is not the model's")
     p.set_defaults(func=cmd_update)
 
     p = sub.add_parser("modes", help="print a model's complex modes")
@@ -91,6 +93,15 @@ def parse_fix(items: list[str]) -> dict[str, float]:
     return out
 
 
+def check_structure(model, estimates, paths, force: bool) -> None:
+    """An estimate of another structure than the model's is refused (``--force`` takes it)."""
+    for estimate, path in zip(estimates, paths, strict=True):
+        if estimate.structure != model.name and not force:
+            raise ShmError(f"is an estimate of {estimate.structure!r}, not of the model's "
+                           f"structure {model.name!r} (--force updates with it anyway; "
+                           f"shm identify --structure names it)", str(path), "structure")
+
+
 def cmd_update(args) -> int:
     from shm.engine.cmcm import prepare
     from shm.engine.measurement import Measurement
@@ -100,6 +111,7 @@ def cmd_update(args) -> int:
 
     model = load_model(args.model)
     estimate = read_estimate(args.modes)
+    check_structure(model, [estimate], [args.modes], args.force)
     measured = Measurement.from_estimate(model, estimate, args.modes, args.shape_noise)
     families = tuple(f.strip() for f in args.update.split(",") if f.strip())
     baseline = prepare(model, n_modes=args.test_modes, family=args.family)

@@ -162,6 +162,8 @@ class MonitorConfig:
     fleet: FleetConfig = field(default_factory=FleetConfig)
     max_message_bytes: int = 1_000_000
     fit: bool = True  # per-estimate fit of the updated model (one small eigen-solve)
+    max_future: float | None = 86_400.0  # s an estimate's time may lie after its receipt
+    backfill: bool = False  # chart estimates measured before the last charted one
     rerun: RerunConfig = field(default_factory=RerunConfig)
     source: str = "<config>"
 
@@ -275,7 +277,8 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
     base = base or Path(".")
     top = _Fields(data, "", source, {"zenoh", "key_prefix", "structures", "detection", "store",
                                      "queue", "max_message_bytes", "fit", "rerun", "recovery",
-                                     "fleet", "advisories", "temperature"})
+                                     "fleet", "advisories", "temperature", "max_future",
+                                     "backfill"})
     prefix = top.text("key_prefix", "shm")
     if not all(KEY_CHUNK.match(c) for c in prefix.split("/")):
         raise top.fail("key_prefix", f"{prefix!r} is not a zenoh key of plain chunks")
@@ -302,6 +305,8 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         fleet=_fleet(top.raw("fleet"), source),
         max_message_bytes=top.number("max_message_bytes", 1_000_000, lo=1, integer=True),
         fit=top.flag("fit", True),
+        max_future=top.number("max_future", 86_400.0, lo=0, optional=True),
+        backfill=top.flag("backfill", False),
         rerun=_rerun(top.raw("rerun"), source, base),
         source=source,
     )

@@ -11,6 +11,7 @@ process; :mod:`shm.monitor.checks`).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time as _time
@@ -20,7 +21,8 @@ from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from typing import Any
 
-from shm.estimates import ModalEstimate, format_time
+from shm.errors import ShmError
+from shm.estimates import ModalEstimate, format_time, parse_time
 from shm.monitor.advisor import Advice, Advisor, Entry
 from shm.monitor.checks import augmented, run_check, run_diagnosis
 from shm.monitor.compensate import Compensator, at_reference
@@ -41,6 +43,7 @@ from shm.monitor.stages import (
 from shm.monitor.workers import InlineWorker, Worker
 
 log = logging.getLogger(__name__)
+ERROR_LOG_INTERVAL = 60.0  # s between log lines of one kind of internal error
 COUNTERS = ("received", "accepted", "updated", "unusable", "misfit", "rejected", "duplicates")
 
 
@@ -115,8 +118,10 @@ class Pipeline:
                  seen: Callable[[str, int, str], bool],
                  detectors: Mapping[str, Detector] | None = None,
                  counters: Mapping[str, Mapping[str, int]] | None = None,
-                 workers: tuple[Worker, Any] | None = None):
+                 workers: tuple[Worker, Any] | None = None,
+                 sequence_time: Callable[[str, int], str | None] = lambda s, q: None):
         self.cfg = cfg
+        self.sequence_time = sequence_time  # the stored time of a structure's sequence
         self.structures = dict(structures)
         self.originals = dict(structures)  # as configured: adoption builds on these
         self.seen = seen
@@ -129,6 +134,9 @@ class Pipeline:
                 self.counters[name].update(c)
         self.unknown = Counter()  # rejections whose key names no configured structure
         self._pending: set[tuple[str, int, str]] = set()  # accepted, not yet committed
+        self._pending_times: dict[tuple[str, int], str] = {}  # their times, by sequence
+        self._last_charted: dict[str, datetime] = {}  # measurement time, per structure
+        self._errors: dict[str, tuple[float, int]] = {}  # internal errors: last logged, since
         self._last: dict[str, UpdateOutcome] = {}  # last usable update: warm start
         self._last_seen: dict[str, tuple[str, int]] = {}  # (time, sequence) last accepted
         self.workers = workers  # None: checks and diagnoses run inline, in process()
@@ -191,9 +199,26 @@ class Pipeline:
         self._last.pop(structure, None)
         self._attach(structure)
 
+    def _internal_error(self, exc: Exception, key: str) -> None:
+        """Log an internal error once per kind per ``ERROR_LOG_INTERVAL`` (with a traceback the
+        first time, then one line with the count): a hostile publisher cannot flood the log."""
+        kind = type(exc).__name__
+        now = _time.monotonic()
+        last, count = self._errors.get(kind, (-math.inf, 0))
+        if now - last < ERROR_LOG_INTERVAL:
+            self._errors[kind] = (last, count + 1)
+            return
+        if last == -math.inf:
+            log.exception("internal error on a message from %s", key)
+        else:
+            log.error("internal error %s on a message from %s (%d more since the last report)",
+                      kind, key, count)
+        self._errors[kind] = (now, 0)
+
     def committed(self) -> None:
         """The last batch is in the store: forget its keys."""
         self._pending.clear()
+        self._pending_times.clear()
 
     def process(self, msg: Message) -> Outcome:
         """Run one message through every stage (never raises)."""
@@ -206,7 +231,7 @@ class Pipeline:
         except Rejected as exc:
             out = Refused(structure, msg.key, exc.reason, len(msg.payload), msg.received)
         except Exception as exc:  # a bug must not stop the service: reject and log
-            log.exception("internal error on a message from %s", msg.key)
+            self._internal_error(exc, msg.key)
             out = Refused(structure, msg.key, f"internal error: {type(exc).__name__}: {exc}",
                           len(msg.payload), msg.received)
         if isinstance(out, Refused):
@@ -256,7 +281,19 @@ class Pipeline:
         key = (structure, sequence, time)
         if key in self._pending or self.seen(*key):
             return Duplicate(structure, sequence, time)
+        if sequence >= 0:
+            prior = self._pending_times.get((structure, sequence)) or \
+                self.sequence_time(structure, sequence)
+            if prior is not None and prior != time:
+                raise Rejected(f"{source}: sequence: {sequence} was received with time {prior}; "
+                               f"this one says {time} (a conflict: a new estimate needs a new "
+                               "sequence)")
+        ahead = estimate.time.timestamp() - msg.received
+        if self.cfg.max_future is not None and ahead > self.cfg.max_future:
+            raise Rejected(f"{source}: time: {time} is {ahead / 3600:.3g} h after its receipt "
+                           f"(at most {self.cfg.max_future / 3600:g} h: max_future)")
         self._pending.add(key)
+        self._pending_times[(structure, sequence)] = time
         pairing = pair(measurement, estimate.dofs, monitored)
         result = run_update(monitored, measurement, pairing, self.cfg.fit,
                             self._last.get(structure))
@@ -289,8 +326,12 @@ class Pipeline:
         held: list[Alert] = []
         gone: list[Alert] = []
         missing = pairing.missing
+        last = self._last_charted.get(name)
         if record["status"] != "updated":
             note = "not charted: unusable"
+        elif last is not None and estimate.time < last and not self.cfg.backfill:
+            note = (f"not charted: measured before the last charted estimate ({format_time(last)}"
+                    "): late or time going backwards (backfill: true charts it)")
         elif missing:
             alerts, held, gone, note = self._chart_partial(name, record, missing)
         else:
@@ -314,6 +355,8 @@ class Pipeline:
             fit = (test["p_value"], test["chi2"] / test["dof"]) if test.get("dof") else None
             adv.observe(Entry(record["sequence"], record["time"], entry, values, fit),
                         learning and not det.learning)
+        if note is None:
+            self._last_charted[name] = max(estimate.time, last or estimate.time)
         record["detection"] = {"charted": note is None, "note": note,
                                "learning": det.learning, "estimates_charted": det.used}
         if comp.mode != "off":
@@ -443,8 +486,11 @@ class Pipeline:
         return Advice(publish=cleared, suppressed=withdrawn, advisories=[body])
 
     def resume_at(self, structure: str, time: str, sequence: int) -> None:
-        """The last estimate accepted before a restart (see :meth:`_now`)."""
+        """The last estimate accepted before a restart (see :meth:`_now`); later ones measured
+        before it are not charted (unless ``backfill``)."""
         self._last_seen[structure] = (time, sequence)
+        with contextlib.suppress(ShmError):
+            self._last_charted[structure] = parse_time(time, "store")
 
     def _now(self, structure: str) -> tuple[str, int]:
         """(time, sequence) of the structure's last accepted estimate: where events that no

@@ -26,6 +26,9 @@ from shm.monitor.config import StructureConfig
 log = logging.getLogger(__name__)
 
 
+FREQUENCY_FACTOR = 10.0  # how far beyond the model's modes an estimate's frequency may lie
+
+
 class Rejected(Exception):
     """A message the service refuses; ``reason`` is one line naming what is wrong."""
 
@@ -46,6 +49,15 @@ class Monitored:
     @property
     def name(self) -> str:
         return self.cfg.name
+
+    @property
+    def frequency_range(self) -> tuple[float, float]:
+        """Frequencies (Hz) an estimate of this structure may hold: ``FREQUENCY_FACTOR`` below
+        the model's first reference mode to that factor above its last test mode."""
+        test = np.sqrt(np.maximum(self.baseline.omega2, 0.0)) / (2 * np.pi)
+        ref = self.reference.frequency_hz
+        return (float(ref.min()) / FREQUENCY_FACTOR,
+                float(max(ref.max(), test.max(initial=0.0))) * FREQUENCY_FACTOR)
 
     @property
     def elements(self) -> tuple[str, ...]:
@@ -99,6 +111,17 @@ def validate(estimate: ModalEstimate, key_structure: str, monitored: Monitored,
         raise Rejected(f"{source}: structure: {estimate.structure!r} was published on the key "
                        f"of {key_structure!r}")
     model = monitored.model
+    limit = max(2 * len(monitored.cfg.modes), len(monitored.cfg.modes) + 10)
+    if len(estimate.modes) > limit:
+        raise Rejected(f"{source}: modes: {len(estimate.modes)} modes, more than {limit} for "
+                       f"a structure paired on {len(monitored.cfg.modes)}")
+    f = np.array([abs(m.eigenvalue) / (2 * np.pi) for m in estimate.modes])
+    lo, hi = monitored.frequency_range
+    outside = np.flatnonzero((f < lo) | (f > hi))
+    if len(outside):
+        k = int(outside[0])
+        raise Rejected(f"{source}: modes[{k}]: {f[k]:.6g} Hz is outside {lo:.3g}–{hi:.3g} Hz, "
+                       f"{FREQUENCY_FACTOR:g}× beyond the model's modes")
     try:
         with np.errstate(all="ignore"):
             measurement = Measurement.from_estimate(model, estimate, source)

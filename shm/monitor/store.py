@@ -120,6 +120,12 @@ class Store:
                               "time=?", (structure, sequence, time)).fetchone()
         return row is not None
 
+    def time_of(self, structure: str, sequence: int) -> str | None:
+        """The time of the stored estimate with this sequence (the first), or None."""
+        row = self.db.execute("SELECT time FROM estimates WHERE structure=? AND sequence=? "
+                              "ORDER BY id LIMIT 1", (structure, sequence)).fetchone()
+        return None if row is None else row[0]
+
     def write(self, batch: Batch) -> list[int | None]:
         """Commit a batch atomically; the row id of each estimate (None: already stored)."""
         ids: list[int | None] = []

@@ -87,7 +87,7 @@ class Scenario:
     model: str = "paper-beam"
     family: str | None = "bending"
     modes: int = 4
-    start: datetime = datetime(2027, 1, 1, tzinfo=UTC)
+    start: datetime = datetime(2020, 1, 1, tzinfo=UTC)  # a replayed history, in the past
     interval: timedelta = timedelta(hours=2)
     count: int = 1000
     healthy_gamma: float = 0.002

@@ -122,7 +122,7 @@ class Service:
         workers = self.pipeline.workers if self.pipeline is not None else \
             start_workers([m.cfg.advisories for m in self.structures.values()])
         pipeline = Pipeline(self.cfg, self.structures, self.store.seen, detectors, counters,
-                            workers)
+                            workers, sequence_time=self.store.time_of)
         pipeline.wake = self._wake
         for name in self.structures:
             if (latest := self.store.latest(name)) is not None:
