@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import random
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -220,3 +221,24 @@ def test_dof_subsets_use_the_configured_expansion():
     strict["structure"] = "strict"
     out = pipe.process(Message("shm/strict/modal", json.dumps(strict).encode(), time.time()))
     assert isinstance(out, Refused) and "expansion is 'complete'" in out.reason
+
+
+def test_store_retention_empties_old_payloads_and_keeps_the_last_rejections(tmp_path):
+    store = Store(tmp_path / "s.sqlite")
+    big = json.dumps({"modes": [[0.1] * 2000]})
+    rows = [{"structure": "b", "sequence": k, "time": f"2026-01-01T00:00:{k:02d}Z",
+             "received": f"2026-0{1 + k // 20}-01T00:00:00Z", "status": "updated",
+             "reason": None, "record": {"alpha": {"e1": k}}, "payload": big, "alerts": []}
+            for k in range(40)]  # half received in January, half in February
+    rejected = [{"structure": "b", "key": "shm/b/modal", "received": "2026-01-01T00:00:00Z",
+                 "reason": f"bad {k}", "size": 10} for k in range(30)]
+    store.write(Batch(rows, rejected))
+    before = store.size()
+    done = store.prune(payload_days=30, rejected_keep=5,
+                       now=datetime(2026, 2, 15, tzinfo=UTC))
+    assert done == {"payloads": 20, "rejected": 25}
+    assert [r["reason"] for r in store.rejected("b")] == [f"bad {k}" for k in range(25, 30)]
+    assert [r["alpha"]["e1"] for r in store.records("b")] == list(range(40))  # results stay
+    assert store.payloads("b", 0, 39).count("") == 20
+    assert store.size() < before
+    assert store.prune(None, None) == {"payloads": 0, "rejected": 0}  # None keeps all

@@ -149,12 +149,24 @@ class RerunConfig:
 
 
 @dataclass(frozen=True)
+class Retention:
+    """What the store keeps (None: everything): raw payloads for ``payload_days`` after their
+    receipt (results, alarms and advisories forever), the last ``rejected_keep`` rejections
+    (their counts forever); applied every ``every_s`` seconds."""
+
+    payload_days: float | None = 90.0
+    rejected_keep: int | None = 10_000
+    every_s: float = 3600.0
+
+
+@dataclass(frozen=True)
 class MonitorConfig:
     structures: Mapping[str, StructureConfig]
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     key_prefix: str = "shm"
     store: str = "monitor-store/monitor.sqlite"
     synchronous: str = "full"
+    retention: Retention = field(default_factory=lambda: Retention())
     queue_size: int = 1024
     queue_policy: str = "block"  # a publisher (or a recovered backlog) that outruns us is
     #                              slowed, never dropped; drop-oldest keeps only the freshest
@@ -291,7 +303,9 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         raise top.fail("structures", "must map at least one structure name to its settings")
     structures = {str(n): _structure(str(n), s, source, base, detection, advisories,
                                      temperature) for n, s in raw_structures.items()}
-    store = _Fields(top.raw("store"), "store", source, {"path", "synchronous"})
+    store = _Fields(top.raw("store"), "store", source, {"path", "synchronous", "retention"})
+    retention = _Fields(store.raw("retention"), "store.retention", source,
+                        {"payload_days", "rejected_keep", "every_s"})
     queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy"})
     return MonitorConfig(
         structures=structures,
@@ -299,6 +313,11 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         key_prefix=prefix,
         store=_path(store.text("path", "monitor-store/monitor.sqlite"), base),
         synchronous=store.text("synchronous", "full", SYNCHRONOUS),
+        retention=Retention(
+            payload_days=retention.number("payload_days", 90.0, lo=0, optional=True),
+            rejected_keep=retention.number("rejected_keep", 10_000, lo=0, integer=True,
+                                           optional=True),
+            every_s=retention.number("every_s", 3600.0, lo=1)),
         queue_size=queue.number("size", 1024, lo=1, integer=True),
         queue_policy=queue.text("policy", "block", QUEUE_POLICIES),
         recovery=_recovery(top.raw("recovery"), source),

@@ -15,10 +15,12 @@ import json
 import sqlite3
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 from shm.errors import ShmError
+from shm.estimates import format_time
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS estimates (
@@ -107,6 +109,9 @@ class Store:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
                 # timeout: fleet members sharing the file wait for each other's commits
                 self.db = sqlite3.connect(self.path, check_same_thread=False, timeout=30)
+                new = not self.path.exists() or self.path.stat().st_size == 0
+                if new:  # freed pages go back to the file system on prune (retention)
+                    self.db.execute("PRAGMA auto_vacuum=INCREMENTAL")
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute(f"PRAGMA synchronous={synchronous.upper()}")
                 self.db.executescript(SCHEMA)
@@ -125,6 +130,33 @@ class Store:
         row = self.db.execute("SELECT time FROM estimates WHERE structure=? AND sequence=? "
                               "ORDER BY id LIMIT 1", (structure, sequence)).fetchone()
         return None if row is None else row[0]
+
+    def prune(self, payload_days: float | None, rejected_keep: int | None,
+              now: datetime | None = None) -> dict[str, int]:
+        """Retention: raw payloads received more than ``payload_days`` ago are emptied (their
+        results — α, γ, std, alarms — stay forever), only the last ``rejected_keep``
+        rejections are kept (the counters keep counting); freed pages are returned
+        (incremental vacuum) and the WAL truncated. None keeps everything."""
+        out = {"payloads": 0, "rejected": 0}
+        with self.db:
+            if payload_days is not None:
+                cutoff = (now or datetime.now(UTC)) - timedelta(days=payload_days)
+                out["payloads"] = self.db.execute(
+                    "UPDATE estimates SET payload='' WHERE payload!='' AND received<?",
+                    (format_time(cutoff),)).rowcount
+            if rejected_keep is not None:
+                top = self.db.execute("SELECT max(id) FROM rejected").fetchone()[0] or 0
+                out["rejected"] = self.db.execute("DELETE FROM rejected WHERE id<=?",
+                                                  (top - rejected_keep,)).rowcount
+        if out["payloads"] or out["rejected"]:
+            self.db.execute("PRAGMA incremental_vacuum")
+            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        return out
+
+    def size(self) -> int:
+        """Bytes on disk: the database and its WAL."""
+        return sum(p.stat().st_size for p in (self.path, Path(f"{self.path}-wal"))
+                   if p.exists())
 
     def write(self, batch: Batch) -> list[int | None]:
         """Commit a batch atomically; the row id of each estimate (None: already stored)."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -74,6 +75,7 @@ class Service:
         self._advice_lock = threading.Lock()  # held while finished checks/diagnoses apply
         self._controls: deque[tuple[str, Any]] = deque()  # operator queries to answer
         self._stopping = threading.Event()
+        self._pruned_at = -math.inf  # monotonic time of the last retention pass
         self._worker_idle = threading.Event()  # the Rerun drawer works while this is set
         self._state: dict[str, bytes] = {}
         self._last_time: dict[str, str] = {}
@@ -268,12 +270,31 @@ class Service:
                     log.exception("worker round failed")
                 self._done(len(items))
             final = not items and self._stopping.is_set()
+            self._retain()
             self._advise(final)
             self._answer_controls(final)
             if self.pipeline.run_idle(busy=len(self.queue) > 0):
                 self._advise()  # a routine check, computed between rounds
             if final:
                 return
+
+    def _retain(self) -> None:
+        """Apply the store's retention every ``store.retention.every_s`` (the worker is the
+        store's one writer)."""
+        keep = self.cfg.retention
+        if time.monotonic() - self._pruned_at < keep.every_s:
+            return
+        self._pruned_at = time.monotonic()
+        try:
+            done = self.store.prune(keep.payload_days, keep.rejected_keep)
+        except Exception:
+            log.exception("store retention failed")
+            return
+        if done["payloads"] or done["rejected"]:
+            log.info("retention: %d payload(s) older than %g days emptied, %d rejection(s) "
+                     "beyond the last %d deleted; store %.1f MB", done["payloads"],
+                     keep.payload_days or 0, done["rejected"], keep.rejected_keep or 0,
+                     self.store.size() / 1e6)
 
     def _advise(self, final: bool = False) -> None:
         """Apply finished misfit checks and diagnoses (:mod:`shm.monitor.advisor`); ``final``:
@@ -408,6 +429,9 @@ class Service:
                           "blocked": q.blocked, "policy": q.policy}
         state["missed"] = self.misses.count  # by zenoh's advanced subscriber, unrecoverable
         state["store_errors"] = self.store_errors
+        state["store"] = {"bytes": self.store.size(), "retention": {
+            "payload_days": self.cfg.retention.payload_days,
+            "rejected_keep": self.cfg.retention.rejected_keep}}
         if self.cfg.fleet.member:
             state["fleet"] = {"member": self.cfg.fleet.member, "owned": sorted(self.links)}
         self._state[structure] = json.dumps(state).encode()
