@@ -1,0 +1,129 @@
+"""Soak: a long stream through zenoh into one ``shm run`` process — its memory, its store, its
+log — every ``--every`` estimates.
+
+One service process (the shipped ``config/monitor.yaml`` on a free port, the store and the Rerun
+file in a temporary directory) receives ``--count`` estimates of the paper beam at the
+translations (5 % of the messages hostile: malformed, oversized, non-finite, unknown DOF, …) from
+a publisher in this process, as fast as the service takes them (BLOCK congestion control). Prints
+per block: estimates processed, the service's RSS (from /proc), the store's size, estimates/s,
+and the log lines written so far; at the end what was lost (published − accepted − rejected).
+
+Run: ``python benchmarks/bench_soak.py [--count 200000] [--every 20000]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from datetime import timedelta
+from pathlib import Path
+
+import yaml
+
+import shm  # noqa: F401
+from shm.simulate.estimates import Scenario, publish
+from shm.site.transport import free_port, loopback, open_session
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def store_mb(path: Path) -> float:
+    return sum(p.stat().st_size for p in path.parent.glob(path.name + "*")) / 1e6
+
+
+def state(session, key: str) -> dict:
+    import json
+
+    for reply in session.get(key, timeout=10.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return {}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=200_000)
+    parser.add_argument("--every", type=int, default=20_000)
+    parser.add_argument("--rerun", action="store_true", help="keep the Rerun file sink on")
+    parser.add_argument("--rate", type=float, default=0.0,
+                        help="estimates/s offered (default 0: as fast as the service takes them)")
+    parser.add_argument("--cache", type=int, default=10_000,
+                        help="the publisher's cache, as shm simulate's (0: a plain publisher)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        port = free_port()
+        cfg = yaml.safe_load((ROOT / "config" / "monitor.yaml").read_text())
+        cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+        cfg["store"]["path"] = str(tmp / "store.sqlite")
+        cfg["rerun"]["file"] = str(tmp / "run-{run}.rrd") if args.rerun else None
+        cfg["structures"]["paper-beam"]["model"] = "paper-beam"
+        path = tmp / "monitor.yaml"
+        path.write_text(yaml.safe_dump(cfg))
+        log = tmp / "service.log"
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        with log.open("wb") as out:
+            proc = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
+                                     str(path)], stdout=out, stderr=subprocess.STDOUT, env=env)
+        session = open_session(loopback(port, listen=False))
+        key = "shm/paper-beam/state"
+        try:
+            deadline = time.monotonic() + 60
+            while not state(session, key) and time.monotonic() < deadline:
+                time.sleep(0.5)
+            scenario = Scenario(count=args.count, seed=7, interval=timedelta(minutes=5),
+                                dofs=tuple(f"n{k}.{d}" for k in range(1, 11)
+                                           for d in ("ux", "uy")), bad_every=19)
+            sent: dict = {}
+            sender = threading.Thread(target=lambda: sent.update(
+                publish(session, scenario, rate=args.rate, cache=args.cache, linger=30)))
+            t0 = time.perf_counter()
+            sender.start()
+            print(f"{'estimates':>10} {'RSS (MB)':>9} {'store (MB)':>10} {'per s':>7} "
+                  f"{'log lines':>9}", flush=True)
+            mark, last_t, last_n = args.every, t0, 0
+            while True:
+                c = state(session, key).get("counters", {})
+                done = c.get("accepted", 0) + c.get("rejected", 0)
+                expected = sum(v for k, v in sent.items()
+                               if k not in ("unidentified", "unknown-structure"))
+                if done >= mark or (not sender.is_alive() and done >= expected):
+                    now = time.perf_counter()
+                    lines = log.read_text(errors="replace").count("\n")
+                    print(f"{done:10d} {rss_mb(proc.pid):9.1f} "
+                          f"{store_mb(tmp / 'store.sqlite'):10.1f} "
+                          f"{(done - last_n) / (now - last_t):7.0f} {lines:9d}", flush=True)
+                    mark, last_t, last_n = mark + args.every, now, done
+                    if not sender.is_alive() and done >= expected:
+                        break
+                time.sleep(1.0)
+            sender.join()
+            c = state(session, key)
+            counters = c.get("counters", {})
+            published = sum(v for k, v in sent.items()
+                            if k not in ("unidentified", "unknown-structure"))  # not on its key
+            lost = published - counters.get("accepted", 0) - counters.get("rejected", 0) - \
+                counters.get("duplicates", 0)
+            print(f"published {published} ({sent}); accepted {counters.get('accepted')}, "
+                  f"rejected {counters.get('rejected')}, dropped {c.get('dropped')}, missed "
+                  f"{c.get('missed')}; lost {lost}; {time.perf_counter() - t0:.0f} s")
+        finally:
+            session.close()
+            proc.terminate()
+            proc.wait(30)
+
+
+if __name__ == "__main__":
+    main()
