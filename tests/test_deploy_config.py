@@ -66,3 +66,7 @@ def test_zenoh_settings_reach_the_session_config():
     retry = json.loads(z.get_json("connect/retry"))
     assert retry["period_init_ms"] == 50 and retry["period_max_ms"] == 800
     assert json.loads(z.get_json("connect/timeout_ms")) == 1000
+    # a BLOCK put waits a minute before taking the link down (zenoh's 5 s lost 6,031 of 20,964
+    # estimates of a publisher flat out in benchmarks/bench_soak.py; 60 s: none)
+    block = json.loads(z.get_json("transport/link/tx/queue/congestion_control/block"))
+    assert block["wait_before_close"] == 60_000_000

@@ -42,6 +42,9 @@ def _clean(exc: Exception) -> str:
     return text.strip().rstrip(".")
 
 
+BLOCK_BEFORE_CLOSE_US = 60_000_000
+
+
 def zenoh_config(z: ZenohConfig):
     """A ``zenoh.Config`` for a service or client session."""
     import zenoh
@@ -55,6 +58,10 @@ def zenoh_config(z: ZenohConfig):
     ]
     if not z.multicast_scouting:
         entries.append(("scouting/delay", 0))
+    # a BLOCK put that waits longer than this takes the link down, losing what is queued on it
+    # (zenoh's default: 5 s); a consumer that is slow for a while must slow us, not cut us off
+    entries.append(("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                    BLOCK_BEFORE_CLOSE_US))
     if z.connect:
         entries.append(("connect/retry", {"period_init_ms": z.retry_initial_ms,
                                           "period_max_ms": z.retry_max_ms,
