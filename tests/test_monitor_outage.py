@@ -71,3 +71,69 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
     stored = {s for s, _t in Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")}
     assert state["dropped"] == 0 and state["missed"] == 0
     assert stored == set(range(count))  # every estimate, once
+
+
+def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
+    """``shm run`` (the shipped config) killed with -9 mid-stream and restarted 8 s later, while
+    a cached publisher keeps sending 200/s: every estimate is stored once."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from monitor_support import Collector
+
+    port = free_port()
+    data = yaml.safe_load((ROOT / "config" / "monitor.yaml").read_text())
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    data["store"]["path"] = str(tmp_path / "store.sqlite")
+    data["rerun"]["file"] = None
+    data["structures"]["paper-beam"]["model"] = "paper-beam"
+    cfg_path = tmp_path / "monitor.yaml"
+    cfg_path.write_text(yaml.safe_dump(data))
+    log = tmp_path / "service.log"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+
+    def start() -> subprocess.Popen:
+        with log.open("ab") as out:
+            return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
+                                     str(cfg_path)], stdout=out, stderr=subprocess.STDOUT,
+                                    env=env)
+
+    count = 2400
+    first, second = start(), None
+    session = open_session(loopback(port, listen=False))
+    stop = threading.Event()
+    sender = threading.Thread(target=publish, args=(session, Scenario(count=count, seed=9)),
+                              kwargs={"rate": 200.0, "stop": stop, "linger": 120,
+                                      "cache": 10_000})
+    try:
+        wait_token(session, "shm/paper-beam/service", timeout=60)
+        updates = Collector(session, "shm/paper-beam/updates")
+        sender.start()
+        assert updates.wait(100, timeout=60), log.read_text()
+        first.send_signal(signal.SIGKILL)
+        first.wait(10)
+        time.sleep(OUTAGE)
+        second = start()
+        wait_token(session, "shm/paper-beam/service", timeout=60)
+        deadline = time.monotonic() + 120
+        state: dict = {}
+        while time.monotonic() < deadline:
+            state = query_state(session, "shm/paper-beam/state")
+            if len(Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")) >= count:
+                break
+            time.sleep(1.0)
+        second.send_signal(signal.SIGTERM)
+        assert second.wait(30) == 0, log.read_text()
+    finally:
+        stop.set()
+        sender.join(10)
+        session.close()
+        for p in (first, second):
+            if p is not None and p.poll() is None:
+                p.kill()
+    keys = [s for s, _t in Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")]
+    assert sorted(keys) == list(range(count)), log.read_text()[-2000:]  # all, once
+    assert state.get("dropped") == 0
+    assert "Traceback" not in log.read_text()
