@@ -244,3 +244,10 @@ def test_the_stabilization_diagram_is_drawn_and_recorded(record, tmp_path, capsy
     assert rows["/identify/diagram/stable"] == 1 and rows["/identify/diagram/poles"] == 1
     points = column(batches["/identify/diagram/stable"], "Points2D:positions")[0]
     assert len(points) > 10 * len(modes)  # each mode stable at many orders
+
+
+def test_the_bootstrap_reports_its_progress(record):
+    rec, _ = record
+    lines: list[str] = []
+    identify(replace(rec, data=rec.data[: int(120 * FS)]), n_bootstrap=20, progress=lines.append)
+    assert lines == ["bootstrap replicate 1 of 20", "bootstrap replicate 11 of 20"]

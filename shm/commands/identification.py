@@ -210,7 +210,8 @@ def cmd_identify(args) -> int:
                           n_segments=args.segments, n_bootstrap=args.bootstrap,
                           n_parts=args.parts, band=band, model_hz=model_hz,
                           drop_bad=args.drop_bad_channels,
-                          quantities=_quantities(args.quantity, recording.channels))
+                          quantities=_quantities(args.quantity, recording.channels),
+                          progress=_progress)
         for line in result.warnings:
             print(f"warning: {Path(path).name}: {line}", file=sys.stderr)
         _diagrams(result, args, k, len(recordings))

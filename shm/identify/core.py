@@ -10,7 +10,7 @@ deviation of the matched poles is reported.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from datetime import datetime
 from typing import Any
@@ -170,8 +170,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
              n_segments: int = 10, n_bootstrap: int = 40,
              seed: int | None = 0, n_parts: int = 2, band: tuple[float, float] | None = None,
              model_hz: Sequence[float] | None = None, decimate: bool | None = None,
-             drop_bad: bool = False,
-             quantities: Mapping[str, str] | None = None) -> IdentificationResult:
+             drop_bad: bool = False, quantities: Mapping[str, str] | None = None,
+             progress: Callable[[str], None] | None = None) -> IdentificationResult:
     """Identify the physical modes of a recording (channels ``dofs``, default all).
 
     ``references``: channels on the right of the covariances (default all). ``n_segments``
@@ -186,7 +186,7 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     :mod:`.health`): dead channels are dropped, other bad ones too with ``drop_bad``, each with
     a line in ``result.warnings``. ``quantities`` ({channel or '*': 'displacement', 'velocity'
     or 'acceleration'}, default acceleration) puts every shape entry in acceleration
-    (:mod:`.quantity`).
+    (:mod:`.quantity`). ``progress(text)`` hears of the bootstrap as it goes.
     """
     if dofs is not None:
         recording = recording.select(dofs)
@@ -253,7 +253,7 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                                           settings.block_rows, criteria, n_segments, n_parts)
     n_used = segments.shape[0]
     if n_bootstrap and n_used >= 4 and result.modes:
-        result = with_bootstrap_std(result, segments, n_bootstrap, seed)
+        result = with_bootstrap_std(result, segments, n_bootstrap, seed, progress=progress)
     if powers:
         result = replace(result, modes=as_acceleration(result.modes, result.channels, powers))
     lowest = settings.lowest_hz if math.isfinite(settings.lowest_hz) else (
@@ -326,7 +326,8 @@ def _identify_with(recording: Recording, ref_names, ref_index, max_order: int, p
 
 
 def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_bootstrap: int,
-                       seed: int | None = 0, orders_per_mode: int = 8) -> IdentificationResult:
+                       seed: int | None = 0, orders_per_mode: int = 8,
+                       progress: Callable[[str], None] | None = None) -> IdentificationResult:
     """Standard deviations of frequency and damping from segment-bootstrap replicates.
 
     Each replicate averages a resample (with replacement) of the segment covariances and repeats
@@ -341,7 +342,9 @@ def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_boo
     n_seg = segments.shape[0]
     samples: list[list[tuple[float, float]]] = [[] for _ in result.modes]
     shapes: list[list[np.ndarray]] = [[] for _ in result.modes]
-    for _ in range(n_bootstrap):
+    for k in range(n_bootstrap):
+        if progress is not None and k % 10 == 0:
+            progress(f"bootstrap replicate {k + 1} of {n_bootstrap}")
         cov = segments[rng.integers(0, n_seg, n_seg)].mean(axis=0)
         poles = poles_at(cov, result.sample_rate, all_orders, ssi.block_rows, ssi.block_cols)
         for k, mode in enumerate(result.modes):
