@@ -162,6 +162,7 @@ def test_every_bad_message_kind_is_rejected_counted_and_published(tmp_path):
 def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path, caplog):
     with running(tmp_path, queue={"size": 8, "policy": "drop-oldest"}) as (service, client,
                                                                            cfg):
+        notices = Collector(client, cfg.key("paper-beam", "rejected"))
         sim = Simulator(Scenario(count=300, seed=4))
         payloads = [sim.estimate(k).to_json().encode() for k in range(300)]
         pub = client.declare_publisher(cfg.key("paper-beam", "modal"),
@@ -170,7 +171,11 @@ def test_a_burst_beyond_the_queue_drops_the_oldest_and_counts(tmp_path, caplog):
             pub.put(p)
         assert service.wait_idle(60)
         state = query_state(client, cfg.key("paper-beam", "state"))
+        time.sleep(0.5)
     assert state["queue"]["policy"] == "drop-oldest"
+    lost = [n for n in notices.items if n.get("lost")]
+    assert lost and lost[-1]["lost"]["dropped"] == state["dropped"]  # said where users look
+    assert "dropped by the full queue" in lost[-1]["reason"]
     assert state["dropped"] > 0
     assert state["counters"]["accepted"] + state["dropped"] == 300
     warned = [r for r in caplog.records if "dropped so far" in r.getMessage()]

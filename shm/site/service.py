@@ -76,6 +76,7 @@ class Service:
         self._controls: deque[tuple[str, Any]] = deque()  # operator queries to answer
         self._stopping = threading.Event()
         self._pruned_at = -math.inf  # monotonic time of the last retention pass
+        self._lost_told = (0, 0)  # (dropped, missed) last published as a loss notice
         self._worker_idle = threading.Event()  # the Rerun drawer works while this is set
         self._state: dict[str, bytes] = {}
         self._last_time: dict[str, str] = {}
@@ -270,6 +271,7 @@ class Service:
                     log.exception("worker round failed")
                 self._done(len(items))
             final = not items and self._stopping.is_set()
+            self._tell_losses()
             self._retain()
             self._advise(final)
             self._answer_controls(final)
@@ -277,6 +279,23 @@ class Service:
                 self._advise()  # a routine check, computed between rounds
             if final:
                 return
+
+    def _tell_losses(self) -> None:
+        """When estimates were lost (dropped by a ``drop-oldest`` queue, or missed by the
+        intake and not recoverable), say so on every structure's ``rejected`` key, once per
+        change, with the totals (the state has them too)."""
+        lost = (self.queue.dropped, self.misses.count)
+        if lost == self._lost_told:
+            return
+        new = (lost[0] - self._lost_told[0], lost[1] - self._lost_told[1])
+        self._lost_told = lost
+        now = datetime.now(UTC).isoformat().replace("+00:00", "Z")
+        for structure in self.structures:
+            self._put(structure, "rejected", {
+                "structure": structure, "key": "(intake)", "received": now, "size": 0,
+                "reason": f"lost: {new[0]} dropped by the full queue, {new[1]} missed and not "
+                          f"recoverable (in all: dropped {lost[0]}, missed {lost[1]})",
+                "lost": {"dropped": lost[0], "missed": lost[1]}})
 
     def _retain(self) -> None:
         """Apply the store's retention every ``store.retention.every_s`` (the worker is the
