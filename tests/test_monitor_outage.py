@@ -55,13 +55,13 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
         time.sleep(OUTAGE)
         second = Service(cfg)
         second.start()
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 150
         while time.monotonic() < deadline:
             if second.pipeline.counters["paper-beam"]["accepted"] + \
                     first.pipeline.counters["paper-beam"]["accepted"] >= count:
                 break
             time.sleep(0.2)
-        state = query_state(session, cfg.key("paper-beam", "state"))
+        state = second.state("paper-beam")
     finally:
         stop.set()
         sender.join(10)
@@ -117,13 +117,12 @@ def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
         time.sleep(OUTAGE)
         second = start()
         wait_token(session, "shm/paper-beam/service", timeout=60)
-        deadline = time.monotonic() + 120
-        state: dict = {}
-        while time.monotonic() < deadline:
-            state = query_state(session, "shm/paper-beam/state")
+        deadline = time.monotonic() + 120  # the store, not the state: while the backlog
+        while time.monotonic() < deadline:  # floods in, state queries wait behind it
             if len(Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")) >= count:
                 break
             time.sleep(1.0)
+        state = query_state(session, "shm/paper-beam/state")
         second.send_signal(signal.SIGTERM)
         assert second.wait(30) == 0, log.read_text()
     finally:

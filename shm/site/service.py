@@ -152,6 +152,9 @@ class Service:
             self.links[s] = Link(self.session, p, s).open(self._answer(s),
                                                          control=self._control(s))
         self._intake = self._subscribe(f"{p}/*/modal")
+        if self.cfg.recovery.enabled:  # the subscriber's history query can race with a live
+            # stream (a restart while publishers keep sending): ask their caches again
+            catch_up(self.session, f"{p}/*/modal", self._on_sample, CATCH_UP)
 
     def _subscribe(self, key: str) -> Intake:
         return Intake(self.session, key, self._on_sample, self.cfg.recovery, self.misses)
