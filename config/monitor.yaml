@@ -78,8 +78,9 @@ store:
   path: ../monitor-store/monitor.sqlite
   synchronous: full              # full: each batch fsynced before its alarms go out
   retention:                     # what stays on disk (null: everything, forever)
-    payload_days: 90             # raw estimates, days after receipt (results, alarms and
-                                 # advisories are kept forever)
+    payload_days: 90             # raw estimates, days after receipt
+    detail_days: 365             # each result's details (detector values, per-mode fit); α, γ,
+                                 # their std, the fit test, alarms and advisories stay forever
     rejected_keep: 10000         # the last rejections (their counts are kept forever)
     every_s: 3600                # how often retention runs (and returns freed pages)
 

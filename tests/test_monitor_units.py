@@ -228,17 +228,20 @@ def test_store_retention_empties_old_payloads_and_keeps_the_last_rejections(tmp_
     big = json.dumps({"modes": [[0.1] * 2000]})
     rows = [{"structure": "b", "sequence": k, "time": f"2026-01-01T00:00:{k:02d}Z",
              "received": f"2026-0{1 + k // 20}-01T00:00:00Z", "status": "updated",
-             "reason": None, "record": {"alpha": {"e1": k}}, "payload": big, "alerts": []}
+             "reason": None, "record": {"alpha": {"e1": k}, "charts": {"e1": [k] * 50},
+                                        "fit": [[0.99, 0.01]]}, "payload": big, "alerts": []}
             for k in range(40)]  # half received in January, half in February
     rejected = [{"structure": "b", "key": "shm/b/modal", "received": "2026-01-01T00:00:00Z",
                  "reason": f"bad {k}", "size": 10} for k in range(30)]
     store.write(Batch(rows, rejected))
     before = store.size()
     done = store.prune(payload_days=30, rejected_keep=5,
-                       now=datetime(2026, 2, 15, tzinfo=UTC))
-    assert done == {"payloads": 20, "rejected": 25}
+                       now=datetime(2026, 2, 15, tzinfo=UTC), detail_days=40)
+    assert done == {"payloads": 20, "rejected": 25, "details": 20}
     assert [r["reason"] for r in store.rejected("b")] == [f"bad {k}" for k in range(25, 30)]
-    assert [r["alpha"]["e1"] for r in store.records("b")] == list(range(40))  # results stay
+    records = list(store.records("b"))
+    assert [r["alpha"]["e1"] for r in records] == list(range(40))  # results stay
+    assert ["charts" in r for r in records] == [False] * 20 + [True] * 20  # details go
     assert store.payloads("b", 0, 39).count("") == 20
     assert store.size() < before
-    assert store.prune(None, None) == {"payloads": 0, "rejected": 0}  # None keeps all
+    assert store.prune(None, None) == {"payloads": 0, "rejected": 0, "details": 0}

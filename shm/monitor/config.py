@@ -151,10 +151,12 @@ class RerunConfig:
 @dataclass(frozen=True)
 class Retention:
     """What the store keeps (None: everything): raw payloads for ``payload_days`` after their
-    receipt (results, alarms and advisories forever), the last ``rejected_keep`` rejections
-    (their counts forever); applied every ``every_s`` seconds."""
+    receipt, each result's details (detector values, per-mode fit) for ``detail_days`` (α, γ,
+    std, fit test, alarms and advisories forever), the last ``rejected_keep`` rejections (their
+    counts forever); applied every ``every_s`` seconds."""
 
     payload_days: float | None = 90.0
+    detail_days: float | None = 365.0
     rejected_keep: int | None = 10_000
     every_s: float = 3600.0
 
@@ -305,7 +307,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
                                      temperature) for n, s in raw_structures.items()}
     store = _Fields(top.raw("store"), "store", source, {"path", "synchronous", "retention"})
     retention = _Fields(store.raw("retention"), "store.retention", source,
-                        {"payload_days", "rejected_keep", "every_s"})
+                        {"payload_days", "detail_days", "rejected_keep", "every_s"})
     queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy"})
     return MonitorConfig(
         structures=structures,
@@ -315,6 +317,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         synchronous=store.text("synchronous", "full", SYNCHRONOUS),
         retention=Retention(
             payload_days=retention.number("payload_days", 90.0, lo=0, optional=True),
+            detail_days=retention.number("detail_days", 365.0, lo=0, optional=True),
             rejected_keep=retention.number("rejected_keep", 10_000, lo=0, integer=True,
                                            optional=True),
             every_s=retention.number("every_s", 3600.0, lo=1)),

@@ -132,23 +132,33 @@ class Store:
         return None if row is None else row[0]
 
     def prune(self, payload_days: float | None, rejected_keep: int | None,
-              now: datetime | None = None) -> dict[str, int]:
-        """Retention: raw payloads received more than ``payload_days`` ago are emptied (their
-        results — α, γ, std, alarms — stay forever), only the last ``rejected_keep``
-        rejections are kept (the counters keep counting); freed pages are returned
-        (incremental vacuum) and the WAL truncated. None keeps everything."""
-        out = {"payloads": 0, "rejected": 0}
+              now: datetime | None = None, detail_days: float | None = None
+              ) -> dict[str, int]:
+        """Retention: raw payloads received more than ``payload_days`` ago are emptied, the
+        per-estimate details of results older than ``detail_days`` (``charts``: the detector's
+        values, ``fit``: per-mode fit quality) are dropped — α, γ, their std, the fit test,
+        pairing and alarms stay forever —, only the last ``rejected_keep`` rejections are kept
+        (the counters keep counting); freed pages are returned (incremental vacuum) and the
+        WAL truncated. None keeps everything."""
+        out = {"payloads": 0, "rejected": 0, "details": 0}
+        now = now or datetime.now(UTC)
         with self.db:
             if payload_days is not None:
-                cutoff = (now or datetime.now(UTC)) - timedelta(days=payload_days)
+                cutoff = now - timedelta(days=payload_days)
                 out["payloads"] = self.db.execute(
                     "UPDATE estimates SET payload='' WHERE payload!='' AND received<?",
                     (format_time(cutoff),)).rowcount
+            if detail_days is not None:
+                cutoff = now - timedelta(days=detail_days)
+                out["details"] = self.db.execute(
+                    "UPDATE estimates SET record=json_remove(record, '$.charts', '$.fit') "
+                    "WHERE received<? AND (json_type(record, '$.charts') IS NOT NULL OR "
+                    "json_type(record, '$.fit') IS NOT NULL)", (format_time(cutoff),)).rowcount
             if rejected_keep is not None:
                 top = self.db.execute("SELECT max(id) FROM rejected").fetchone()[0] or 0
                 out["rejected"] = self.db.execute("DELETE FROM rejected WHERE id<=?",
                                                   (top - rejected_keep,)).rowcount
-        if out["payloads"] or out["rejected"]:
+        if any(out.values()):
             self.db.execute("PRAGMA incremental_vacuum")
             self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
         return out

@@ -308,15 +308,15 @@ class Service:
             return
         self._pruned_at = time.monotonic()
         try:
-            done = self.store.prune(keep.payload_days, keep.rejected_keep)
+            done = self.store.prune(keep.payload_days, keep.rejected_keep,
+                                    detail_days=keep.detail_days)
         except Exception:
             log.exception("store retention failed")
             return
-        if done["payloads"] or done["rejected"]:
-            log.info("retention: %d payload(s) older than %g days emptied, %d rejection(s) "
-                     "beyond the last %d deleted; store %.1f MB", done["payloads"],
-                     keep.payload_days or 0, done["rejected"], keep.rejected_keep or 0,
-                     self.store.size() / 1e6)
+        if any(done.values()):
+            log.info("retention: %d payload(s) emptied, %d result(s) without details, %d "
+                     "rejection(s) deleted; store %.1f MB", done["payloads"], done["details"],
+                     done["rejected"], self.store.size() / 1e6)
 
     def _advise(self, final: bool = False) -> None:
         """Apply finished misfit checks and diagnoses (:mod:`shm.monitor.advisor`); ``final``:
@@ -453,6 +453,7 @@ class Service:
         state["store_errors"] = self.store_errors
         state["store"] = {"bytes": self.store.size(), "retention": {
             "payload_days": self.cfg.retention.payload_days,
+            "detail_days": self.cfg.retention.detail_days,
             "rejected_keep": self.cfg.retention.rejected_keep}}
         if self.cfg.fleet.member:
             state["fleet"] = {"member": self.cfg.fleet.member, "owned": sorted(self.links)}
