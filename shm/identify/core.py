@@ -201,20 +201,9 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                         block_rows, max_order, len(ref_index), decimate)
     except ShmError as exc:
         raise exc.within(source) from None
-    health = check_channels(recording, settings.lowest_hz, settings.peaks_hz,
-                            settings.highpass_hz)
-    drop = [c.name for c in health if c.status == "dead" or (drop_bad and c.bad)]
-    warnings = [f"channel {c.name} is {c.status}: {c.reason}" + (
-        " — dropped" if c.name in drop else " — kept (--drop-bad-channels drops it)" if c.bad
-        else "") for c in health if c.status != "ok"]
-    if drop:
-        kept = [c for c in recording.channels if c not in drop]
-        if len(kept) < 1:
-            raise ShmError("no channel is left after dropping the bad ones: " + "; ".join(
-                warnings), source)
-        recording = recording.select(kept)
-        ref_names = tuple(r for r in ref_names if r in kept) or tuple(kept)
-        ref_index = channel_indices(recording.channels, ref_names, source)
+    health, warnings, recording, ref_names = _screen(recording, settings, ref_names, drop_bad,
+                                                     source)
+    ref_index = channel_indices(recording.channels, ref_names, source)
     try:
         powers = check_quantities(quantities or {}, recording.channels)
     except ShmError as exc:
@@ -267,6 +256,9 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     kept, refused = [], []
     for mode in result.modes:
         reason = refusal(mode, bootstrapped)
+        if reason and n_used < 4 and mode.std_frequency_hz is None:
+            reason = (f"no uncertainty: the record makes {n_used} segment(s) of its lags, a "
+                      "bootstrap needs 4")
         (refused.append((mode, reason)) if reason else kept.append(mode))
     warnings += [f"{m.frequency_hz:.4g} Hz is not published: {why}" for m, why in refused]
     if not bootstrapped:
@@ -276,6 +268,27 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                            quantities={c: q for c, q in (quantities or {}).items()})
     return replace(result, modes=tuple(kept), refused=tuple(refused), health=health,
                    warnings=tuple(warnings))
+
+
+def _screen(recording: Recording, settings: Plan, references: tuple[str, ...], drop_bad: bool,
+            source: str) -> tuple[tuple[ChannelReport, ...], list[str], Recording,
+                                  tuple[str, ...]]:
+    """Channel health (:mod:`.health`): the reports, a warning per channel not ok, and the
+    recording and references without the dead channels (and the bad ones with ``drop_bad``)."""
+    health = check_channels(recording, settings.lowest_hz, settings.peaks_hz,
+                            settings.highpass_hz)
+    drop = [c.name for c in health if c.status == "dead" or (drop_bad and c.bad)]
+    warnings = [f"channel {c.name} is {c.status}: {c.reason}" + (
+        " — dropped" if c.name in drop else " — kept (--drop-bad-channels drops it)" if c.bad
+        else "") for c in health if c.status != "ok"]
+    if not drop:
+        return health, warnings, recording, references
+    kept = [c for c in recording.channels if c not in drop]
+    if not kept:
+        raise ShmError("no channel is left after dropping the bad ones: " + "; ".join(warnings),
+                       source)
+    refs = tuple(r for r in references if r in kept) or tuple(kept)
+    return health, warnings, recording.select(kept), refs
 
 
 def refusal(mode: IdentifiedMode, bootstrapped: bool = True) -> str | None:

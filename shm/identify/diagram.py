@@ -42,8 +42,7 @@ def diagram_points(result) -> DiagramPoints:
         inside = (f >= lo) & (f <= hi)
         freq.append(f[inside])
         order.append(np.full(int(inside.sum()), poles.order))
-        stable.append(np.asarray(mask, bool)[inside] if len(mask) == len(f) else
-                      np.zeros(int(inside.sum()), bool))
+        stable.append(np.asarray(mask, bool)[inside])  # a mask per order, over its poles
     labels = tuple(f"{m.frequency_hz:.3f} Hz, ζ {100 * m.damping_ratio:.2f} %"
                    for m in result.modes)
     return DiagramPoints(np.concatenate(freq), np.concatenate(order), np.concatenate(stable),

@@ -72,9 +72,9 @@ class Plan:
         return out
 
 
-def spectrum_peaks(recording: Recording, max_hz: float | None = None) -> np.ndarray:
+def spectrum_peaks(recording: Recording) -> np.ndarray:
     """Frequencies of the prominent peaks of the channels' unit-power Welch spectra, averaged
-    (see the module docstring), up to ``max_hz`` (default ``PASSBAND`` × Nyquist)."""
+    (see the module docstring), up to ``PASSBAND`` × Nyquist."""
     fs = recording.sample_rate
     n = recording.n_samples
     nperseg = int(min(2 ** math.ceil(math.log2(fs / RESOLUTION_HZ)), max(n // 8, 16)))
@@ -86,8 +86,7 @@ def spectrum_peaks(recording: Recording, max_hz: float | None = None) -> np.ndar
     if not live.any():  # (a constant channel's spectrum is round-off: no peaks of its own)
         return np.zeros(0)
     mean = np.mean(psd[:, live] / power[live], axis=1)
-    top = PASSBAND * fs / 2 if max_hz is None else max_hz
-    keep = (freq > 2 * freq[1]) & (freq <= top)  # not the drift at the first bins
+    keep = (freq > 2 * freq[1]) & (freq <= PASSBAND * fs / 2)  # not the drift at the first bins
     log = np.log10(np.maximum(mean[keep], 1e-300))
     found, _ = ss.find_peaks(log, prominence=PEAK_PROMINENCE)
     return freq[keep][found]
