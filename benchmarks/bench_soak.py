@@ -6,7 +6,9 @@ file in a temporary directory) receives ``--count`` estimates of the paper beam 
 translations (5 % of the messages hostile: malformed, oversized, non-finite, unknown DOF, …) from
 a publisher in this process, as fast as the service takes them (BLOCK congestion control). Prints
 per block: estimates processed, the service's RSS (from /proc), the store's size, estimates/s,
-and the log lines written so far; at the end what was lost (published − accepted − rejected).
+the log lines written so far and the slowest state query of a dashboard's own session; at the end
+what was lost (published − accepted − rejected − duplicates). ``--publisher-block-wait 5`` gives
+the publisher zenoh's default patience, to see what it costs a publisher flat out.
 
 Run: ``python benchmarks/bench_soak.py [--count 200000] [--every 20000]``.
 """
@@ -27,6 +29,7 @@ import yaml
 
 import shm  # noqa: F401
 from shm.simulate.estimates import Scenario, publish
+from shm.site import transport
 from shm.site.transport import free_port, loopback, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +64,12 @@ def main() -> None:
                         help="estimates/s offered (default 0: as fast as the service takes them)")
     parser.add_argument("--cache", type=int, default=10_000,
                         help="the publisher's cache, as shm simulate's (0: a plain publisher)")
+    parser.add_argument("--publisher-block-wait", type=float, metavar="S",
+                        help="s a blocked put of the publisher waits before zenoh takes its link "
+                             "down (default: our sessions' 60; zenoh's own default is 5)")
     args = parser.parse_args()
+    if args.publisher_block_wait is not None:
+        transport.BLOCK_BEFORE_CLOSE_US = int(args.publisher_block_wait * 1e6)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         port = free_port()
@@ -77,11 +85,12 @@ def main() -> None:
         with log.open("wb") as out:
             proc = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
                                      str(path)], stdout=out, stderr=subprocess.STDOUT, env=env)
-        session = open_session(loopback(port, listen=False))
+        session = open_session(loopback(port, listen=False))  # the publisher's
+        dashboard = open_session(loopback(port, listen=False))  # asks the state, as shm state
         key = "shm/paper-beam/state"
         try:
             deadline = time.monotonic() + 60
-            while not state(session, key) and time.monotonic() < deadline:
+            while not state(dashboard, key) and time.monotonic() < deadline:
                 time.sleep(0.5)
             scenario = Scenario(count=args.count, seed=7, interval=timedelta(minutes=5),
                                 dofs=tuple(f"n{k}.{d}" for k in range(1, 11)
@@ -92,34 +101,41 @@ def main() -> None:
             t0 = time.perf_counter()
             sender.start()
             print(f"{'estimates':>10} {'RSS (MB)':>9} {'store (MB)':>10} {'per s':>7} "
-                  f"{'log lines':>9}", flush=True)
-            mark, last_t, last_n = args.every, t0, 0
+                  f"{'log lines':>9} {'state (ms)':>10}", flush=True)
+            mark, last_t, last_n, slowest = args.every, t0, 0, 0.0
+
+            def expected() -> int:  # the messages on paper-beam's key (unidentified: none)
+                return sum(v for k, v in sent.items()
+                           if k not in ("unidentified", "unknown-structure"))
+
             while True:
-                c = state(session, key).get("counters", {})
+                asked = time.perf_counter()
+                c = state(dashboard, key).get("counters", {})
+                slowest = max(slowest, time.perf_counter() - asked)
                 done = c.get("accepted", 0) + c.get("rejected", 0)
-                expected = sum(v for k, v in sent.items()
-                               if k not in ("unidentified", "unknown-structure"))
-                if done >= mark or (not sender.is_alive() and done >= expected):
+                finished = not sender.is_alive() and done >= expected()
+                if done >= mark or finished:
                     now = time.perf_counter()
                     lines = log.read_text(errors="replace").count("\n")
                     print(f"{done:10d} {rss_mb(proc.pid):9.1f} "
                           f"{store_mb(tmp / 'store.sqlite'):10.1f} "
-                          f"{(done - last_n) / (now - last_t):7.0f} {lines:9d}", flush=True)
-                    mark, last_t, last_n = mark + args.every, now, done
-                    if not sender.is_alive() and done >= expected:
+                          f"{(done - last_n) / (now - last_t):7.0f} {lines:9d} "
+                          f"{1e3 * slowest:10.0f}", flush=True)
+                    mark, last_t, last_n, slowest = mark + args.every, now, done, 0.0
+                    if finished:
                         break
                 time.sleep(1.0)
             sender.join()
-            c = state(session, key)
+            c = state(dashboard, key)
             counters = c.get("counters", {})
-            published = sum(v for k, v in sent.items()
-                            if k not in ("unidentified", "unknown-structure"))  # not on its key
-            lost = published - counters.get("accepted", 0) - counters.get("rejected", 0) - \
+            lost = expected() - counters.get("accepted", 0) - counters.get("rejected", 0) - \
                 counters.get("duplicates", 0)
-            print(f"published {published} ({sent}); accepted {counters.get('accepted')}, "
+            print(f"published {expected()} ({sent}); accepted {counters.get('accepted')}, "
                   f"rejected {counters.get('rejected')}, dropped {c.get('dropped')}, missed "
-                  f"{c.get('missed')}; lost {lost}; {time.perf_counter() - t0:.0f} s")
+                  f"{c.get('missed')}; lost {lost}; {time.perf_counter() - t0:.0f} s; "
+                  "state (ms): the slowest state query of a dashboard's own session per block")
         finally:
+            dashboard.close()
             session.close()
             proc.terminate()
             proc.wait(30)
