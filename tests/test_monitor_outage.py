@@ -68,9 +68,13 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
         session.close()
         if second is not None:
             second.stop()
-    stored = {s for s, _t in Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")}
+    store = Store(tmp_path / "store.sqlite", readonly=True)
+    stored = {s for s, _t in store.keys("paper-beam")}
     assert state["dropped"] == 0 and state["missed"] == 0
     assert stored == set(range(count))  # every estimate, once
+    late = [r["sequence"] for r in store.records("paper-beam")
+            if "measured before" in (r["detection"]["note"] or "")]
+    assert late == []  # the backlog came before what was live meanwhile: all charted
 
 
 def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):

@@ -10,6 +10,13 @@ cache for them. Samples it could not recover are reported to a miss listener and
 (``missed`` in the state), never silently lost. Recovered and history samples may repeat what
 the store already holds: the pipeline drops them as duplicates by (structure, sequence, time).
 
+zenoh's own late-publisher query can race with the publisher's declarations when its session
+reconnects (the liveliness token arrives before the cache's queryable is routed: the query gets
+no reply, the backlog is never delivered and nothing counts it as missed — measured: 1 run in 6
+of ``tests/test_monitor_outage.py``). So :class:`Rejoin` asks each (re)appearing publisher's
+cache itself, a moment after its token, and holds that structure's live samples until the
+answer is complete, so the backlog is processed before them, in publication order.
+
 Publishers (``shm simulate``, and ``shm identify --publish`` should do the same) use
 :func:`estimate_publisher`: BLOCK congestion control (a full link slows the publisher rather
 than dropping), a cache of the last ``cache`` estimates, heartbeats and sample-miss detection.
@@ -50,7 +57,7 @@ class Intake:
     def __init__(self, session, key: str, on_sample: Callable[[Any], None],
                  recovery: RecoveryConfig, misses: Misses):
         self.key = key
-        self._listener = None
+        self._listener = self._rejoin = None
         if recovery.enabled:
             import zenoh.ext as ext
 
@@ -58,8 +65,12 @@ class Intake:
                                         max_samples=recovery.history or None,
                                         max_age=recovery.max_age) \
                 if recovery.history else None
+            if recovery.history:
+                self._rejoin = Rejoin(session, key, on_sample, recovery.max_age,
+                                      hold_limit=recovery.history)
+            live = self._rejoin.offer if self._rejoin is not None else on_sample
             self._sub = ext.declare_advanced_subscriber(
-                session, key, on_sample, history=history,
+                session, key, live, history=history,
                 recovery=ext.RecoveryConfig(heartbeat=True))
             self._listener = self._sub.sample_miss_listener(misses)
         else:
@@ -67,29 +78,156 @@ class Intake:
 
     def close(self) -> None:
         """Undeclare (idempotent)."""
-        for entity in (self._listener, self._sub):
+        for entity in (self._listener, self._sub, self._rejoin):
             if entity is not None:
                 try:
                     entity.undeclare()
                 except Exception:  # already gone with its session
                     log.debug("undeclare of %s failed", self.key, exc_info=True)
-        self._listener = self._sub = None
+        self._listener = self._sub = self._rejoin = None
 
 
-def catch_up(session, key: str, on_sample: Callable[[Any], None], seconds: float) -> None:
-    """Ask every advanced publisher on ``key`` for what it cached in the last ``seconds`` and
-    hand each to ``on_sample`` (asynchronously). A fleet member taking a structure over does
-    this beside its subscriber's own history query, so that what was published while nobody
-    owned the structure arrives even if that query raced with the live stream; duplicates of
-    stored estimates are dropped by the pipeline."""
-    import zenoh
+class Rejoin:
+    """Asks every advanced publisher on ``key`` for its cached backlog whenever its liveliness
+    token (re)appears — at start (tokens already alive), at a take-over, and when a
+    publisher's session reconnects after an outage — and holds the live samples of that
+    publisher's key meanwhile, so the backlog is handed over first, in publication order.
 
-    def on_reply(reply) -> None:
-        if reply.ok is not None:
-            on_sample(reply.ok)
+    The cache is asked ``delay`` s after the token (its queryable is routed after the token);
+    an answer without any sample is asked once more after ``RETRY`` s. The answer may take as
+    long as the worker needs (``on_sample`` blocks on a full queue): the query's ``TIMEOUT``
+    only bounds a publisher that stops answering. At most ``hold_limit`` live samples are
+    held per key; beyond, they are handed over at once (processed out of order: recorded, not
+    charted — never lost). Samples held when the intake closes are dropped: they are in the
+    publisher's cache, which the next owner asks. Answers already held (zenoh's own history
+    query delivered them) are skipped by their source id and sequence number: the worker sees
+    each once."""
 
-    session.get(f"{key}/@adv/pub/**?_time=[now(-{seconds:g}s)..]", on_reply,
-                accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=10.0)
+    DELAY = 1.0  # s after a token before its cache is asked
+    RETRY = 3.0  # s before asking again a cache that answered nothing
+    TIMEOUT = 600.0  # s a cache may take to answer (it answers at the worker's pace)
+
+    def __init__(self, session, key: str, on_sample: Callable[[Any], None],
+                 max_age: float | None, hold_limit: int, delay: float = DELAY):
+        self.session, self.on_sample = session, on_sample
+        self.max_age, self.hold_limit, self.delay = max_age, hold_limit, delay
+        self._lock = threading.Lock()
+        self._pending: dict[str, int] = {}  # publisher key -> asks of its caches not finished
+        self._held: dict[str, list[Any]] = {}  # publisher key -> live samples held (holding)
+        self._ids: dict[str, set[tuple[str, int]]] = {}  # publisher key -> ids of those held
+        self._closed = False
+        self.asked = self.recovered = 0  # caches asked, samples they returned
+        self._sub = session.liveliness().declare_subscriber(
+            f"{key}/@adv/pub/**", self._on_token, history=True)
+
+    def offer(self, sample) -> None:
+        """A live sample: held while its key's backlog is being asked for, else handed on."""
+        with self._lock:
+            key = str(sample.key_expr)
+            held = self._held.get(key)
+            if held is not None and len(held) < self.hold_limit:
+                held.append(sample)
+                if (sid := _identity(sample)) is not None:
+                    self._ids[key].add(sid)
+                return
+        self.on_sample(sample)
+
+    def _on_token(self, token) -> None:
+        import zenoh
+
+        if token.kind != zenoh.SampleKind.PUT:
+            return
+        name = str(token.key_expr)  # <key>/@adv/pub/<zid>/<eid>/<meta>
+        publisher = name.partition("/@adv/pub/")[0]
+        with self._lock:
+            if self._closed:
+                return
+            self._pending[publisher] = self._pending.get(publisher, 0) + 1
+            self._held.setdefault(publisher, [])
+            self._ids.setdefault(publisher, set())
+        self._later(self.delay, publisher, name.rsplit("/", 1)[0], retry=True)
+
+    def _later(self, delay: float, publisher: str, cache: str, retry: bool) -> None:
+        timer = threading.Timer(delay, self._ask, (publisher, cache, retry))
+        timer.daemon = True
+        timer.start()
+
+    def _ask(self, publisher: str, cache: str, retry: bool) -> None:
+        import zenoh
+        from zenoh.handlers import Callback
+
+        got = [0, 0]  # samples answered, of which not already held (zenoh's own history)
+
+        def on_reply(reply) -> None:
+            sample = reply.ok
+            if sample is None:
+                return
+            got[0] += 1
+            with self._lock:
+                held = _identity(sample) in self._ids.get(publisher, ())
+            if not held:
+                got[1] += 1
+                self.on_sample(sample)
+
+        def on_done() -> None:
+            with self._lock:
+                self.recovered += got[1]
+                held = len(self._held.get(publisher, ()))
+            if got[1]:  # what zenoh's own history query did not deliver
+                log.info("%s: the cache of publisher %s answered %d estimate(s), %d not yet "
+                         "received; %d live one(s) held meanwhile", publisher,
+                         cache.rsplit("/", 2)[-2], got[0], got[1], held)
+            if got[0] == 0 and retry:
+                self._later(self.RETRY, publisher, cache, retry=False)
+            else:
+                self._finish(publisher)
+
+        with self._lock:
+            if self._closed:
+                return
+            self.asked += 1
+        since = f"now(-{self.max_age:g}s)" if self.max_age else ""  # none: the whole cache
+        try:
+            self.session.get(f"{cache}/**?_time=[{since}..]", Callback(on_reply, on_done),
+                             accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=self.TIMEOUT)
+        except Exception:  # the session is closing
+            log.debug("asking %s failed", cache, exc_info=True)
+            self._finish(publisher)
+
+    def _finish(self, publisher: str) -> None:
+        """One ask of ``publisher`` is complete: when none is left, hand over what was held, in
+        arrival order (samples arriving meanwhile are still held, then handed over too)."""
+        with self._lock:
+            self._pending[publisher] -= 1
+        while True:
+            with self._lock:
+                if self._closed or self._pending[publisher] > 0:
+                    return  # the last ask to finish releases
+                batch = self._held.pop(publisher, [])
+                if not batch:
+                    del self._pending[publisher]
+                    self._ids.pop(publisher, None)
+                    return
+                self._held[publisher] = []
+            for sample in batch:
+                self.on_sample(sample)
+
+    def undeclare(self) -> None:
+        with self._lock:
+            self._closed = True
+            dropped = sum(map(len, self._held.values()))
+            self._held.clear()
+            self._ids.clear()
+        if dropped:
+            log.info("%d live estimate(s) held for a backlog dropped at close (in the "
+                     "publisher's cache for the next owner)", dropped)
+        self._sub.undeclare()
+
+
+def _identity(sample) -> tuple[str, int] | None:
+    """(publisher entity, sequence number) of an advanced publisher's sample."""
+    info = sample.source_info
+    return None if info is None else (str(info.source_id), info.source_sn)
 
 
 def estimate_publisher(session, key: str, cache: int = PUBLISHER_CACHE):

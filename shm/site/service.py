@@ -41,14 +41,13 @@ from shm.monitor.store import Batch, Store
 from shm.monitor.viz import RerunSink
 from shm.site.control import REBASELINE, parse_rebaseline
 from shm.site.fleet import Fleet
-from shm.site.intake import Intake, Misses, catch_up
+from shm.site.intake import Intake, Misses
 from shm.site.links import Link
 from shm.site.transport import HandOver, open_session
 
 log = logging.getLogger(__name__)
 BATCH = 64
 DRAW_YIELD = 0.05  # s: the drawer waits at most this long for the worker to be idle
-CATCH_UP = 600.0  # s: a new owner asks the publishers' caches for what this recent
 
 
 def run_name(now: datetime | None = None) -> str:
@@ -152,9 +151,6 @@ class Service:
             self.links[s] = Link(self.session, p, s).open(self._answer(s),
                                                          control=self._control(s))
         self._intake = self._subscribe(f"{p}/*/modal")
-        if self.cfg.recovery.enabled:  # the subscriber's history query can race with a live
-            # stream (a restart while publishers keep sending): ask their caches again
-            catch_up(self.session, f"{p}/*/modal", self._on_sample, CATCH_UP)
 
     def _subscribe(self, key: str) -> Intake:
         return Intake(self.session, key, self._on_sample, self.cfg.recovery, self.misses)
@@ -186,8 +182,6 @@ class Service:
             control=self._control(structure))
         self._refresh_state(structure)  # the restored state, naming it as owned, before the
         self.fleet.claim(structure)  # owner token tells the others
-        if self.cfg.recovery.enabled:
-            catch_up(self.session, key, self._on_sample, CATCH_UP)
 
     def _give_up(self, structure: str) -> None:
         """Stop intake, finish and commit what is queued, then let the others have it."""
