@@ -76,6 +76,11 @@ class Intake:
         else:
             self._sub = session.declare_subscriber(key, on_sample)
 
+    @property
+    def busy(self) -> bool:
+        """Asking a publisher's cache for its backlog (live samples may be held meanwhile)."""
+        return self._rejoin is not None and self._rejoin.busy
+
     def close(self) -> None:
         """Undeclare (idempotent)."""
         for entity in (self._listener, self._sub, self._rejoin):
@@ -119,6 +124,12 @@ class Rejoin:
         self.asked = self.recovered = 0  # caches asked, samples they returned
         self._sub = session.liveliness().declare_subscriber(
             f"{key}/@adv/pub/**", self._on_token, history=True)
+
+    @property
+    def busy(self) -> bool:
+        """A cache is being asked (live samples may be held)."""
+        with self._lock:
+            return bool(self._pending)
 
     def offer(self, sample) -> None:
         """A live sample: held while its key's backlog is being asked for, else handed on."""

@@ -484,13 +484,16 @@ class Service:
         return False
 
     def wait_idle(self, timeout: float, quiet: float = 0.3) -> bool:
-        """Block until nothing has arrived or been processed for ``quiet`` seconds."""
+        """Block until nothing has arrived or been processed for ``quiet`` seconds, and no
+        publisher's cache is being asked for its backlog."""
         deadline = time.monotonic() + timeout
         last = (-1, -1)
         while time.monotonic() < deadline:
             now = (self.queue.put_count, self.processed)
             done = self.processed + self.queue.dropped == self.queue.put_count
-            if now == last and not len(self.queue) and done:
+            intakes = [self._intake, *(link.intake for link in list(self.links.values()))]
+            asking = any(i is not None and i.busy for i in intakes)
+            if now == last and not len(self.queue) and done and not asking:
                 return True
             last = now
             time.sleep(quiet)
