@@ -67,6 +67,8 @@ def main() -> None:
     parser.add_argument("--publisher-block-wait", type=float, metavar="S",
                         help="s a blocked put of the publisher waits before zenoh takes its link "
                              "down (default: our sessions' 60; zenoh's own default is 5)")
+    parser.add_argument("--policy", choices=("block", "drop-oldest", "spool"),
+                        help="the service's queue.policy (default: the shipped config's)")
     args = parser.parse_args()
     if args.publisher_block_wait is not None:
         transport.BLOCK_BEFORE_CLOSE_US = int(args.publisher_block_wait * 1e6)
@@ -78,6 +80,8 @@ def main() -> None:
         cfg["store"]["path"] = str(tmp / "store.sqlite")
         cfg["rerun"]["file"] = str(tmp / "run-{run}.rrd") if args.rerun else None
         cfg["structures"]["paper-beam"]["model"] = "paper-beam"
+        if args.policy:
+            cfg["queue"]["policy"] = args.policy
         path = tmp / "monitor.yaml"
         path.write_text(yaml.safe_dump(cfg))
         log = tmp / "service.log"

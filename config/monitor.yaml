@@ -86,10 +86,14 @@ store:
 
 queue:
   size: 1024                     # estimates waiting for the worker
-  policy: block                  # when full: block (the publisher, or the backlog recovered
-                                 # after an outage, is pulled at the worker's pace; nothing is
-                                 # lost) or drop-oldest (only the freshest kept: counted as
-                                 # dropped in the state, warned of in the log)
+  policy: spool                  # when full: spool (what does not fit waits in a file beside
+                                 # the store and zenoh is never held up: state queries stay
+                                 # instant under a flood; nothing is lost), block (the
+                                 # publisher, or the backlog recovered after an outage, is
+                                 # pulled at the worker's pace; other queries wait meanwhile) or
+                                 # drop-oldest (only the freshest kept: counted as dropped in
+                                 # the state, warned of in the log)
+  spool_mb: 1024                 # payload the spool holds before the queue blocks
 
 # zenoh's advanced subscriber: nothing published during a router outage is lost, as long as
 # the publisher's cache (shm simulate --cache, default 10000) and `history` hold it; what cannot

@@ -33,7 +33,8 @@ recovery:                        # lose nothing published during a short outage
 
 queue:
   size: 4096
-  policy: block                  # a publisher that outruns the service is slowed, not dropped
+  policy: spool                  # what outruns the service waits on disk (then slows it): none dropped
+  spool_mb: 1024
 
 # fleet: {member: a}             # or: shm run --member a (deploy/shm-monitor@.service)
 

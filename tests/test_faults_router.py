@@ -165,3 +165,30 @@ def test_a_publisher_outrunning_the_service_is_slowed_not_dropped(tmp_path):
     assert state["queue"]["policy"] == "block"
     assert state["dropped"] == 0 and state["queue"]["blocked"] > 0
     assert state["counters"]["accepted"] == n
+
+
+def test_a_publisher_outrunning_the_service_spills_to_the_spool_and_is_not_held_up(tmp_path):
+    """The shipped policy: a queue of 8 overflows to the spool; the publisher is never blocked
+    and every estimate is processed once, in order."""
+    n = 300
+    with running(tmp_path, queue={"size": 8, "policy": "spool"}) as (service, client_, cfg):
+        sim = Simulator(Scenario(count=n, seed=4))
+        payloads = [sim.estimate(k).to_json().encode() for k in range(n)]
+        import zenoh
+
+        pub = client_.declare_publisher(cfg.key("paper-beam", "modal"),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        for p in payloads:
+            pub.put(p)
+        most = 0
+        deadline = time.monotonic() + 60
+        while service.processed < n and time.monotonic() < deadline:
+            most = max(most, service.queue.spooled)
+            time.sleep(0.01)
+        assert service.wait_idle(60)
+        state = query_state(client_, cfg.key("paper-beam", "state"))
+        sequences = [r["sequence"] for r in service.store.records("paper-beam")]
+    assert state["queue"]["policy"] == "spool" and most > 0
+    assert state["dropped"] == 0 and state["queue"]["blocked"] == 0
+    assert state["queue"]["spooled"] == 0 and state["counters"]["accepted"] == n
+    assert sequences == list(range(n))

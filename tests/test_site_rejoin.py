@@ -4,7 +4,6 @@ deterministic: the publisher's liveliness token is routed before its cache answe
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
@@ -82,7 +81,7 @@ def test_answers_already_held_are_skipped_by_source_id_and_sequence(sessions):
     live = service.declare_subscriber(KEY, rejoin.offer)
     pub = estimate_publisher(publisher, KEY, cache=100)
     time.sleep(0.3)
-    for k in range(5):  # live (held), and cached
+    for _ in range(5):  # live (held), and cached
         pub.put(b"x")
     wait(lambda: len(got) >= 5)
     time.sleep(0.3)

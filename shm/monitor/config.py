@@ -21,7 +21,7 @@ from shm.errors import ShmError
 MODES = ("peer", "client", "router")
 EXPANSIONS = ("auto", "complete", "guyan", "serep", "dynamic")
 SYNCHRONOUS = ("normal", "full")
-QUEUE_POLICIES = ("drop-oldest", "block")
+QUEUE_POLICIES = ("spool", "block", "drop-oldest")
 KEY_CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
 
 
@@ -170,8 +170,10 @@ class MonitorConfig:
     synchronous: str = "full"
     retention: Retention = field(default_factory=lambda: Retention())
     queue_size: int = 1024
-    queue_policy: str = "block"  # a publisher (or a recovered backlog) that outruns us is
-    #                              slowed, never dropped; drop-oldest keeps only the freshest
+    queue_policy: str = "spool"  # what outruns us waits on disk (then: slowed), never dropped;
+    #                              block slows it at once; drop-oldest keeps only the freshest
+    spool: str | None = None  # the spool file (None: beside the store, one per fleet member)
+    spool_mb: float = 1024.0  # payload the spool holds before the queue blocks
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
     max_message_bytes: int = 1_000_000
@@ -308,7 +310,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
     store = _Fields(top.raw("store"), "store", source, {"path", "synchronous", "retention"})
     retention = _Fields(store.raw("retention"), "store.retention", source,
                         {"payload_days", "detail_days", "rejected_keep", "every_s"})
-    queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy"})
+    queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy", "spool", "spool_mb"})
     return MonitorConfig(
         structures=structures,
         zenoh=_zenoh(top.raw("zenoh"), source, base, check_files),
@@ -322,7 +324,10 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
                                            optional=True),
             every_s=retention.number("every_s", 3600.0, lo=1)),
         queue_size=queue.number("size", 1024, lo=1, integer=True),
-        queue_policy=queue.text("policy", "block", QUEUE_POLICIES),
+        queue_policy=queue.text("policy", "spool", QUEUE_POLICIES),
+        spool=_path(queue.text("spool", None, optional=True), base)
+        if queue.raw("spool") is not None else None,
+        spool_mb=queue.number("spool_mb", 1024.0, lo=1),
         recovery=_recovery(top.raw("recovery"), source),
         fleet=_fleet(top.raw("fleet"), source),
         max_message_bytes=top.number("max_message_bytes", 1_000_000, lo=1, integer=True),

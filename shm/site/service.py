@@ -27,6 +27,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 from shm.errors import ShmError
@@ -43,6 +44,7 @@ from shm.site.control import REBASELINE, parse_rebaseline
 from shm.site.fleet import Fleet
 from shm.site.intake import Intake, Misses
 from shm.site.links import Link
+from shm.site.spool import Spool
 from shm.site.transport import HandOver, open_session
 
 log = logging.getLogger(__name__)
@@ -64,7 +66,10 @@ class Service:
                                          for n, s in cfg.structures.items()}
         file = rrd if rrd is not None else cfg.rerun.file
         self.rrd = file.replace("{run}", run_name()) if file else None
-        self.queue = HandOver(cfg.queue_size, cfg.queue_policy)
+        self.queue = HandOver(cfg.queue_size, cfg.queue_policy, _spool(cfg))
+        if self.queue.spooled:
+            log.warning("%d estimate(s) left in the spool %s by the last run: processed first",
+                        self.queue.spooled, self.queue.spool.path)
         self.misses = Misses()
         self.links: dict[str, Link] = {}  # the structures this process owns
         self.fleet: Fleet | None = None
@@ -221,6 +226,11 @@ class Service:
                     log.error("worker still busy after %.0f s; %d messages not processed",
                               drain_timeout, len(self.queue))
             self.queue.close()
+            if self.queue.spool is not None:
+                if self.queue.spooled:
+                    log.warning("%d estimate(s) left in the spool %s for the next start",
+                                self.queue.spooled, self.queue.spool.path)
+                self.queue.spool.close()
             if self.pipeline is not None:
                 self.pipeline.close()
             self._worker_idle.set()
@@ -442,7 +452,7 @@ class Service:
         q = self.queue
         state = self.pipeline.state(structure, q.dropped)
         state["queue"] = {"size": q.size, "waiting": len(q), "dropped": q.dropped,
-                          "blocked": q.blocked, "policy": q.policy}
+                          "blocked": q.blocked, "policy": q.policy, "spooled": q.spooled}
         state["missed"] = self.misses.count  # by zenoh's advanced subscriber, unrecoverable
         state["store_errors"] = self.store_errors
         state["store"] = {"bytes": self.store.size(), "retention": {
@@ -498,6 +508,20 @@ class Service:
             last = now
             time.sleep(quiet)
         return False
+
+
+def _spool(cfg: MonitorConfig) -> Spool | None:
+    """The queue's spool (policy ``spool``): ``queue.spool``, else beside the store, one file
+    per fleet member."""
+    if cfg.queue_policy != "spool":
+        return None
+    path = cfg.spool
+    if path is None:
+        store = Path(cfg.store)
+        member = f"-{cfg.fleet.member}" if cfg.fleet.member else ""
+        path = ":memory:" if cfg.store == ":memory:" else \
+            str(store.with_name(f"{store.stem}-spool{member}.sqlite"))
+    return Spool(path, int(cfg.spool_mb * 2**20))
 
 
 def run_forever(cfg: MonitorConfig, stop: threading.Event | None = None,

@@ -27,7 +27,7 @@ from collections import deque
 from typing import Any
 
 from shm.errors import ShmError
-from shm.monitor.config import ZenohConfig
+from shm.monitor.config import QUEUE_POLICIES, ZenohConfig
 
 log = logging.getLogger(__name__)
 ATTEMPT_MS = 1000  # a client's open() waits this long per attempt for its router
@@ -130,52 +130,71 @@ def free_port() -> int:
 
 
 class HandOver:
-    """A bounded FIFO from callbacks to the worker. When full: ``block`` (the default) makes
-    ``put`` wait for room (counted in ``blocked``) until :meth:`close` — a publisher, or the
-    backlog zenoh recovers after an outage, is pulled at the worker's pace; ``drop-oldest``
-    drops the oldest item (counted in ``dropped``, warned of once a minute)."""
+    """A bounded FIFO from callbacks to the worker. When full: ``spool`` (the default) appends
+    to a :class:`~shm.site.spool.Spool` on disk and never waits until the spool itself is full;
+    ``block`` makes ``put`` wait for room (counted in ``blocked``) until :meth:`close` — a
+    publisher, or the backlog zenoh recovers after an outage, is pulled at the worker's pace,
+    and other queries on the zenoh runtime wait meanwhile; ``drop-oldest`` drops the oldest
+    item (counted in ``dropped``, warned of once a minute). A spool full of ``limit_bytes``
+    blocks as ``block`` does."""
 
     WARN_EVERY = 60.0  # s between warnings of drops (each with the count so far)
 
-    def __init__(self, size: int, policy: str = "block"):
-        if policy not in ("drop-oldest", "block"):
+    def __init__(self, size: int, policy: str = "block", spool=None):
+        if policy not in QUEUE_POLICIES:
             raise ValueError(f"unknown queue policy {policy!r}")
-        self.size, self.policy = size, policy
+        if (policy == "spool") != (spool is not None):
+            raise ValueError("the spool policy needs a spool, and only it")
+        self.size, self.policy, self.spool = size, policy, spool
         self._items: deque = deque()
         self._cv = threading.Condition()
         self._closed = False
         self.dropped = 0
         self.blocked = 0  # puts that had to wait for room
-        self.put_count = 0
+        self.put_count = len(spool) if spool is not None else 0  # a spool left by a crash
         self._warned = -math.inf
 
     def put(self, item: Any) -> None:
         with self._cv:
-            if len(self._items) >= self.size:
-                if self.policy == "block":
+            spool = self.spool
+            if spool is not None and (len(spool) or len(self._items) >= self.size):
+                if spool.full:  # past its bytes: wait for room, as ``block``
                     self.blocked += 1
-                    while len(self._items) >= self.size and not self._closed:
+                    while spool.full and not self._closed:
                         self._cv.wait(0.5)
-                else:
-                    self._items.popleft()
-                    self.dropped += 1
-                    if time.monotonic() - self._warned >= self.WARN_EVERY:
-                        self._warned = time.monotonic()
-                        log.warning("queue full (%d): %d estimate(s) dropped so far (policy "
-                                    "drop-oldest; queue.policy: block keeps them)", self.size,
-                                    self.dropped)
-            self._items.append(item)
+                spool.append(item)  # behind what is spooled already: FIFO
+            else:
+                self._make_room()
+                self._items.append(item)
             self.put_count += 1
             self._cv.notify_all()
 
+    def _make_room(self) -> None:
+        if len(self._items) < self.size:
+            return
+        if self.policy == "block":
+            self.blocked += 1
+            while len(self._items) >= self.size and not self._closed:
+                self._cv.wait(0.5)
+            return
+        self._items.popleft()
+        self.dropped += 1
+        if time.monotonic() - self._warned >= self.WARN_EVERY:
+            self._warned = time.monotonic()
+            log.warning("queue full (%d): %d estimate(s) dropped so far (policy drop-oldest; "
+                        "queue.policy: spool keeps them)", self.size, self.dropped)
+
     def take(self, most: int, timeout: float) -> list[Any]:
-        """Up to ``most`` items, waiting at most ``timeout`` s for the first."""
+        """Up to ``most`` items, waiting at most ``timeout`` s for the first: the memory queue's
+        (the oldest), then the spool's."""
         with self._cv:
-            if not self._items:
+            if not len(self):
                 self._cv.wait(timeout)
             n = min(most, len(self._items))
             items = [self._items.popleft() for _ in range(n)]
-            if items and self.policy == "block":
+            if len(items) < most and self.spool is not None and len(self.spool):
+                items += self.spool.take(most - len(items))
+            if items and self.policy != "drop-oldest":
                 self._cv.notify_all()
             return items
 
@@ -185,5 +204,9 @@ class HandOver:
             self._closed = True
             self._cv.notify_all()
 
+    @property
+    def spooled(self) -> int:
+        return 0 if self.spool is None else len(self.spool)
+
     def __len__(self) -> int:
-        return len(self._items)
+        return len(self._items) + self.spooled
