@@ -8,9 +8,10 @@ a publisher in this process, as fast as the service takes them (BLOCK congestion
 per block: estimates processed, the service's RSS (from /proc), the store's size, estimates/s,
 the log lines written so far and the slowest state query of a dashboard's own session; at the end
 what was lost (published − accepted − rejected − duplicates). ``--publisher-block-wait 5`` gives
-the publisher zenoh's default patience, to see what it costs a publisher flat out.
+the publisher zenoh's default patience, to see what it costs a publisher flat out;
+``--policy block|drop-oldest`` another queue policy than the shipped ``spool``.
 
-Run: ``python benchmarks/bench_soak.py [--count 200000] [--every 20000]``.
+Run: ``python benchmarks/bench_soak.py [--count 200000] [--every 20000] [--policy P]``.
 """
 
 from __future__ import annotations
@@ -114,9 +115,10 @@ def main() -> None:
 
             while True:
                 asked = time.perf_counter()
-                c = state(dashboard, key).get("counters", {})
+                now_state = state(dashboard, key)
+                c = now_state.get("counters", {})
                 slowest = max(slowest, time.perf_counter() - asked)
-                done = c.get("accepted", 0) + c.get("rejected", 0)
+                done = c.get("accepted", 0) + c.get("rejected", 0) + now_state.get("dropped", 0)
                 finished = not sender.is_alive() and done >= expected()
                 if done >= mark or finished:
                     now = time.perf_counter()

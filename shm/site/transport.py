@@ -3,12 +3,13 @@ waits for its router, and the hand-over queue between zenoh's callback threads a
 
 zenoh runs each subscriber's and queryable's callbacks on one thread behind a 256-slot queue; a
 slow callback stalls every key on the link (``../shared/notes/zenoh-and-rerun.md``). The
-callbacks here only copy the payload into a :class:`HandOver` queue — bounded; when full it
-either **blocks** the callback (policy ``block``, the default: zenoh's flow control then slows a
-publisher that uses BLOCK congestion control, and the backlog recovered from a publisher's cache
-after an outage is pulled at the worker's pace — nothing is lost) or **drops the oldest**
-waiting message (policy ``drop-oldest``: only the freshest kept; each drop counted in the state
-and the Rerun input counts, and warned of in the log), never silently.
+callbacks here only copy the payload into a :class:`HandOver` queue — bounded in memory; when
+full it **spools** the overflow to disk (policy ``spool``, the default: the callback never
+waits, nothing is lost, :mod:`shm.site.spool`), **blocks** the callback (policy ``block``:
+zenoh's flow control then slows a publisher that uses BLOCK congestion control, and every other
+query on the runtime waits too) or **drops the oldest** waiting message (policy
+``drop-oldest``: only the freshest kept; each drop counted in the state and the Rerun input
+counts, and warned of in the log), never silently.
 
 Reconnection: a client or peer whose router goes away retries with the ``connect/retry``
 back-off (``zenoh.retry``); subscribers, queryables and liveliness tokens come back by
