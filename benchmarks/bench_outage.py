@@ -5,7 +5,8 @@ far, and at the end what was published, stored once, stored twice, and lost, wit
 ``dropped`` and ``missed``.
 
 Run: ``python benchmarks/bench_outage.py [--count 4000] [--rate 60] [--outage 45] [--cycles 1]``
-(issue 12's case; ``--count 4000 --rate 40 --outage 2 --cycles 20`` for twenty kill cycles).
+(issue 12's case; ``--count 4000 --rate 20 --outage 2 --cycles 20`` for twenty kill cycles within
+the stream).
 """
 
 from __future__ import annotations
