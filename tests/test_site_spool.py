@@ -61,3 +61,14 @@ def test_what_is_spooled_at_a_stop_is_processed_at_the_next_start(tmp_path):
     assert again.spooled == 4 and again.put_count == 4
     again.put(msg(6))
     assert drain(again) == [2.0, 3.0, 4.0, 5.0, 6.0]
+
+
+def test_a_spool_that_is_not_one_is_one_clear_error(tmp_path):
+    import pytest
+
+    from shm.errors import ShmError
+
+    path = tmp_path / "spool.sqlite"
+    path.write_bytes(b"not a database" * 100)
+    with pytest.raises(ShmError, match=r"spool.sqlite: not a usable spool .*queue.spool"):
+        Spool(path, 10**6)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
+from shm.errors import ShmError
 from shm.monitor.pipeline import Message
 
 SCHEMA = ("CREATE TABLE IF NOT EXISTS spool (id INTEGER PRIMARY KEY, key TEXT NOT NULL, "
@@ -30,12 +31,16 @@ class Spool:
         self.path, self.limit_bytes = str(path), limit_bytes
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=NORMAL")  # survives a process crash, not power loss
-        self.db.execute(SCHEMA)
-        self.count, self.bytes = self.db.execute(
-            "SELECT COUNT(*), COALESCE(SUM(LENGTH(payload)), 0) FROM spool").fetchone()
+        try:
+            self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")  # survives a crash, not a power cut
+            self.db.execute(SCHEMA)
+            self.count, self.bytes = self.db.execute(
+                "SELECT COUNT(*), COALESCE(SUM(LENGTH(payload)), 0) FROM spool").fetchone()
+        except sqlite3.Error as exc:
+            raise ShmError(f"{self.path}: not a usable spool ({exc}); move it aside (what it "
+                           "holds is in the publishers' caches) or set queue.spool") from None
         self.spooled = 0  # appended by this process
 
     @property
