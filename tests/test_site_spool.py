@@ -72,3 +72,18 @@ def test_a_spool_that_is_not_one_is_one_clear_error(tmp_path):
     path.write_bytes(b"not a database" * 100)
     with pytest.raises(ShmError, match=r"spool.sqlite: not a usable spool .*queue.spool"):
         Spool(path, 10**6)
+
+
+def test_an_emptied_spool_gives_its_disk_back(tmp_path, monkeypatch):
+    import shm.site.spool as spool_module
+
+    monkeypatch.setattr(spool_module, "SHRINK_ABOVE", 50_000)
+    path = tmp_path / "spool.sqlite"
+    s = Spool(path, 10**8)
+    for k in range(200):
+        s.append(msg(k, size=1000))
+    s.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    full = path.stat().st_size
+    while s.take(64):
+        pass
+    assert len(s) == 0 and path.stat().st_size < full / 10

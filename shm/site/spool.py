@@ -24,6 +24,9 @@ SCHEMA = ("CREATE TABLE IF NOT EXISTS spool (id INTEGER PRIMARY KEY, key TEXT NO
           "payload BLOB NOT NULL, received REAL NOT NULL)")
 
 
+SHRINK_ABOVE = 64 * 2**20  # bytes spooled at once past which the emptied file is vacuumed
+
+
 class Spool:
     """A FIFO of :class:`Message` in one SQLite file (not thread-safe: the caller locks)."""
 
@@ -42,6 +45,7 @@ class Spool:
             raise ShmError(f"{self.path}: not a usable spool ({exc}); move it aside (what it "
                            "holds is in the publishers' caches) or set queue.spool") from None
         self.spooled = 0  # appended by this process
+        self.grown = self.bytes > SHRINK_ABOVE  # the file is vacuumed when it empties
 
     @property
     def full(self) -> bool:
@@ -53,6 +57,7 @@ class Spool:
         self.count += 1
         self.spooled += 1
         self.bytes += len(msg.payload)
+        self.grown = self.grown or self.bytes > SHRINK_ABOVE
 
     def take(self, most: int) -> list[Message]:
         """The ``most`` oldest, removed."""
@@ -63,6 +68,10 @@ class Spool:
             self.count -= len(rows)
             self.bytes -= sum(len(r[2]) for r in rows)
         if not self.count:
+            if self.grown:  # give the disk back once a large backlog is worked off
+                self.db.execute("VACUUM")
+                self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                self.grown = False
             self.bytes = 0
         return [Message(key, bytes(payload), received) for _id, key, payload, received in rows]
 
