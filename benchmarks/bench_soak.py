@@ -9,7 +9,7 @@ per block: estimates processed, the service's RSS (from /proc), the store's size
 the log lines written so far and the slowest state query of a dashboard's own session; at the end
 what was lost (published − accepted − rejected − duplicates). ``--publisher-block-wait 5`` gives
 the publisher zenoh's default patience, to see what it costs a publisher flat out;
-``--policy block|drop-oldest`` another queue policy than the shipped ``spool``.
+``--policy spool|drop-oldest`` another queue policy than the shipped ``block``.
 
 Run: ``python benchmarks/bench_soak.py [--count 200000] [--every 20000] [--policy P]``.
 """

@@ -86,11 +86,11 @@ store:
 
 queue:
   size: 1024                     # estimates waiting for the worker
-  policy: spool                  # when full: spool (what does not fit waits in a file beside
-                                 # the store and zenoh is never held up: state queries stay
-                                 # instant under a flood; nothing is lost), block (the
-                                 # publisher, or the backlog recovered after an outage, is
-                                 # pulled at the worker's pace; other queries wait meanwhile) or
+  policy: block                  # when full: block (the publisher, or the backlog recovered
+                                 # after an outage, is pulled at the worker's pace; nothing is
+                                 # lost; state queries wait behind a flood), spool (what does
+                                 # not fit waits in a file beside the store: queries stay
+                                 # instant; lost estimates in one flood soak, see README) or
                                  # drop-oldest (only the freshest kept: counted as dropped in
                                  # the state, warned of in the log)
   spool_mb: 1024                 # payload the spool holds before the queue blocks

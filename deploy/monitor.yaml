@@ -33,8 +33,7 @@ recovery:                        # lose nothing published during a short outage
 
 queue:
   size: 4096
-  policy: spool                  # what outruns the service waits on disk (then slows it): none dropped
-  spool_mb: 1024
+  policy: block                  # a publisher that outruns the service is slowed, not dropped
 
 # fleet: {member: a}             # or: shm run --member a (deploy/shm-monitor@.service)
 

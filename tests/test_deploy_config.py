@@ -37,7 +37,7 @@ def test_bad_site_options_name_file_and_field(top, field, words):
 
 def test_site_options_and_defaults():
     c = _cfg()
-    assert c.recovery.enabled and c.recovery.history == 10_000 and c.queue_policy == "spool"
+    assert c.recovery.enabled and c.recovery.history == 10_000 and c.queue_policy == "block"
     assert c.fleet.member is None and c.zenoh.wait_for_router
     c = _cfg(queue={"policy": "drop-oldest"}, recovery={"enabled": False, "max_age": None},
              fleet={"member": "edge-1"}, zenoh={"mode": "client", "connect": ["tcp/r:7447"],
@@ -50,7 +50,7 @@ def test_site_options_and_defaults():
 def test_the_site_config_loads_and_checks_its_certificate_files():
     cfg = load_config(DEPLOY / "monitor.yaml", check_files=False)
     assert cfg.zenoh.mode == "client" and cfg.zenoh.tls.mtls
-    assert set(cfg.structures) == {"paper-beam", "lab"} and cfg.queue_policy == "spool"
+    assert set(cfg.structures) == {"paper-beam", "lab"} and cfg.queue_policy == "block"
     with pytest.raises(ShmError, match="zenoh.tls.root_ca: no such file"):
         load_config(DEPLOY / "monitor.yaml")
 

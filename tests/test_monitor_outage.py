@@ -1,6 +1,6 @@
 """Months unattended: an outage of the service, with the shipped ``config/monitor.yaml``, loses
 nothing the publisher's cache still holds — the recovered backlog is pulled at the worker's pace
-(queue policy ``spool``: what does not fit in memory waits on disk), never dropped."""
+(queue policy ``block``), never dropped."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def shipped_config(tmp: Path, port: int):
 def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(tmp_path):
     port = free_port()
     cfg = shipped_config(tmp_path, port)
-    assert cfg.queue_policy == "spool"  # the shipped default
+    assert cfg.queue_policy == "block"  # the shipped default
     count, rate = 2400, 200.0
     backlog = OUTAGE * rate
     assert backlog > cfg.queue_size  # what drop-oldest lost

@@ -170,8 +170,8 @@ class MonitorConfig:
     synchronous: str = "full"
     retention: Retention = field(default_factory=lambda: Retention())
     queue_size: int = 1024
-    queue_policy: str = "spool"  # what outruns us waits on disk (then: slowed), never dropped;
-    #                              block slows it at once; drop-oldest keeps only the freshest
+    queue_policy: str = "block"  # what outruns us is slowed, never dropped; spool keeps the
+    #                              overflow on disk first; drop-oldest keeps only the freshest
     spool: str | None = None  # the spool file (None: beside the store, one per fleet member)
     spool_mb: float = 1024.0  # payload the spool holds before the queue blocks
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
@@ -324,7 +324,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
                                            optional=True),
             every_s=retention.number("every_s", 3600.0, lo=1)),
         queue_size=queue.number("size", 1024, lo=1, integer=True),
-        queue_policy=queue.text("policy", "spool", QUEUE_POLICIES),
+        queue_policy=queue.text("policy", "block", QUEUE_POLICIES),
         spool=_path(queue.text("spool", None, optional=True), base)
         if queue.raw("spool") is not None else None,
         spool_mb=queue.number("spool_mb", 1024.0, lo=1),

@@ -10,6 +10,10 @@ waiting payload does the queue block again (zenoh's flow control then slows the 
 What is spooled survives a kill -9 (it is processed at the next start, before anything new);
 what the worker has taken but not yet committed is not, as with the memory queue — the
 publishers' caches hold it (:mod:`shm.site.intake`).
+
+Not the default: in a 200,000-estimate flood flat out (``benchmarks/bench_soak.py --policy
+spool``) the spool filled (1 GB) and 66,777 estimates never reached the service, with one
+counted as missed — not yet explained; ``block`` lost none in the same soak.
 """
 
 from __future__ import annotations

@@ -4,10 +4,10 @@ waits for its router, and the hand-over queue between zenoh's callback threads a
 zenoh runs each subscriber's and queryable's callbacks on one thread behind a 256-slot queue; a
 slow callback stalls every key on the link (``../shared/notes/zenoh-and-rerun.md``). The
 callbacks here only copy the payload into a :class:`HandOver` queue — bounded in memory; when
-full it **spools** the overflow to disk (policy ``spool``, the default: the callback never
-waits, nothing is lost, :mod:`shm.site.spool`), **blocks** the callback (policy ``block``:
-zenoh's flow control then slows a publisher that uses BLOCK congestion control, and every other
-query on the runtime waits too) or **drops the oldest** waiting message (policy
+full it **blocks** the callback (policy ``block``, the default: zenoh's flow control then
+slows a publisher that uses BLOCK congestion control, nothing is lost, and every other query on
+the runtime waits too), **spools** the overflow to disk (policy ``spool``: the callback does not
+wait until the spool is full, :mod:`shm.site.spool`) or **drops the oldest** waiting message (policy
 ``drop-oldest``: only the freshest kept; each drop counted in the state and the Rerun input
 counts, and warned of in the log), never silently.
 
@@ -131,11 +131,11 @@ def free_port() -> int:
 
 
 class HandOver:
-    """A bounded FIFO from callbacks to the worker. When full: ``spool`` (the default) appends
-    to a :class:`~shm.site.spool.Spool` on disk and never waits until the spool itself is full;
-    ``block`` makes ``put`` wait for room (counted in ``blocked``) until :meth:`close` — a
-    publisher, or the backlog zenoh recovers after an outage, is pulled at the worker's pace,
-    and other queries on the zenoh runtime wait meanwhile; ``drop-oldest`` drops the oldest
+    """A bounded FIFO from callbacks to the worker. When full: ``block`` (the default) makes
+    ``put`` wait for room (counted in ``blocked``) until :meth:`close` — a publisher, or the
+    backlog zenoh recovers after an outage, is pulled at the worker's pace, and other queries on
+    the zenoh runtime wait meanwhile; ``spool`` appends to a :class:`~shm.site.spool.Spool` on
+    disk and does not wait until the spool itself is full; ``drop-oldest`` drops the oldest
     item (counted in ``dropped``, warned of once a minute). A spool full of ``limit_bytes``
     blocks as ``block`` does."""
 
