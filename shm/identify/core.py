@@ -355,9 +355,9 @@ def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_boo
     n_seg = segments.shape[0]
     samples: list[list[tuple[float, float]]] = [[] for _ in result.modes]
     shapes: list[list[np.ndarray]] = [[] for _ in result.modes]
-    for k in range(n_bootstrap):
-        if progress is not None and k % 10 == 0:
-            progress(f"bootstrap replicate {k + 1} of {n_bootstrap}")
+    for rep in range(n_bootstrap):
+        if progress is not None and rep % 10 == 0:
+            progress(f"bootstrap replicate {rep + 1} of {n_bootstrap}")
         cov = segments[rng.integers(0, n_seg, n_seg)].mean(axis=0)
         poles = poles_at(cov, result.sample_rate, all_orders, ssi.block_rows, ssi.block_cols)
         for k, mode in enumerate(result.modes):

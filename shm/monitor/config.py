@@ -325,8 +325,8 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
             every_s=retention.number("every_s", 3600.0, lo=1)),
         queue_size=queue.number("size", 1024, lo=1, integer=True),
         queue_policy=queue.text("policy", "block", QUEUE_POLICIES),
-        spool=_path(queue.text("spool", None, optional=True), base)
-        if queue.raw("spool") is not None else None,
+        spool=_path(spool, base) if (spool := queue.text("spool", None, optional=True))
+        else None,
         spool_mb=queue.number("spool_mb", 1024.0, lo=1),
         recovery=_recovery(top.raw("recovery"), source),
         fleet=_fleet(top.raw("fleet"), source),

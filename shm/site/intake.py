@@ -28,6 +28,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 from shm.monitor.config import RecoveryConfig
@@ -117,9 +118,7 @@ class Rejoin:
         self.session, self.on_sample = session, on_sample
         self.max_age, self.hold_limit, self.delay = max_age, hold_limit, delay
         self._lock = threading.Lock()
-        self._pending: dict[str, int] = {}  # publisher key -> asks of its caches not finished
-        self._held: dict[str, list[Any]] = {}  # publisher key -> live samples held (holding)
-        self._ids: dict[str, set[tuple[str, int]]] = {}  # publisher key -> ids of those held
+        self._holds: dict[str, _Hold] = {}  # publisher key -> its backlog being asked for
         self._closed = False
         self.asked = self.recovered = 0  # caches asked, samples they returned
         self._sub = session.liveliness().declare_subscriber(
@@ -129,17 +128,16 @@ class Rejoin:
     def busy(self) -> bool:
         """A cache is being asked (live samples may be held)."""
         with self._lock:
-            return bool(self._pending)
+            return bool(self._holds)
 
     def offer(self, sample) -> None:
         """A live sample: held while its key's backlog is being asked for, else handed on."""
         with self._lock:
-            key = str(sample.key_expr)
-            held = self._held.get(key)
-            if held is not None and len(held) < self.hold_limit:
-                held.append(sample)
+            hold = self._holds.get(str(sample.key_expr))
+            if hold is not None and len(hold.samples) < self.hold_limit:
+                hold.samples.append(sample)
                 if (sid := _identity(sample)) is not None:
-                    self._ids[key].add(sid)
+                    hold.ids.add(sid)
                 return
         self.on_sample(sample)
 
@@ -153,9 +151,7 @@ class Rejoin:
         with self._lock:
             if self._closed:
                 return
-            self._pending[publisher] = self._pending.get(publisher, 0) + 1
-            self._held.setdefault(publisher, [])
-            self._ids.setdefault(publisher, set())
+            self._holds.setdefault(publisher, _Hold()).pending += 1
         self._later(self.delay, publisher, name.rsplit("/", 1)[0], retry=True)
 
     def _later(self, delay: float, publisher: str, cache: str, retry: bool) -> None:
@@ -175,7 +171,8 @@ class Rejoin:
                 return
             got[0] += 1
             with self._lock:
-                held = _identity(sample) in self._ids.get(publisher, ())
+                hold = self._holds.get(publisher)
+                held = hold is not None and _identity(sample) in hold.ids
             if not held:
                 got[1] += 1
                 self.on_sample(sample)
@@ -183,7 +180,7 @@ class Rejoin:
         def on_done() -> None:
             with self._lock:
                 self.recovered += got[1]
-                held = len(self._held.get(publisher, ()))
+                held = len(self._holds[publisher].samples) if publisher in self._holds else 0
             if got[1]:  # what zenoh's own history query did not deliver
                 log.info("%s: the cache of publisher %s answered %d estimate(s), %d not yet "
                          "received; %d live one(s) held meanwhile", publisher,
@@ -209,30 +206,40 @@ class Rejoin:
         """One ask of ``publisher`` is complete: when none is left, hand over what was held, in
         arrival order (samples arriving meanwhile are still held, then handed over too)."""
         with self._lock:
-            self._pending[publisher] -= 1
+            if self._closed:
+                return
+            hold = self._holds[publisher]
+            hold.pending -= 1
         while True:
             with self._lock:
-                if self._closed or self._pending[publisher] > 0:
+                if self._closed or hold.pending > 0:
                     return  # the last ask to finish releases
-                batch = self._held.pop(publisher, [])
+                batch, hold.samples = hold.samples, []
                 if not batch:
-                    del self._pending[publisher]
-                    self._ids.pop(publisher, None)
+                    del self._holds[publisher]
                     return
-                self._held[publisher] = []
             for sample in batch:
                 self.on_sample(sample)
 
     def undeclare(self) -> None:
         with self._lock:
             self._closed = True
-            dropped = sum(map(len, self._held.values()))
-            self._held.clear()
-            self._ids.clear()
+            dropped = sum(len(h.samples) for h in self._holds.values())
+            self._holds.clear()
         if dropped:
             log.info("%d live estimate(s) held for a backlog dropped at close (in the "
                      "publisher's cache for the next owner)", dropped)
         self._sub.undeclare()
+
+
+@dataclass
+class _Hold:
+    """A publisher whose cache is being asked: the asks not finished, the live samples held
+    meanwhile and their identities (to skip the cache's copies of them)."""
+
+    pending: int = 0
+    samples: list[Any] = field(default_factory=list)
+    ids: set[tuple[str, int]] = field(default_factory=set)
 
 
 def _identity(sample) -> tuple[str, int] | None:

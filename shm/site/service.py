@@ -515,12 +515,9 @@ def _spool(cfg: MonitorConfig) -> Spool | None:
     per fleet member."""
     if cfg.queue_policy != "spool":
         return None
-    path = cfg.spool
-    if path is None:
-        store = Path(cfg.store)
-        member = f"-{cfg.fleet.member}" if cfg.fleet.member else ""
-        path = ":memory:" if cfg.store == ":memory:" else \
-            str(store.with_name(f"{store.stem}-spool{member}.sqlite"))
+    store = Path(cfg.store)
+    member = f"-{cfg.fleet.member}" if cfg.fleet.member else ""
+    path = cfg.spool or store.with_name(f"{store.stem}-spool{member}.sqlite")
     return Spool(path, int(cfg.spool_mb * 2**20))
 
 

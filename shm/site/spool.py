@@ -36,8 +36,7 @@ class Spool:
 
     def __init__(self, path: str | Path, limit_bytes: int):
         self.path, self.limit_bytes = str(path), limit_bytes
-        if self.path != ":memory:":
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         try:
             self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -48,7 +47,6 @@ class Spool:
         except sqlite3.Error as exc:
             raise ShmError(f"{self.path}: not a usable spool ({exc}); move it aside (what it "
                            "holds is in the publishers' caches) or set queue.spool") from None
-        self.spooled = 0  # appended by this process
         self.grown = self.bytes > SHRINK_ABOVE  # the file is vacuumed when it empties
 
     @property
@@ -59,7 +57,6 @@ class Spool:
         self.db.execute("INSERT INTO spool (key, payload, received) VALUES (?, ?, ?)",
                         (msg.key, msg.payload, msg.received))
         self.count += 1
-        self.spooled += 1
         self.bytes += len(msg.payload)
         self.grown = self.grown or self.bytes > SHRINK_ABOVE
 
