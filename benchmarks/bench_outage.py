@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -23,10 +22,10 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import yaml
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from bench_soak import shipped_config, start_service  # noqa: E402
 
 from shm.monitor.store import Store  # noqa: E402
 from shm.simulate.estimates import Scenario, publish  # noqa: E402
@@ -61,21 +60,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         port = free_port()
-        data = yaml.safe_load((ROOT / "config" / "monitor.yaml").read_text())
-        data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
-        data["store"]["path"] = str(tmp / "store.sqlite")
-        data["rerun"]["file"] = None
-        data["structures"]["paper-beam"]["model"] = "paper-beam"
-        cfg = tmp / "monitor.yaml"
-        cfg.write_text(yaml.safe_dump(data))
+        cfg = shipped_config(tmp, port)
         log = tmp / "service.log"
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
 
         def start() -> subprocess.Popen:
-            with log.open("ab") as out:
-                return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
-                                         str(cfg)], stdout=out, stderr=subprocess.STDOUT,
-                                        env=env)
+            return start_service(cfg, log)
 
         db = tmp / "store.sqlite"
         proc = start()

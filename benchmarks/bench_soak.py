@@ -56,6 +56,30 @@ def state(session, key: str) -> dict:
     return {}
 
 
+def shipped_config(tmp: Path, port: int, rrd: str | None = None,
+                   policy: str | None = None) -> Path:
+    """``config/monitor.yaml`` as shipped, listening on ``port``, its store in ``tmp``, the
+    paper beam's model built in, written to ``tmp/monitor.yaml``."""
+    cfg = yaml.safe_load((ROOT / "config" / "monitor.yaml").read_text())
+    cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    cfg["store"]["path"] = str(tmp / "store.sqlite")
+    cfg["rerun"]["file"] = rrd
+    cfg["structures"]["paper-beam"]["model"] = "paper-beam"
+    if policy:
+        cfg["queue"]["policy"] = policy
+    path = tmp / "monitor.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def start_service(config: Path, log: Path) -> subprocess.Popen:
+    """``shm run --config config``, its output appended to ``log``."""
+    with log.open("ab") as out:
+        return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
+                                 str(config)], stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONPATH=str(ROOT)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=200_000)
@@ -76,20 +100,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         port = free_port()
-        cfg = yaml.safe_load((ROOT / "config" / "monitor.yaml").read_text())
-        cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
-        cfg["store"]["path"] = str(tmp / "store.sqlite")
-        cfg["rerun"]["file"] = str(tmp / "run-{run}.rrd") if args.rerun else None
-        cfg["structures"]["paper-beam"]["model"] = "paper-beam"
-        if args.policy:
-            cfg["queue"]["policy"] = args.policy
-        path = tmp / "monitor.yaml"
-        path.write_text(yaml.safe_dump(cfg))
+        path = shipped_config(tmp, port, rrd=str(tmp / "run-{run}.rrd") if args.rerun else None,
+                              policy=args.policy)
         log = tmp / "service.log"
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
-        with log.open("wb") as out:
-            proc = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
-                                     str(path)], stdout=out, stderr=subprocess.STDOUT, env=env)
+        proc = start_service(path, log)
         session = open_session(loopback(port, listen=False))  # the publisher's
         dashboard = open_session(loopback(port, listen=False))  # asks the state, as shm state
         key = "shm/paper-beam/state"

@@ -149,17 +149,23 @@ def test_shm_run_waiting_for_its_router_stops_on_sigterm(tmp_path, certs):
             proc.wait()
 
 
+def flood(session, cfg, n: int) -> None:
+    """``n`` estimates of the paper beam put as fast as zenoh takes them (BLOCK congestion
+    control: a full link slows the put, never drops)."""
+    import zenoh
+
+    sim = Simulator(Scenario(count=n, seed=4))
+    payloads = [sim.estimate(k).to_json().encode() for k in range(n)]
+    pub = session.declare_publisher(cfg.key("paper-beam", "modal"),
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+    for p in payloads:
+        pub.put(p)
+
+
 def test_a_publisher_outrunning_the_service_is_slowed_not_dropped(tmp_path):
     n = 300
     with running(tmp_path, queue={"size": 8, "policy": "block"}) as (service, client_, cfg):
-        sim = Simulator(Scenario(count=n, seed=4))
-        payloads = [sim.estimate(k).to_json().encode() for k in range(n)]
-        import zenoh
-
-        pub = client_.declare_publisher(cfg.key("paper-beam", "modal"),
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
-        for p in payloads:
-            pub.put(p)
+        flood(client_, cfg, n)
         assert service.wait_idle(60)
         state = query_state(client_, cfg.key("paper-beam", "state"))
     assert state["queue"]["policy"] == "block"
@@ -172,14 +178,7 @@ def test_a_publisher_outrunning_the_service_spills_to_the_spool_and_is_not_held_
     and every estimate is processed once, in order."""
     n = 300
     with running(tmp_path, queue={"size": 8, "policy": "spool"}) as (service, client_, cfg):
-        sim = Simulator(Scenario(count=n, seed=4))
-        payloads = [sim.estimate(k).to_json().encode() for k in range(n)]
-        import zenoh
-
-        pub = client_.declare_publisher(cfg.key("paper-beam", "modal"),
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
-        for p in payloads:
-            pub.put(p)
+        flood(client_, cfg, n)
         most = 0
         deadline = time.monotonic() + 60
         while service.processed < n and time.monotonic() < deadline:

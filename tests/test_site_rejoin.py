@@ -24,6 +24,14 @@ def sessions():
     service.close()
 
 
+def watch(service, deliver, retry: float = Rejoin.RETRY, **options):
+    """A :class:`Rejoin` on ``KEY`` handing on to ``deliver``, and the live subscriber that
+    offers it what arrives (as the intake's advanced subscriber does)."""
+    rejoin = Rejoin(service, KEY, deliver, **options)
+    rejoin.RETRY = retry
+    return rejoin, service.declare_subscriber(KEY, rejoin.offer)
+
+
 def sn(sample) -> int:
     return sample.source_info.source_sn
 
@@ -39,10 +47,8 @@ def test_a_cache_routed_after_its_token_is_asked_again_and_its_backlog_comes_fir
 
     service, publisher = sessions
     got: list[int] = []
-    rejoin = Rejoin(service, KEY, lambda s: got.append(int(s.payload.to_bytes())),
-                    max_age=None, hold_limit=100, delay=0.3)
-    rejoin.RETRY = 1.0
-    live = service.declare_subscriber(KEY, rejoin.offer)
+    rejoin, live = watch(service, lambda s: got.append(int(s.payload.to_bytes())),
+                         max_age=None, hold_limit=100, delay=0.3, retry=1.0)
     pub = publisher.declare_publisher(KEY)
     gid = pub.id
     token = publisher.liveliness().declare_token(f"{KEY}/@adv/pub/{gid.zid}/{gid.eid}/_")
@@ -76,9 +82,8 @@ def test_answers_already_held_are_skipped_by_source_id_and_sequence(sessions):
 
     service, publisher = sessions
     got: list[int] = []
-    rejoin = Rejoin(service, KEY, lambda s: got.append(sn(s)), max_age=3600, hold_limit=100,
-                    delay=0.8)
-    live = service.declare_subscriber(KEY, rejoin.offer)
+    rejoin, live = watch(service, lambda s: got.append(sn(s)), max_age=3600, hold_limit=100,
+                         delay=0.8)
     pub = estimate_publisher(publisher, KEY, cache=100)
     time.sleep(0.3)
     for _ in range(5):  # live (held), and cached
@@ -97,10 +102,8 @@ def test_held_samples_beyond_the_limit_are_handed_on_not_lost(sessions):
 
     service, publisher = sessions
     got: list[int] = []
-    rejoin = Rejoin(service, KEY, lambda s: got.append(sn(s)), max_age=3600, hold_limit=3,
-                    delay=0.5)
-    rejoin.RETRY = 0.2
-    live = service.declare_subscriber(KEY, rejoin.offer)
+    rejoin, live = watch(service, lambda s: got.append(sn(s)), max_age=3600, hold_limit=3,
+                         delay=0.5, retry=0.2)
     pub = publisher.declare_publisher(KEY)
     gid = pub.id
     token = publisher.liveliness().declare_token(f"{KEY}/@adv/pub/{gid.zid}/{gid.eid}/_")
