@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -28,6 +29,8 @@ from shm.engine.model import COEFFICIENT, FAMILIES, Model
 from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
 
+PRODUCT_CACHE_LIMIT = 2_000_000  # entries of the cached ΦᵢᵀXₙ stacks (16 MB)
+
 # ----------------------------------------------------------------------------- baseline
 
 @dataclass(frozen=True)
@@ -39,10 +42,59 @@ class Baseline:
     omega2: np.ndarray  # ωᵢ² of the test vectors
     projectors: Mapping[str, Projector]  # family → Φᵢᵀ Xₙ (·)
     base_products: tuple[np.ndarray, np.ndarray, np.ndarray]  # KΦᵢ, CΦᵢ, MΦᵢ
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_test(self) -> int:
         return self.test_vectors.shape[1]
+
+    def left_products(self, params: Parameters, x: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ΦᵢᵀK', ΦᵢᵀC', ΦᵢᵀM' (Nᵢ, ndof) of the model updated by ``x``: from cached stacks of
+        every ΦᵢᵀXₙ where they fit in :data:`PRODUCT_CACHE_LIMIT` entries, else through the
+        updated sparse matrices."""
+        mdl, phi = self.model, self.test_vectors
+        stacks = self._stacks()
+        if stacks is None:
+            split = params.split(x)
+            return tuple(np.asarray(X @ phi).T for X in mdl.matrices(
+                split["alpha"], split["beta"], split["gamma"]))
+        if self._cache.get("places", (None,))[0] != params:  # where x's entries sit per family
+            places = []
+            for k, f in enumerate(FAMILIES):
+                at = [i for i, (g, _) in enumerate(params.entries) if g == f]
+                if at and f in stacks:
+                    pos = mdl.family(f).names
+                    places.append((k, f, np.array([pos.index(params.entries[i][1])
+                                                   for i in at]), np.array(at)))
+            self._cache["places"] = (params, places)
+        out = [X.T.copy() for X in self.base_products]
+        x = np.asarray(x, float)
+        for k, f, family_pos, x_pos in self._cache["places"][1]:
+            c = np.zeros(len(stacks[f]))
+            c[family_pos] = x[x_pos]
+            out[k] += (c @ stacks[f]).reshape(out[k].shape)
+        return out[0], out[1], out[2]
+
+    def cross(self, family: str, right: np.ndarray) -> np.ndarray:
+        """Φᵢᵀ Xₙ Φ'ⱼ for every parameter n of ``family``: (n, Nᵢ, Nⱼ) (Eqs. 13–18)."""
+        stacks = self._stacks()
+        if stacks is None:
+            return self.projectors[family].cross(right)
+        stack = stacks[family].reshape(-1, self.model.ndof)  # rows (n, i)
+        out = stack @ right.real + 1j * (stack @ right.imag) if np.iscomplexobj(right) \
+            else stack @ right
+        return out.reshape(len(stacks[family]), self.n_test, right.shape[1])
+
+    def _stacks(self) -> dict[str, np.ndarray] | None:
+        """Every ΦᵢᵀXₙ per family, (n, Nᵢ·ndof), built once; None when they would exceed
+        :data:`PRODUCT_CACHE_LIMIT` entries (then products go through the sparse elements)."""
+        if "stacks" not in self._cache:
+            size = sum(p.n_params for p in self.projectors.values()) * self.test_vectors.size
+            eye = np.eye(self.model.ndof) if size <= PRODUCT_CACHE_LIMIT else None
+            self._cache["stacks"] = None if eye is None else {
+                f: p.cross(eye).reshape(p.n_params, -1) for f, p in self.projectors.items()}
+        return self._cache["stacks"]
 
 
 def prepare(model: Model, n_modes: int | None = None, family: str | None = None,
@@ -88,21 +140,29 @@ class Parameters:
         return cls(tuple((f, n) for f in FAMILIES if f in families
                          for n in model.family(f).names))
 
+    @cached_property
+    def _keys(self) -> tuple[tuple[str, str], ...]:
+        return tuple((COEFFICIENT[f], n) for f, n in self.entries)
+
+    @cached_property
+    def _labels(self) -> tuple[str, ...]:
+        return tuple(f"{n}.{c}" for c, n in self._keys)
+
     @property
     def labels(self) -> list[str]:
-        return [f"{n}.{COEFFICIENT[f]}" for f, n in self.entries]
+        return list(self._labels)
 
     def index(self, label: str) -> int:
         try:
-            return self.labels.index(label)
+            return self._labels.index(label)
         except ValueError:
             raise ShmError(f"{label!r} is not an updated coefficient (use <id>.alpha, "
                            f"<id>.beta or <id>.gamma for an updated family)", "--fix") from None
 
     def split(self, x: np.ndarray) -> dict[str, dict[str, float]]:
-        out: dict[str, dict[str, float]] = {c: {} for c in ("alpha", "beta", "gamma")}
-        for (f, n), v in zip(self.entries, x, strict=True):
-            out[COEFFICIENT[f]][n] = float(v)
+        out: dict[str, dict[str, float]] = {"alpha": {}, "beta": {}, "gamma": {}}
+        for (c, n), v in zip(self._keys, np.asarray(x, float).tolist(), strict=True):
+            out[c][n] = v
         return out
 
 
@@ -114,7 +174,7 @@ def cmcm_equations(baseline: Baseline, families: Sequence[str], eigenvalues: np.
     cols = []
     for f in FAMILIES:
         if f in families and f in baseline.projectors:
-            cross = baseline.projectors[f].cross(shapes)  # (p_f, Nᵢ, Nⱼ)
+            cross = baseline.cross(f, shapes)  # (p_f, Nᵢ, Nⱼ)
             cols.append((cross * lam[None, None, :] ** power[f]).reshape(len(cross), -1).T)
     kp, cp, mp = baseline.base_products
     f_rhs = -(_real_times(kp.T, shapes) + lam * _real_times(cp.T, shapes)

@@ -63,7 +63,8 @@ class Measurement:
         return len(self.eigenvalues)
 
     def complete(self, ndof: int) -> bool:
-        return len(np.unique(self.dof_index)) == ndof
+        return len(self.dof_index) >= ndof and bool(np.bincount(self.dof_index, minlength=ndof)
+                                                    [:ndof].all())
 
     def placed(self, ndof: int) -> np.ndarray:
         """Shapes on all DOFs (zeros where unmeasured)."""
@@ -128,8 +129,10 @@ def eigenvalue_derivatives(eigenvalues: np.ndarray) -> np.ndarray:
     lam = np.asarray(eigenvalues)
     omega = np.abs(lam)
     zeta = -lam.real / omega
-    root = np.sqrt(1 - zeta**2)
-    return np.stack([2 * np.pi * lam / omega, -omega - 1j * omega * zeta / root], axis=1)
+    out = np.empty((len(lam), 2), complex)
+    out[:, 0] = (2 * np.pi) * lam / omega
+    out[:, 1] = -omega * (1 + 1j * zeta / np.sqrt(1 - zeta**2))
+    return out
 
 
 # ----------------------------------------------------------------------------- measurements

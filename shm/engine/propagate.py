@@ -88,22 +88,44 @@ def statistics(r: np.ndarray, J: np.ndarray, N: np.ndarray, noise_dof: float = n
 
 
 def gram_tail_probability(T: float, gram: np.ndarray, noise_dof: float = np.inf) -> float:
-    """P(Q > T) for Q = ξᵀGξ, ξ ~ N(0, I): Pearson's three-cumulant χ², which keeps the
-    heavier tail when a few noise directions dominate, its cumulants from traces of G (no
-    eigen-decomposition: κ₁ = tr G, κ₂ = 2 tr G², κ₃ = 8 tr G³); with an estimated noise level
-    (``noise_dof``), the F distribution of the two-cumulant approximation when that is larger."""
-    top = float(np.abs(gram).max(initial=0.0))
+    """P(Q > T) for Q = ξᵀGξ, ξ ~ N(0, I), G symmetric (see :func:`tail_probability`)."""
+    return tail_probability(T, gram_cumulants(gram), noise_dof)
+
+
+def gram_cumulants(gram: np.ndarray) -> tuple[float, float, float, float]:
+    """(s, κ₁, κ₂, κ₃) of ξᵀ(G/s)ξ for symmetric positive semi-definite G, from traces (no
+    eigen-decomposition): κ₁ = tr G, κ₂ = 2 tr G², κ₃ = 8 tr G³, G scaled by s = tr G to keep
+    tr G³ in range (s = 0 for G = 0)."""
+    top = float(np.trace(gram))
     if top <= 0:
-        return 0.0 if T > 0 else 1.0
+        return 0.0, 0.0, 0.0, 0.0
     g = gram / top
     g2 = g @ g
-    return _pearson(T / top, float(np.trace(g)), 2 * float(np.trace(g2)),
-                    8 * float(np.sum(g2 * g.T)), noise_dof)
+    return top, 1.0, 2 * float(np.trace(g2)), 8 * float(np.vdot(g2, g))
 
 
-def _pearson(t: float, k1: float, k2: float, k3: float, noise_dof: float) -> float:
+def projected_cumulants(S: np.ndarray, U: np.ndarray) -> tuple[float, float, float, float]:
+    """:func:`gram_cumulants` of G = (I − UUᵀ) S (I − UUᵀ) for orthonormal U without forming G:
+    with B = (I − UUᵀ)S, tr Gᵏ = tr Bᵏ (a projector is idempotent, traces are cyclic)."""
+    B = S - U @ (U.T @ S)
+    top = float(np.trace(B))
+    if top <= 0:
+        return 0.0, 0.0, 0.0, 0.0
+    B = B / top
+    Bt = B.T
+    return top, 1.0, 2 * float(np.vdot(B, Bt)), 8 * float(np.vdot(B @ B, Bt))
+
+
+def tail_probability(T: float, cumulants: tuple[float, float, float, float],
+                     noise_dof: float = np.inf) -> float:
+    """P(Q > T) from Q's :func:`gram_cumulants`: Pearson's three-cumulant χ², which keeps the
+    heavier tail when a few noise directions dominate; with an estimated noise level
+    (``noise_dof``), the F distribution of the two-cumulant approximation when that is
+    larger."""
+    top, k1, k2, k3 = cumulants
+    t = T / top if top > 0 else 0.0
     if k1 <= 0 or k2 <= 0 or k3 <= 0:
-        return 0.0 if t > 0 else 1.0
+        return 0.0 if T > 0 else 1.0
     nu = 8 * k2**3 / k3**2
     p = float(special.chdtrc(nu, max((t - k1) * np.sqrt(2 * nu / k2) + nu, 0.0)))
     if np.isfinite(noise_dof):
@@ -173,33 +195,39 @@ def _eigenvalue_columns(K, C, M, phi, w, measured: Measurement, j: int,
     return out
 
 
-def fixed_shape_noise_covariance(phi: np.ndarray, weights: np.ndarray, matrices,
-                                 measured: Measurement, noise: Noise, shapes: np.ndarray,
+def fixed_shape_noise_covariance(products: tuple[np.ndarray, np.ndarray, np.ndarray],
+                                 weights: np.ndarray, measured: Measurement, noise: Noise,
+                                 shapes: np.ndarray,
                                  transform: np.ndarray | None = None) -> np.ndarray:
     """NNᵀ of the cross equations' noise for shapes completed by a fixed map (complete,
-    SEREP, Guyan: φ = T φ_m, ``transform`` T; None: every DOF measured),
-    all modes at once: per mode, the complex map A = W Φᵀ Q(λ) T of the shape noise gives the
-    block [[Re H, −Im H], [Im H, Re H]] with H = A diag(σ²/2) Aᴴ, plus the eigenvalue terms."""
-    K, C, M = matrices  # dense, or sparse for a large model: only products with Φ are formed
+    SEREP, Guyan: φ = T φ_m, ``transform`` T; None: every DOF measured), all modes at once.
+
+    ``products``: ΦᵀK', ΦᵀC', ΦᵀM' (Nᵢ, ndof) of the fitted model. Per mode, the complex map
+    A = W Φᵀ Q(λ) T of the shape noise gives the block [[Re H, −Im H], [Im H, Re H]] with
+    H = A diag(σ²/2) Aᴴ, plus the eigenvalue terms."""
+    pk, pc, pm = products
     lam = measured.eigenvalues
-    ni, nj = phi.shape[1], measured.n
-    w = np.asarray(weights).reshape(ni, nj)
-    pk, pc, pm = (np.asarray(X @ phi).T for X in (K, C, M))  # ΦᵀX (Nᵢ, ndof), X symmetric
-    dq = w.T * ((pc @ shapes).T + 2 * lam[:, None] * (pm @ shapes).T)  # W Φᵀ(C + 2λM)φ
+    ni, nj = pk.shape[0], measured.n
+    w = np.asarray(weights).reshape(ni, nj).T  # (Nⱼ, Nᵢ)
+    dq = w * ((pc @ shapes).T + 2 * lam[:, None] * (pm @ shapes).T)  # W Φᵀ(C + 2λM)φ
     if transform is not None:
         pk, pc, pm = pk @ transform, pc @ transform, pm @ transform
     else:
         pk, pc, pm = (a[:, measured.dof_index] for a in (pk, pc, pm))
-    A = (pk[None] + lam[:, None, None] * pc[None] + (lam**2)[:, None, None] * pm[None])
-    A = A * w.T[:, :, None] * (noise.std_shape.T / np.sqrt(2))[:, None, :]  # (Nⱼ, Nᵢ, m)
+    A = pk + lam[:, None, None] * pc + (lam**2)[:, None, None] * pm
+    A *= w[:, :, None] * (noise.std_shape.T / np.sqrt(2))[:, None, :]  # (Nⱼ, Nᵢ, m)
     H = A @ A.conj().transpose(0, 2, 1)  # shapes
-    g = dq[:, :, None] * (eigenvalue_derivatives(lam) * np.column_stack(
-        [noise.std_frequency_hz, noise.std_damping_ratio]))[:, None, :]  # (Nⱼ, Nᵢ, 2)
+    d = eigenvalue_derivatives(lam)
+    d[:, 0] *= noise.std_frequency_hz
+    d[:, 1] *= noise.std_damping_ratio
+    g = dq[:, :, None] * d[:, None, :]  # (Nⱼ, Nᵢ, 2)
     parts = np.concatenate([g.real, g.imag], axis=1)  # (Nⱼ, 2Nᵢ, 2)
-    E = (parts @ parts.transpose(0, 2, 1)).reshape(nj, 2, ni, 2, ni)
-    blocks = {(0, 0): H.real, (0, 1): -H.imag, (1, 0): H.imag, (1, 1): H.real}
+    block = parts @ parts.transpose(0, 2, 1)  # (Nⱼ, 2Nᵢ, 2Nᵢ): eigenvalue terms
+    block[:, :ni, :ni] += H.real
+    block[:, ni:, ni:] += H.real
+    block[:, :ni, ni:] -= H.imag
+    block[:, ni:, :ni] += H.imag
     S = np.zeros((2, ni, nj, 2, ni, nj))  # rows and columns: (re|im, i, j), as the equations
     j = np.arange(nj)
-    for (a, b), h in blocks.items():
-        S[a, :, j, b, :, j] = h + E[:, a, :, b, :]
+    S[:, :, j, :, :, j] = block.reshape(nj, 2, ni, 2, ni)
     return S.reshape(2 * ni * nj, 2 * ni * nj)

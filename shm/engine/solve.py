@@ -54,34 +54,39 @@ def constrained_lstsq(G: np.ndarray, f: np.ndarray, A: np.ndarray | None = None,
     scale = np.linalg.norm(G, axis=0)
     scale[scale == 0] = 1.0
     Gs = G / scale  # columns of unit norm: y = scale·x
-    if A is not None and len(A):
+    constrained = A is not None and len(A) > 0
+    if constrained:
         As = np.asarray(A, float) / scale
         y0 = np.linalg.lstsq(As, np.asarray(b, float), rcond=None)[0]
         null = sl.null_space(As)
-    else:
-        As, y0, null = np.zeros((0, n)), np.zeros(n), np.eye(n)
-    Gr = Gs @ null
-    rhs = f - Gs @ y0
-    short = max(null.shape[1] - len(rhs), 0)  # pad rows so that vt spans every free unknown
-    Gr = np.vstack([Gr, np.zeros((short, Gr.shape[1]))])
-    rhs = np.append(rhs, np.zeros(short))
+        Gr, rhs = Gs @ null, f - Gs @ y0
+    else:  # every unknown free: the null space of A is the identity
+        y0, null, Gr, rhs = 0.0, None, Gs, f
+    n_free = n if null is None else null.shape[1]
+    short = max(n_free - len(rhs), 0)  # pad rows so that vt spans every free unknown
+    if short:
+        Gr = np.vstack([Gr, np.zeros((short, Gr.shape[1]))])
+        rhs = np.append(rhs, np.zeros(short))
     u, s, vt = np.linalg.svd(Gr, full_matrices=False)
     keep = s > rcond * (s[0] if len(s) else 0.0)
     rank = int(np.count_nonzero(keep))
     u, sk, vk = u[:, :rank], s[:rank], vt[:rank]
     damped = sk / (sk**2 + regularization**2)
     z = vk.T @ (damped * (u.T @ rhs))  # y0 ⟂ null space, so ‖y‖² = ‖y0‖² + ‖z‖²
-    x = (y0 + null @ z) / scale
-    operator = (null @ (vk.T * damped) @ u.T)[:, : len(f)] / scale[:, None]
-    null_dirs = (null @ vt[rank:].T).T / scale
+    operator = (vk.T * damped) @ u[: len(f)].T  # free unknowns from the (unpadded) rows
+    null_dirs = vt[rank:]
+    if null is not None:  # from the null space of A back to every unknown
+        z, operator, null_dirs = null @ z, null @ operator, null_dirs @ null.T
+    x = (y0 + z) / scale
+    operator = operator / scale[:, None]
+    null_dirs = null_dirs / scale
     if len(null_dirs):
         null_dirs /= np.linalg.norm(null_dirs, axis=1, keepdims=True)
     cond = float(sk[0] / sk[-1]) if rank else float("inf")
     return LstsqResult(
-        x=x, rank=rank, n_free=null.shape[1], singular_values=s, condition=cond,
+        x=x, rank=rank, n_free=n_free, singular_values=s, condition=cond,
         residual_norm=float(np.linalg.norm(G @ x - f)), rhs_norm=float(np.linalg.norm(f)),
-        constraint_error=float(np.abs(np.asarray(A) @ x - b).max()) if A is not None and len(A)
-        else 0.0,
+        constraint_error=float(np.abs(np.asarray(A) @ x - b).max()) if constrained else 0.0,
         null_directions=null_dirs, operator=operator, range_basis=u[: len(f)],
     )
 

@@ -36,9 +36,10 @@ from shm.engine.model import FAMILIES, Model
 from shm.engine.noise import combine
 from shm.engine.propagate import (
     fixed_shape_noise_covariance,
-    gram_tail_probability,
     noise_map,
+    projected_cumulants,
     statistics,
+    tail_probability,
 )
 from shm.engine.solve import LstsqResult, describe_direction
 from shm.errors import ShmError
@@ -165,8 +166,7 @@ class UpdateResult:
 
 def vague(labels: Sequence[str], std: np.ndarray) -> list[str]:
     """The coefficients whose std exceeds :data:`UNDETERMINED_STD`, as 'label (std …)'."""
-    return [f"{lab} (std {v:.2g})" for lab, v in zip(labels, std, strict=True)
-            if v > UNDETERMINED_STD]
+    return [f"{labels[k]} (std {std[k]:.2g})" for k in np.flatnonzero(std > UNDETERMINED_STD)]
 
 
 def mode_fit(modes: Modes, measurement: Measurement, model: Model,
@@ -275,15 +275,17 @@ def update(model: Model | Baseline,
     sol, ref = step.sol, step.ref
     coeffs = params.split(step.x)
     notes = [f"std scaled by √(χ²/ν) = {np.sqrt(step.scale):.3g}"] if step.scale > 1 else []
-    sd = np.sqrt(np.clip(np.diag(step.cov), 0, None))
-    if vague(params.labels, sd):
-        notes.append("not determined by these modes: " + ", ".join(vague(params.labels, sd)))
+    sd = np.sqrt(np.maximum(step.cov.diagonal(), 0))
+    labels = params.labels
+    undetermined = vague(labels, sd)
+    if undetermined:
+        notes.append("not determined by these modes: " + ", ".join(undetermined))
     if step.dof <= 0:
         notes.append("no degrees of freedom are left to test the fit")
     return UpdateResult(
         alpha=coeffs["alpha"], beta=coeffs["beta"], gamma=coeffs["gamma"],
         std=params.split(sd), x=step.x,
-        labels=params.labels, solve=sol.solve, success=not step.problems,
+        labels=labels, solve=sol.solve, success=not step.problems,
         message="; ".join([*step.problems, *notes] if step.problems else
                           [_fits(step.chi2, step.dof, step.p, noise), *notes]),
         estimator="ml" if ref is not None else "cmcm", fit_ok=step.fit_ok,
@@ -405,26 +407,25 @@ def _cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params:
     """The CMCM answer with its first-order covariance J⁺NNᵀJ⁺ᵀ and the cross-equation
     misfit against what the noise explains (:mod:`shm.engine.propagate`). With fixed expanded
     shapes the final least-squares solve's own SVD gives J⁺ and the residual's projector."""
-    mdl = sol.baseline.model
-    split = params.split(sol.x)
-    mats = (mdl.dense_matrices if mdl.ndof <= DENSE_LIMIT else mdl.matrices)(
-        split["alpha"], split["beta"], split["gamma"])
-    phi = sol.baseline.test_vectors
     if sol.expansion == "dynamic":  # the expansion moves with x: the joint problem's Jacobian
+        mdl = sol.baseline.model
+        split = params.split(sol.x)
+        mats = (mdl.dense_matrices if mdl.ndof <= DENSE_LIMIT else mdl.matrices)(
+            split["alpha"], split["beta"], split["gamma"])
         problem = JointProblem(sol.baseline, meas, params, lambda s: sol.weights)
         N = noise_map(problem, mats, sol.shapes, noise)
         r, J = problem.real_residual(sol.x)
         null = sl.null_space(A) if len(A) else np.eye(len(sol.x))
         mis = statistics(r, J @ null, N, noise.dof)
         return sol.x, null @ mis.covariance @ null.T, mis.T, mis.dof, mis.p_value
-    S = fixed_shape_noise_covariance(phi, sol.weights, mats, meas, noise, sol.shapes,
-                                     sol.transform)
+    S = fixed_shape_noise_covariance(sol.baseline.left_products(params, sol.x), sol.weights,
+                                     meas, noise, sol.shapes, sol.transform)
     J, f = sol.system
     r = J @ sol.x - f
     P, U = sol.solve.operator, sol.solve.range_basis  # δx = −J⁺δr; the range of J
-    SU = S @ U
-    gram = S - U @ SU.T - SU @ U.T + U @ (U.T @ SU) @ U.T  # (I − UUᵀ) S (I − UUᵀ)
-    mean, var = float(np.trace(gram)), float(2 * np.sum(gram**2))
+    cumulants = projected_cumulants(S, U)  # of (I − UUᵀ) S (I − UUᵀ)
+    top, k1, k2, _ = cumulants
+    mean, var = top * k1, top**2 * k2
     T = float(r @ r)
     dof = 2 * mean**2 / var if var > 0 else float("inf")
-    return sol.x, P @ S @ P.T, T, dof, gram_tail_probability(T, gram, noise.dof)
+    return sol.x, P @ S @ P.T, T, dof, tail_probability(T, cumulants, noise.dof)
