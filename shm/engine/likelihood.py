@@ -83,6 +83,11 @@ class ParameterizedModel:
             stacks = {f: model.family(f).dense_stack() for f, _ in self.index}
             self.stack = (np.stack([stacks[f][k] for f, k in self.index]) if entries
                           else np.zeros((0, model.ndof, model.ndof)))
+        self.twins = {} if self.dense else proportional_twins(model, entries)
+
+    def independent(self) -> np.ndarray:
+        """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
+        return np.array([k for k in range(len(self.entries)) if k not in self.twins], int)
 
     def matrices(self, x: np.ndarray):
         values: dict[str, dict[str, float]] = {f: {} for f in POWER}
@@ -91,22 +96,53 @@ class ParameterizedModel:
         get = self.model.dense_matrices if self.dense else self.model.matrices
         return get(values["stiffness"], values["mass"], values["damping"])
 
-    def derivatives(self, phi: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p)."""
+    def derivatives(self, phi: np.ndarray, lam: np.ndarray,
+                    keep: np.ndarray | None = None) -> np.ndarray:
+        """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p); ``keep``: only these entries (in order)."""
         if self.stack is not None:
             p, n, _ = self.stack.shape
             xphi = (self.stack.reshape(p * n, n) @ phi).reshape(p, n, -1).transpose(2, 1, 0)
-            return xphi * lam[:, None, None] ** self.power[None, None, :]
-        out = np.empty((phi.shape[1], phi.shape[0], len(self.entries)), complex)
-        start = 0  # per family one sparse product for every mode at once, its columns picked
+            out = xphi * lam[:, None, None] ** self.power[None, None, :]
+            return out if keep is None else out[:, :, keep]
+        wanted = set(range(len(self.entries)) if keep is None else np.asarray(keep).tolist())
+        out = np.empty((phi.shape[1], phi.shape[0], len(wanted)), complex)
+        start = k = 0  # per family one sparse product for every mode at once, its columns picked
         for f, ks in self.columns:
+            picked = [i for i, _ in enumerate(ks) if k + i in wanted]
+            k += len(ks)
+            if not picked:
+                continue
             t = self.model.family(f).times(phi)  # (ndof·n_f, Nⱼ) → (ndof, n_f, Nⱼ)
             t = t.reshape(phi.shape[0], -1, phi.shape[1])
-            pick = slice(None) if ks == list(range(t.shape[1])) else ks
+            cols = [ks[i] for i in picked]
+            pick = slice(None) if cols == list(range(t.shape[1])) else cols
             for j, lj in enumerate(lam):
-                out[j, :, start:start + len(ks)] = t[:, pick, j] * lj ** POWER[f]
-            start += len(ks)
+                out[j, :, start:start + len(cols)] = t[:, pick, j] * lj ** POWER[f]
+            start += len(cols)
         return out
+
+
+def proportional_twins(model: Model, entries: tuple[tuple[str, str], ...]
+                       ) -> dict[int, tuple[int, float]]:
+    """{k: (t, c)} for entries whose submatrix is c times entry t's (a damping group Cₙ = c·Kₙ
+    of element-proportional damping, the stiffness group of the same name): then
+    (∂Q/∂xₖ)φ = c·λ^(pₖ−pₜ)·(∂Q/∂xₜ)φ, and so are their derivatives — one solve for both.
+    Found from one product with a random vector (exact proportionality, to round-off)."""
+    v = np.random.default_rng(0).standard_normal((model.ndof, 1))
+    times = {f: model.family(f).times(v).reshape(model.ndof, -1)
+             for f in dict.fromkeys(f for f, _ in entries)}
+    at = {e: k for k, e in enumerate(entries)}
+    out = {}
+    for k, (f, n) in enumerate(entries):
+        t = at.get(("stiffness", n))
+        if f == "stiffness" or t is None:
+            continue
+        a = times[f][:, model.family(f).names.index(n)]
+        b = times["stiffness"][:, model.stiffness.names.index(n)]
+        c = float(a @ b) / float(b @ b) if b.any() else 0.0
+        if c and np.linalg.norm(a - c * b) <= 1e-12 * np.linalg.norm(a):
+            out[k] = (t, c)
+    return out
 
 
 @dataclass
@@ -186,7 +222,13 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
     dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(rows), len(x)), complex)
-    rhs = np.zeros((n + 1, len(x)), complex) if derivatives else None
+    solved = pm.independent()  # entries solved for; their twins are multiples of them
+    rhs = np.zeros((n + 1, len(solved)), complex) if derivatives else None
+    twins = np.array(list(pm.twins), int)
+    of = np.searchsorted(solved, [pm.twins[k][0] for k in twins]).astype(int)
+    ratio = np.array([pm.twins[k][1] for k in twins])
+    dp = np.array([pm.power[k] - pm.power[pm.twins[k][0]] for k in twins], int)
+    at, twins_at, of = _as_slice(solved), _as_slice(twins), _as_slice(of)
     for j in range(nj):
         for _ in range(NEWTON_STEPS):
             lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
@@ -202,11 +244,24 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
         else:
             raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
         if derivatives:
-            rhs[:n] = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1])[0]
-            sol = lu.solve(-rhs)
-            dlam[j], dphi[j] = sol[n], sol[rows]
+            rhs[:n] = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1], solved)[0]
+            part = lu.solve(-rhs)  # (n + 1, solved entries)
+            kept = part[:n] if pm.rows is None else part[rows]
+            dlam[j, at], dphi[j][:, at] = part[n], kept
+            if len(twins):
+                factor = ratio * modes.lam[j] ** dp
+                dlam[j, twins_at] = part[n, of] * factor
+                dphi[j][:, twins_at] = kept[:, of] * factor
     if derivatives:
         modes.dlam, modes.dphi = dlam, dphi
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A run of consecutive indices as a slice (a fast, contiguous copy), else the indices."""
+    index = np.asarray(index, int)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
 
 
 def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
