@@ -1,7 +1,8 @@
 """The concealed-physics suite: diagnose every scenario of shm.simulate.scenarios.suite() and score
 it.
 
-    python benchmarks/bench_diagnose.py [--only NAME ...] [--seed-offset N] [--json out.json] [-v]
+    python benchmarks/bench_diagnose.py [--only NAME ...] [--dofs xy|all] [--seed-offset N]
+                                        [--json out.json] [-v]
 
 Prints one row per scenario (truth, verdict, effects found, value error, held-out score before
 → after, seconds) and the headline numbers the issue asks for: the right effect and place,
@@ -35,9 +36,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="write every outcome to this JSON file")
     p.add_argument("--seed-offset", type=int, default=0,
                    help="add this to every scenario's seed (other noise and deviations)")
+    p.add_argument("--dofs", choices=("xy", "all"), default="xy",
+                   help="what the scenarios that name no DOF set measure: every translation "
+                        "(xy, what accelerometers see: the default) or every DOF, rotations "
+                        "included (all)")
     p.add_argument("-v", "--verbose", action="store_true", help="print each diagnosis")
     args = p.parse_args(argv)
-    cases = [replace(s, seed=s.seed + args.seed_offset) for s in scenarios.suite()
+    cases = [replace(s, seed=s.seed + args.seed_offset,
+                     dofs=args.dofs if s.dofs == "all" else s.dofs) for s in scenarios.suite()
              if not args.only or s.name in args.only]
     outcomes = []
     start = time.perf_counter()

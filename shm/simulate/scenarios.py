@@ -82,6 +82,15 @@ class Structure:
 
 @cache
 def structure(name: str) -> Structure:
+    """A named structure, its DOF sets with 'xy' — every translation, what accelerometers
+    measure — beside 'all' and the scenario-specific ones."""
+    st = _structure(name)
+    xy = tuple(d for d in st.model.dofs if not d.endswith(".rz"))
+    sets = {**st.dof_sets, "xy": None if len(xy) == len(st.model.dofs) else xy}
+    return replace(st, dof_sets=sets)
+
+
+def _structure(name: str) -> Structure:
     if name == "paper-beam":
         m = load_model("paper-beam")
         uy = tuple(f"n{k}.uy" for k in range(1, 11))
