@@ -1,6 +1,6 @@
 """Missing physics proven from recordings: record → ``shm identify`` → ``shm diagnose``.
 
-Each true structure of ``beam_truths.suite()`` — the paper beam built in numpy with an effect
+Each true structure of ``tests/beam_truths.py`` — the paper beam built in numpy with an effect
 the 10-element model leaves out, in a form of its own (a condensed clamp, a short soft element
 for a joint, a Winkler foundation, a tuned mass, …), not the library's basis terms — is
 recorded as ambient accelerations at the 10 transverse sensors (white forces at n1, n4, n7,
@@ -20,8 +20,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import shm  # noqa: F401  (limits BLAS threads before numpy loads)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the truths
 
 # isort: split
 import numpy as np

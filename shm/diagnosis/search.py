@@ -207,8 +207,10 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     out.alpha_after, out.gamma_after = alpha1, gamma1
     out.std_after = _element_std(ctx, current)
     worse = held0 and sum(p.deviance for p in current_held) >= sum(p.deviance for p in held0)
-    if not beyond_noise(ctx, current, current_held) and not worse:
+    if within(ctx, current, current_held, NEAR) and not worse:
         out.explained, out.verdict, out.effects = True, "explained", effects
+        if beyond_noise(ctx, current, current_held):
+            out.notes.append(approximate_note(naive, held0, current, current_held))
     elif worse:
         out.verdict, out.partial = "unexplained", effects
         out.notes.append("the candidate terms fit, but predict held-out modes no better")
@@ -216,6 +218,19 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
         out.verdict, out.partial = "unexplained", effects
         out.notes.append("the best candidate terms reduce the misfit but leave it beyond noise")
     return out
+
+
+def approximate_note(before: Fit, held0: list[Prediction], after: Fit,
+                     held: list[Prediction]) -> str:
+    """What an approximate explanation leaves: the share of the misfit it removes and the
+    remainder in units of the noise."""
+    removed = 1 - after.misfit.T / before.misfit.T if before.misfit.T > 0 else 1.0
+    text = (f"approximately: the effects remove {removed:.1%} of the misfit; what is left is "
+            f"{after.misfit.T / after.misfit.mean:.2g}× what noise explains")
+    if held:
+        text += (f", the held-out modes {sum(p.z2 for p in held) / (2 * len(held)):.2g}× "
+                 f"(was {sum(p.z2 for p in held0) / max(1, 2 * len(held0)):.3g}×)")
+    return text + " — physics near, not exactly in, the library's form (or noise understated)"
 
 
 @dataclass
@@ -272,15 +287,32 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
             break
         grown.sort(key=lambda st: evidence(st.fit, st.held))
         visited += grown
-        if any(not beyond_noise(ctx, st.fit, st.held) for st in grown):
-            break
+        if any(within(ctx, st.fit, st.held, NEAR) for st in grown):
+            break  # a further effect is not needed (see below)
         beams = grown[:width]
-    done = [st for st in visited if not beyond_noise(ctx, st.fit, st.held)]
+    # within noise, or near it: the fewest effects win — physics that is near, not exactly,
+    # in the library's form leaves a little misfit, and a further term would only fit that
+    done = [st for st in visited if within(ctx, st.fit, st.held, NEAR)]
     pool = done or visited
     if not pool:
         return start
     return min(pool, key=lambda st: (len(st.applied) if done else 0,
+                                     beyond_noise(ctx, st.fit, st.held),
                                      evidence(st.fit, st.held)))
+
+
+NEAR = 3.0  # a fit leaving at most this many times the noise's misfit explains approximately
+
+
+def within(ctx: Context, f: Fit, held: list[Prediction], factor: float = 1.0) -> bool:
+    """Within noise (``factor`` 1: not :func:`beyond_noise`), or within ``factor`` times it:
+    the CMCM misfit T ≤ factor·E[T] and the held-out Σz² ≤ factor·2·(held-out modes)."""
+    if not beyond_noise(ctx, f, held):
+        return True
+    if factor <= 1.0:
+        return False
+    held_ok = not held or sum(p.z2 for p in held) / (2 * len(held)) <= factor
+    return bool(held_ok and f.misfit.ratio <= factor)
 
 
 HELD_OUT_FACTOR = 0.1  # the held-out test runs at significance × this (first-order covariance)
