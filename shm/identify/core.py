@@ -33,6 +33,11 @@ MIN_PERIODS = 200  # record length, periods of the lowest mode: bench_identify (
 NOT_A_MODE = 1.5  # a lowest peak this far below the lowest mode found did not set the lags
 MIN_MPC = 0.5  # below: not published (a 5 s record's "modes" had 0.46)
 MAX_FREQUENCY_CV = 0.02  # a frequency with a larger relative std is not determined
+# a mode this close to a far better determined one with the same shape is its shadow (a split
+# of one physical mode over orders): within SHADOW_SPACING in frequency, MAC ≥ SHADOW_MAC,
+# frequency std ≥ SHADOW_RATIO × the other's (the paper beam's recordings: 17–107×; two real
+# modes seen alike at the sensors have alike std)
+SHADOW_SPACING, SHADOW_MAC, SHADOW_RATIO = 0.05, 0.95, 5.0
 
 
 @dataclass(frozen=True)
@@ -260,6 +265,8 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
             reason = (f"no uncertainty: the record makes {n_used} segment(s) of its lags, a "
                       "bootstrap needs 4")
         (refused.append((mode, reason)) if reason else kept.append(mode))
+    kept, shadows = drop_shadows(kept)
+    refused += shadows
     warnings += [f"{m.frequency_hz:.4g} Hz is not published: {why}" for m, why in refused]
     if not bootstrapped:
         warnings.append("no mode states its uncertainty (bootstrap off)")
@@ -289,6 +296,32 @@ def _screen(recording: Recording, settings: Plan, references: tuple[str, ...], d
                        source)
     refs = tuple(r for r in references if r in kept) or tuple(kept)
     return health, warnings, recording.select(kept), refs
+
+
+def drop_shadows(modes: list[IdentifiedMode]
+                 ) -> tuple[list[IdentifiedMode], list[tuple[IdentifiedMode, str]]]:
+    """The modes without their shadows (see :data:`SHADOW_RATIO`), and the shadows with the
+    reason; modes without a std are kept as they are."""
+    kept, shadows = [], []
+    for m in modes:
+        host = next((o for o in modes if o is not m and _shadows(m, o)), None)
+        if host is None:
+            kept.append(m)
+            continue
+        apart = abs(m.frequency_hz / host.frequency_hz - 1)
+        ratio = m.std_frequency_hz / host.std_frequency_hz
+        shadows.append((m, f"a shadow of the {host.frequency_hz:.4g} Hz mode (same shape, MAC "
+                           f"{mac(m.shape, host.shape):.3f}, {apart:.1%} apart, its frequency "
+                           f"std {ratio:.0f}× that mode's)"))
+    return kept, shadows
+
+
+def _shadows(m: IdentifiedMode, host: IdentifiedMode) -> bool:
+    if m.std_frequency_hz is None or host.std_frequency_hz is None:
+        return False
+    return bool(abs(m.frequency_hz / host.frequency_hz - 1) <= SHADOW_SPACING
+                and m.std_frequency_hz >= SHADOW_RATIO * host.std_frequency_hz
+                and mac(m.shape, host.shape) >= SHADOW_MAC)
 
 
 def refusal(mode: IdentifiedMode, bootstrapped: bool = True) -> str | None:
