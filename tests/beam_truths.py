@@ -222,9 +222,10 @@ def suite() -> list[Truth]:
           note="E +3 % at the root to −3 % at the tip: the element-wise α absorb it"),
         T("clamp-condensed-rz", clamp_rotation, (("support-spring", "n0", 2e6, "rz"),)),
         T("clamp-uy", clamp_translation, (("support-spring", "n0", 1e9, "uy"),)),
-        T("joint-short-element", soft_joint, (("joint-spring", "n5", 0.2 * E * INERTIA / 0.005,
-                                               "rz"),),
-          note="a 5 mm element of 0.2 EI after n5 (≈ a rotational spring EI/l)"),
+        T("joint-short-element", soft_joint, (("joint-spring", "n5",
+                                               0.2 * E * INERTIA / (0.8 * 0.005), "rz"),),
+          note="a 5 mm element of 0.2 EI after n5: the compliance it adds, l/(0.2 EI) − l/EI, "
+               "is a rotational spring of 0.2 EI/(0.8 l)"),
         T("sensor-mass-n10", point_mass, (("lumped-mass", "n10", 0.3, None),)),
         T("mass-with-inertia-n6", lambda s: point_mass(s, 6, 0.5, 2e-4),
           (("lumped-mass", "n6", 0.5, None),),
