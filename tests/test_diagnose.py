@@ -102,6 +102,21 @@ def test_report_shapes(outcomes):
     kinds = {s["kind"] for s in out["location"]}
     assert {"node", "dof", "element", "candidate"} <= kinds
     assert "EXPLAINED" in d.text() and "lumped-mass at n6" in d.text()
+    assert e["determined"] and "needs" not in e
+
+
+def test_an_effect_the_data_do_not_determine_says_how_much_more_data_would():
+    """std ≤ 10 % of the value is determined; beyond, the data that would determine it (the
+    std falls as 1/√n): 16 % needs 2.56× as much — a record that much longer, or 3 estimates."""
+    from shm.diagnosis.report import Effect
+    e = Effect("damper", "n5", "uy", 20.0, "N·s/m", 3.2)
+    assert not e.determined
+    assert e.needs() == {"data_factor": pytest.approx(2.56), "estimates": 3}
+    assert e.to_dict()["needs"]["estimates"] == 3 and not e.to_dict()["determined"]
+    assert "not determined by these data (std 16% of the value)" in e.text()
+    assert "3 such estimates averaged" in e.text()
+    sure = replace(e, std=1.9)
+    assert sure.determined and sure.needs() is None and "not determined" not in sure.text()
 
 
 def test_noise_from_scatter_and_from_the_estimates():

@@ -13,6 +13,7 @@ from shm.diagnosis.locate import Suspect
 from shm.diagnosis.misfit import Prediction
 
 IDENTIFIABLE = 0.05  # relative std below which a value counts as identified
+DETERMINED = 0.10  # relative std up to which the data determine a value
 
 
 @dataclass(frozen=True)
@@ -33,10 +34,27 @@ class Effect:
     def identifiable(self) -> bool:
         return bool(np.isfinite(self.std) and self.std < IDENTIFIABLE * abs(self.value))
 
+    @property
+    def determined(self) -> bool:
+        """The data determine the value: std ≤ :data:`DETERMINED` of it."""
+        return bool(np.isfinite(self.std) and self.std <= DETERMINED * abs(self.value))
+
+    def needs(self) -> dict[str, float] | None:
+        """How much more data would determine an undetermined value: the std falls as 1/√n
+        with the Fisher information, so (std / (DETERMINED·|value|))² times this data — a
+        record that much longer, or that many such estimates averaged; None when determined
+        (or when the std says nothing)."""
+        if self.determined or not np.isfinite(self.std) or self.value == 0:
+            return None
+        factor = float((self.std / (DETERMINED * abs(self.value))) ** 2)
+        return {"data_factor": factor, "estimates": int(np.ceil(factor))}
+
     def to_dict(self) -> dict[str, Any]:
         out = {"effect": self.effect, "location": self.location, "dof": self.dof,
                "value": self.value, "units": self.units, "std": self.std,
-               "identifiable": self.identifiable}
+               "identifiable": self.identifiable, "determined": self.determined}
+        if self.needs():
+            out["needs"] = self.needs()
         out.update({k: v for k, v in (("element", self.element), ("to", self.to)) if v})
         if self.equivalent:
             out["equivalent_locations"] = list(self.equivalent)
@@ -48,7 +66,15 @@ class Effect:
         where += f" (end of {self.element})" if self.element else ""
         same = f" (indistinguishable from {', '.join(self.equivalent)})" if self.equivalent \
             else ""
-        return f"{self.effect} at {where}: {self.value:.4g} ± {self.std:.2g} {self.units}{same}"
+        power = ""
+        need = self.needs()
+        if need:
+            power = (f" — not determined by these data (std {self.std / abs(self.value):.0%} of "
+                     f"the value): about {need['data_factor']:.2g}× as much (a record that much "
+                     f"longer, or {need['estimates']} such estimates averaged) would determine "
+                     f"it to {DETERMINED:.0%}")
+        return (f"{self.effect} at {where}: {self.value:.4g} ± {self.std:.2g} {self.units}"
+                f"{same}{power}")
 
 
 @dataclass(frozen=True)
