@@ -43,8 +43,7 @@ FORCES = ["n1.uy", "n4.uy", "n7.uy", "n10.uy"]
 
 def scenario(t: Truth, seed: int) -> Scenario:
     """The truth as the suite's scorer reads it."""
-    effects = tuple(Concealed(e, loc, v, dof, to="n10" if e == "foundation" else None)
-                    for e, loc, v, dof in t.answer)
+    effects = tuple(Concealed(e, loc, v, dof, around=t.places) for e, loc, v, dof in t.answer)
     return Scenario(t.name, "paper-beam", effects, dofs="uy", seed=seed)
 
 

@@ -135,6 +135,7 @@ class Truth:
     answer: tuple[tuple[str, str, float, str | None], ...] = ()
     in_library: bool = True
     note: str = ""
+    places: tuple[str, ...] = ()  # the nodes an out-of-library effect acts on
 
 
 def _spring(b: Beam, a: str, c: str | None, k: float, matrix: str = "K") -> Beam:
@@ -233,8 +234,10 @@ def suite() -> list[Truth]:
         T("damper-n5", damper, (("damper", "n5", 20.0, "uy"),)),
         T("tension", lambda s: plain(s, axial_force=2e4), (("axial-force", "e1..e10", 2e4, None),)),
         T("mass-damping", mass_damping, (("mass-proportional-damping", "structure", 3.0, None),)),
-        T("tuned-mass-n8", tuned_mass, (("tuned-mass", "n8", 0.3, "uy"),), in_library=False),
+        T("tuned-mass-n8", tuned_mass, (("tuned-mass", "n8", 0.3, "uy"),), in_library=False,
+          places=("n8",)),
         T("foundation-e9-e10", foundation, (("foundation", "n9", 2e5, "uy"),), in_library=False,
-          note="a Winkler foundation of 0.2 MN/m² under e9 and e10"),
-        T("tie-n3-n8", tie, (("tie-spring", "n3", 5e4, "uy"),), in_library=False),
+          note="a Winkler foundation of 0.2 MN/m² under e9 and e10", places=("n8", "n9", "n10")),
+        T("tie-n3-n8", tie, (("tie-spring", "n3", 5e4, "uy"),), in_library=False,
+          places=("n3", "n8")),
     ]

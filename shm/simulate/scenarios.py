@@ -130,6 +130,7 @@ class Concealed:
     element: str | None = None
     to: str | None = None
     tuning: float = 0.0
+    around: tuple[str, ...] = ()  # further nodes an out-of-library effect acts on
 
     @property
     def in_library(self) -> bool:
@@ -424,7 +425,7 @@ def judge(s: Scenario, d) -> Outcome:
         right = d.explained and set(found) == set(truth)
     else:
         nodes = [x.id for x in d.location if x.kind == "node"][:3]  # where the best terms act
-        places = {n for e in s.effects for n in (e.location, e.to) if n}
+        places = {n for e in s.effects for n in (e.location, e.to, *e.around) if n}
         right = d.verdict == "unexplained" and not d.effects and bool(places & set(nodes))
     better = None
     if d.explained and d.fit_after is not None and d.fit_after.held_out:
