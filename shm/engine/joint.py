@@ -51,40 +51,54 @@ class JointProblem:
         return self._evaluate(x, jacobian=False)[2]
 
     def _evaluate(self, x: np.ndarray, jacobian: bool = True):
+        """Residual (Nᵢ, Nⱼ), Jacobian (Nᵢ, Nⱼ, p) and expanded shapes (ndof, Nⱼ), every mode
+        at once (stacked QR and triangular solves)."""
         K0, C0, M0 = self.base
         m, u = self.measured.dof_index, self.unmeasured
-        ndof, nj, p = K0.shape[0], self.measured.n, len(x)
-        shapes = np.zeros((ndof, nj), complex)
-        r = np.zeros((self.phi.shape[1], nj), complex)
-        jac = np.zeros((self.phi.shape[1], nj, p), complex)
-        for j, lam in enumerate(self.measured.eigenvalues):
-            scale = lam ** self.power  # (p,)
-            Q = K0 + lam * C0 + lam**2 * M0 + np.tensordot(x * scale, self.stack, 1)
-            s = np.zeros(ndof, complex)
-            s[m] = self.measured.shapes[:, j]
-            qu = Q[:, u]
-            if len(u):
-                q_, r_ = sl.qr(qu, mode="economic")
-                s[u] = -sl.solve_triangular(r_, q_.conj().T @ (Q[:, m] @ s[m]))
-            shapes[:, j] = s
-            rho = Q @ s
-            r[:, j] = self.phi.T @ rho
-            if not jacobian:
-                continue
-            D = np.einsum("kab,b->ak", self.stack, s) * scale  # Xₖ s, (ndof, p)
-            if len(u):
-                E = np.einsum("kab,b->ak", self.stack[:, u, :], rho) * scale.conj()
-                rhs = qu.conj().T @ D + E
-                du = -sl.solve_triangular(r_, sl.solve_triangular(r_, rhs, trans="C"))
-                D = D + qu @ du
-            jac[:, j] = self.phi.T @ D
-        return r, jac, shapes
+        lam = self.measured.eigenvalues
+        ndof, p = K0.shape[0], len(x)
+        scale = lam[:, None] ** self.power[None, :]  # (Nⱼ, p)
+        Q = (K0[None] + lam[:, None, None] * C0[None] + (lam**2)[:, None, None] * M0[None]
+             + ((x * scale) @ self.stack.reshape(p, ndof * ndof)).reshape(-1, ndof, ndof))
+        s = np.zeros((len(lam), ndof), complex)
+        s[:, m] = self.measured.shapes.T
+        if len(u):
+            qu = Q[:, :, u]
+            q_, r_ = np.linalg.qr(qu)
+            rhs = np.einsum("jab,jb->ja", q_.conj().transpose(0, 2, 1),
+                            np.einsum("jab,jb->ja", Q[:, :, m], s[:, m]))
+            s[:, u] = -_upper_solve(r_, rhs[..., None])[..., 0]
+        rho = np.einsum("jab,jb->ja", Q, s)  # Q s per mode
+        r = (rho @ self.phi).T  # Φᵀ Q s, (Nᵢ, Nⱼ)
+        if not jacobian:
+            return r, None, s.T
+        flat = self.stack.reshape(p * ndof, ndof)  # rows (k, a)
+        D = _real_times(flat, s.T).reshape(p, ndof, -1).transpose(2, 1, 0) * scale[:, None, :]
+        if len(u):  # Xₖ[u, :] ρ (Xₖ symmetric), (Nⱼ, u, p)
+            E = _real_times(flat, rho.T).reshape(p, ndof, -1)[:, u].transpose(2, 1, 0)
+            E = E * scale.conj()[:, None, :]
+            rhs = qu.conj().transpose(0, 2, 1) @ D + E
+            du = -_upper_solve(r_, _upper_solve(r_, rhs, adjoint=True))
+            D = D + qu @ du
+        jac = np.einsum("ai,jak->ijk", self.phi, D, optimize=True)
+        return r, jac, s.T
 
     def real_residual(self, x: np.ndarray):
         r, jac, shapes = self._evaluate(x)
         w = self.weights(shapes).reshape(r.shape)
         wr, wj = (w * r).reshape(-1), (w[:, :, None] * jac).reshape(-1, len(x))
         return np.concatenate([wr.real, wr.imag]), np.vstack([wj.real, wj.imag])
+
+
+def _real_times(a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Real matrix times complex matrix without promoting the real one to complex."""
+    return a @ z.real + 1j * (a @ z.imag)
+
+
+def _upper_solve(R: np.ndarray, b: np.ndarray, adjoint: bool = False) -> np.ndarray:
+    """R⁻¹b (or R⁻ᴴb) for a stack of upper-triangular R (…, n, n) and b (…, n, k)."""
+    A = R.conj().transpose(0, 2, 1) if adjoint else R
+    return np.linalg.solve(A, b)
 
 
 def solve_joint(problem: JointProblem, A: np.ndarray, b: np.ndarray, start: np.ndarray | None,
