@@ -135,6 +135,11 @@ class Family:
         return Family(self.names + tuple(names), self.blocks + shifted, self.ndof)
 
 
+def real_times(a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Real matrix times a real or complex one, without promoting the real one to complex."""
+    return a @ z.real + 1j * (a @ z.imag) if np.iscomplexobj(z) else a @ z
+
+
 def _gather(vectors: np.ndarray, dofs: np.ndarray) -> np.ndarray:
     """vectors[dofs] with −1 → 0: (n, d, k) from (ndof, k)."""
     padded = np.vstack([vectors, np.zeros((1, vectors.shape[1]), vectors.dtype)])

@@ -21,7 +21,7 @@ from functools import cached_property
 import numpy as np
 
 from shm.engine import expansion as ex
-from shm.engine.basis import Projector
+from shm.engine.basis import Projector, real_times
 from shm.engine.joint import JointProblem, solve_joint
 from shm.engine.measurement import Measurement
 from shm.engine.modal import DENSE_LIMIT, Modes, real_modes, with_families
@@ -53,27 +53,15 @@ class Baseline:
         """ΦᵢᵀK', ΦᵢᵀC', ΦᵢᵀM' (Nᵢ, ndof) of the model updated by ``x``: from cached stacks of
         every ΦᵢᵀXₙ where they fit in :data:`PRODUCT_CACHE_LIMIT` entries, else through the
         updated sparse matrices."""
-        mdl, phi = self.model, self.test_vectors
-        stacks = self._stacks()
+        mdl, stacks, split = self.model, self._stacks(), params.split(x)
         if stacks is None:
-            split = params.split(x)
-            return tuple(np.asarray(X @ phi).T for X in mdl.matrices(
+            return tuple(np.asarray(X @ self.test_vectors).T for X in mdl.matrices(
                 split["alpha"], split["beta"], split["gamma"]))
-        if self._cache.get("places", (None,))[0] != params:  # where x's entries sit per family
-            places = []
-            for k, f in enumerate(FAMILIES):
-                at = [i for i, (g, _) in enumerate(params.entries) if g == f]
-                if at and f in stacks:
-                    pos = mdl.family(f).names
-                    places.append((k, f, np.array([pos.index(params.entries[i][1])
-                                                   for i in at]), np.array(at)))
-            self._cache["places"] = (params, places)
         out = [X.T.copy() for X in self.base_products]
-        x = np.asarray(x, float)
-        for k, f, family_pos, x_pos in self._cache["places"][1]:
-            c = np.zeros(len(stacks[f]))
-            c[family_pos] = x[x_pos]
-            out[k] += (c @ stacks[f]).reshape(out[k].shape)
+        for k, f in enumerate(FAMILIES):
+            if f in stacks and split[COEFFICIENT[f]]:
+                c = mdl.coefficients(f, split[COEFFICIENT[f]])
+                out[k] += (c @ stacks[f]).reshape(out[k].shape)
         return out[0], out[1], out[2]
 
     def cross(self, family: str, right: np.ndarray) -> np.ndarray:
@@ -81,9 +69,7 @@ class Baseline:
         stacks = self._stacks()
         if stacks is None:
             return self.projectors[family].cross(right)
-        stack = stacks[family].reshape(-1, self.model.ndof)  # rows (n, i)
-        out = stack @ right.real + 1j * (stack @ right.imag) if np.iscomplexobj(right) \
-            else stack @ right
+        out = real_times(stacks[family].reshape(-1, self.model.ndof), right)  # rows (n, i)
         return out.reshape(len(stacks[family]), self.n_test, right.shape[1])
 
     def _stacks(self) -> dict[str, np.ndarray] | None:
@@ -177,16 +163,11 @@ def cmcm_equations(baseline: Baseline, families: Sequence[str], eigenvalues: np.
             cross = baseline.cross(f, shapes)  # (p_f, Nᵢ, Nⱼ)
             cols.append((cross * lam[None, None, :] ** power[f]).reshape(len(cross), -1).T)
     kp, cp, mp = baseline.base_products
-    f_rhs = -(_real_times(kp.T, shapes) + lam * _real_times(cp.T, shapes)
-              + lam**2 * _real_times(mp.T, shapes))
+    f_rhs = -(real_times(kp.T, shapes) + lam * real_times(cp.T, shapes)
+              + lam**2 * real_times(mp.T, shapes))
     n_eq = baseline.n_test * len(lam)
     G = np.hstack(cols) if cols else np.zeros((n_eq, 0), complex)
     return G, f_rhs.reshape(-1)
-
-
-def _real_times(a: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Real matrix times complex matrix without promoting the real one to complex."""
-    return a @ z.real + 1j * (a @ z.imag)
 
 
 def equation_weights(baseline: Baseline, eigenvalues: np.ndarray, shapes: np.ndarray,
@@ -199,7 +180,7 @@ def equation_weights(baseline: Baseline, eigenvalues: np.ndarray, shapes: np.nda
     sens = np.abs(baseline.omega2[:, None] + lam[None, :] ** 2) * shape_noise
     if std_eigenvalue is not None:
         _, cp, mp = baseline.base_products
-        d = np.abs(_real_times(cp.T, shapes) + 2 * lam * _real_times(mp.T, shapes))
+        d = np.abs(real_times(cp.T, shapes) + 2 * lam * real_times(mp.T, shapes))
         sens = np.hypot(sens, d * std_eigenvalue[None, :])
     sens = sens + 1e-9 * sens.max()
     return (1.0 / sens).reshape(-1)

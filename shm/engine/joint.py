@@ -21,6 +21,7 @@ import numpy as np
 import scipy.linalg as sl
 import scipy.optimize as so
 
+from shm.engine.basis import real_times
 from shm.engine.modal import DENSE_LIMIT
 from shm.errors import ShmError
 
@@ -46,6 +47,7 @@ class JointProblem:
             np.zeros((0, mdl.ndof, mdl.ndof))
         self.power = np.array([POWER[f] for f, _ in params.entries])
         self.unmeasured = np.setdiff1d(np.arange(mdl.ndof), measured.dof_index)
+        self.stack_u = self.stack[:, self.unmeasured, :].reshape(-1, mdl.ndof)  # Xₖ[u, :]
 
     def shapes(self, x: np.ndarray) -> np.ndarray:
         return self._evaluate(x, jacobian=False)[2]
@@ -72,13 +74,12 @@ class JointProblem:
         r = (rho @ self.phi).T  # Φᵀ Q s, (Nᵢ, Nⱼ)
         if not jacobian:
             return r, None, s.T
-        flat = self.stack.reshape(p * ndof, ndof)  # rows (k, a)
-        D = _real_times(flat, s.T).reshape(p, ndof, -1).transpose(2, 1, 0) * scale[:, None, :]
-        if len(u):  # Xₖ[u, :] ρ (Xₖ symmetric), (Nⱼ, u, p)
-            E = _real_times(flat, rho.T).reshape(p, ndof, -1)[:, u].transpose(2, 1, 0)
-            E = E * scale.conj()[:, None, :]
-            rhs = qu.conj().transpose(0, 2, 1) @ D + E
-            du = -_upper_solve(r_, _upper_solve(r_, rhs, adjoint=True))
+        D = real_times(self.stack.reshape(p * ndof, ndof), s.T)  # Xₖ s, rows (k, a)
+        D = D.reshape(p, ndof, -1).transpose(2, 1, 0) * scale[:, None, :]  # (Nⱼ, ndof, p)
+        if len(u):  # Xₖ[u, :] ρ, (Nⱼ, u, p)
+            E = real_times(self.stack_u, rho.T).reshape(p, len(u), -1).transpose(2, 1, 0)
+            grad = qu.conj().transpose(0, 2, 1) @ D + E * scale.conj()[:, None, :]
+            du = -_upper_solve(r_, _upper_solve(r_, grad, adjoint=True))
             D = D + qu @ du
         jac = np.einsum("ai,jak->ijk", self.phi, D, optimize=True)
         return r, jac, s.T
@@ -88,11 +89,6 @@ class JointProblem:
         w = self.weights(shapes).reshape(r.shape)
         wr, wj = (w * r).reshape(-1), (w[:, :, None] * jac).reshape(-1, len(x))
         return np.concatenate([wr.real, wr.imag]), np.vstack([wj.real, wj.imag])
-
-
-def _real_times(a: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Real matrix times complex matrix without promoting the real one to complex."""
-    return a @ z.real + 1j * (a @ z.imag)
 
 
 def _upper_solve(R: np.ndarray, b: np.ndarray, adjoint: bool = False) -> np.ndarray:

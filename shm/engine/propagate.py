@@ -92,22 +92,12 @@ def gram_tail_probability(T: float, gram: np.ndarray, noise_dof: float = np.inf)
     return tail_probability(T, gram_cumulants(gram), noise_dof)
 
 
-def gram_cumulants(gram: np.ndarray) -> tuple[float, float, float, float]:
-    """(s, κ₁, κ₂, κ₃) of ξᵀ(G/s)ξ for symmetric positive semi-definite G, from traces (no
-    eigen-decomposition): κ₁ = tr G, κ₂ = 2 tr G², κ₃ = 8 tr G³, G scaled by s = tr G to keep
-    tr G³ in range (s = 0 for G = 0)."""
-    top = float(np.trace(gram))
-    if top <= 0:
-        return 0.0, 0.0, 0.0, 0.0
-    g = gram / top
-    g2 = g @ g
-    return top, 1.0, 2 * float(np.trace(g2)), 8 * float(np.vdot(g2, g))
-
-
-def projected_cumulants(S: np.ndarray, U: np.ndarray) -> tuple[float, float, float, float]:
-    """:func:`gram_cumulants` of G = (I − UUᵀ) S (I − UUᵀ) for orthonormal U without forming G:
-    with B = (I − UUᵀ)S, tr Gᵏ = tr Bᵏ (a projector is idempotent, traces are cyclic)."""
-    B = S - U @ (U.T @ S)
+def gram_cumulants(B: np.ndarray) -> tuple[float, float, float, float]:
+    """(s, κ₁, κ₂, κ₃) of Q = ξᵀGξ scaled by s, for symmetric positive semi-definite G given
+    as G itself or as any B with tr Bᵏ = tr Gᵏ — e.g. B = PS for G = PSP with P a projector
+    (idempotent, traces cyclic), which spares forming G. From traces, no eigen-decomposition:
+    κ₁ = tr G, κ₂ = 2 tr G², κ₃ = 8 tr G³, G scaled by s = tr G to keep tr G³ in range (s = 0
+    for G = 0)."""
     top = float(np.trace(B))
     if top <= 0:
         return 0.0, 0.0, 0.0, 0.0

@@ -36,8 +36,8 @@ from shm.engine.model import FAMILIES, Model
 from shm.engine.noise import combine
 from shm.engine.propagate import (
     fixed_shape_noise_covariance,
+    gram_cumulants,
     noise_map,
-    projected_cumulants,
     statistics,
     tail_probability,
 )
@@ -423,7 +423,7 @@ def _cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params:
     J, f = sol.system
     r = J @ sol.x - f
     P, U = sol.solve.operator, sol.solve.range_basis  # δx = −J⁺δr; the range of J
-    cumulants = projected_cumulants(S, U)  # of (I − UUᵀ) S (I − UUᵀ)
+    cumulants = gram_cumulants(S - U @ (U.T @ S))  # of (I − UUᵀ) S (I − UUᵀ)
     top, k1, k2, _ = cumulants
     mean, var = top * k1, top**2 * k2
     T = float(r @ r)
