@@ -53,8 +53,8 @@ class Effect:
         out = {"effect": self.effect, "location": self.location, "dof": self.dof,
                "value": self.value, "units": self.units, "std": self.std,
                "identifiable": self.identifiable, "determined": self.determined}
-        if self.needs():
-            out["needs"] = self.needs()
+        if (need := self.needs()) is not None:
+            out["needs"] = need
         out.update({k: v for k, v in (("element", self.element), ("to", self.to)) if v})
         if self.equivalent:
             out["equivalent_locations"] = list(self.equivalent)

@@ -207,7 +207,7 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     out.alpha_after, out.gamma_after = alpha1, gamma1
     out.std_after = _element_std(ctx, current)
     worse = held0 and sum(p.deviance for p in current_held) >= sum(p.deviance for p in held0)
-    if within(ctx, current, current_held, NEAR) and not worse:
+    if near_noise(ctx, current, current_held) and not worse:
         out.explained, out.verdict, out.effects = True, "explained", effects
         if beyond_noise(ctx, current, current_held):
             out.notes.append(approximate_note(naive, held0, current, current_held))
@@ -226,10 +226,9 @@ def approximate_note(before: Fit, held0: list[Prediction], after: Fit,
     remainder in units of the noise."""
     removed = 1 - after.misfit.T / before.misfit.T if before.misfit.T > 0 else 1.0
     text = (f"approximately: the effects remove {removed:.1%} of the misfit; what is left is "
-            f"{after.misfit.T / after.misfit.mean:.2g}× what noise explains")
+            f"{after.misfit.ratio:.2g}× what noise explains")
     if held:
-        text += (f", the held-out modes {sum(p.z2 for p in held) / (2 * len(held)):.2g}× "
-                 f"(was {sum(p.z2 for p in held0) / max(1, 2 * len(held0)):.3g}×)")
+        text += f", the held-out modes {held_ratio(held):.2g}× (was {held_ratio(held0):.3g}×)"
     return text + " — physics near, not exactly in, the library's form (or noise understated)"
 
 
@@ -287,12 +286,12 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
             break
         grown.sort(key=lambda st: evidence(st.fit, st.held))
         visited += grown
-        if any(within(ctx, st.fit, st.held, NEAR) for st in grown):
+        if any(near_noise(ctx, st.fit, st.held) for st in grown):
             break  # a further effect is not needed (see below)
         beams = grown[:width]
     # within noise, or near it: the fewest effects win — physics that is near, not exactly,
     # in the library's form leaves a little misfit, and a further term would only fit that
-    done = [st for st in visited if within(ctx, st.fit, st.held, NEAR)]
+    done = [st for st in visited if near_noise(ctx, st.fit, st.held)]
     pool = done or visited
     if not pool:
         return start
@@ -304,15 +303,17 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
 NEAR = 3.0  # a fit leaving at most this many times the noise's misfit explains approximately
 
 
-def within(ctx: Context, f: Fit, held: list[Prediction], factor: float = 1.0) -> bool:
-    """Within noise (``factor`` 1: not :func:`beyond_noise`), or within ``factor`` times it:
-    the CMCM misfit T ≤ factor·E[T] and the held-out Σz² ≤ factor·2·(held-out modes)."""
+def near_noise(ctx: Context, f: Fit, held: list[Prediction]) -> bool:
+    """Within noise (not :func:`beyond_noise`), or within :data:`NEAR` times it: the CMCM
+    misfit T ≤ NEAR·E[T] and the held-out Σz² ≤ NEAR·(its expectation)."""
     if not beyond_noise(ctx, f, held):
         return True
-    if factor <= 1.0:
-        return False
-    held_ok = not held or sum(p.z2 for p in held) / (2 * len(held)) <= factor
-    return bool(held_ok and f.misfit.ratio <= factor)
+    return bool(held_ratio(held) <= NEAR and f.misfit.ratio <= NEAR)
+
+
+def held_ratio(held: list[Prediction]) -> float:
+    """Held-out Σz² over its expectation under noise, 2 per mode (0 without held-out modes)."""
+    return sum(p.z2 for p in held) / (2 * len(held)) if held else 0.0
 
 
 HELD_OUT_FACTOR = 0.1  # the held-out test runs at significance × this (first-order covariance)

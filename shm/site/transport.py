@@ -183,7 +183,7 @@ class HandOver:
         if time.monotonic() - self._warned >= self.WARN_EVERY:
             self._warned = time.monotonic()
             log.warning("queue full (%d): %d estimate(s) dropped so far (policy drop-oldest; "
-                        "queue.policy: spool keeps them)", self.size, self.dropped)
+                        "queue.policy: block keeps them)", self.size, self.dropped)
 
     def take(self, most: int, timeout: float) -> list[Any]:
         """Up to ``most`` items, waiting at most ``timeout`` s for the first: the memory queue's
