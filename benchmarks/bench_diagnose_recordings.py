@@ -28,11 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tr
 
 # isort: split
 import numpy as np
-from beam_truths import Truth, suite
+from beam_truths import Truth, bending_modes, clamp_rotation, suite
 
 from shm.diagnosis.search import diagnose
 from shm.engine.modal import model_modes
 from shm.engine.model import load_model
+from shm.estimates import make_estimate
 from shm.identify import identify
 from shm.simulate.ambient import ambient_model, simulate
 from shm.simulate.scenarios import Concealed, Scenario, judge
@@ -67,9 +68,21 @@ def run_case(t: Truth, seed: int, seconds: float, rate: float, model, model_hz) 
             ok = abs(err) <= 0.10 or (np.isfinite(e.std) and e.std <= 0.15 * abs(e.value)
                                       and abs(e.value - truth[2]) <= 2 * e.std)
             values.append((e.effect, e.value, e.std, err, ok))
+    shadows = [(m.frequency_hz, why) for m, why in result.refused if why.startswith("a shadow")]
     return {"truth": t, "seed": seed, "outcome": o, "diagnosis": d, "values": values,
-            "modes": len(estimate.modes), "record_s": t1 - t0, "identify_s": t2 - t1,
-            "diagnose_s": t3 - t2}
+            "modes": len(estimate.modes), "shadows": shadows, "record_s": t1 - t0,
+            "identify_s": t2 - t1, "diagnose_s": t3 - t2}
+
+
+def exact_clamp(model) -> None:
+    """The condensed clamp from its exact modes (no noise; assumed noise levels)."""
+    b = clamp_rotation(100)
+    for label, dofs in (("every DOF", list(model.dofs)), ("10 uy", SENSORS)):
+        lam, shapes = bending_modes(b, dofs)
+        d = diagnose(model, [make_estimate("paper-beam", dofs, lam, shapes)], n_modes=10,
+                     family="bending")
+        found = "; ".join(f"{e.text()} ({e.value / 2e6 - 1:+.1%})" for e in d.effects)
+        print(f"  {label:<10} {d.verdict}: {found or '-'}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{t.name:<22} {r['seed']:>4} {r['modes']:>5} {o.verdict:<26} "
                   f"{'yes' if o.right else 'NO':<3} {found[:52]:<52} {r['record_s']:>5.1f} "
                   f"{r['identify_s']:>5.1f} {r['diagnose_s']:>5.1f}")
+            for f, why in r["shadows"]:
+                print(f"    not published: {f:.1f} Hz, {why}")
             if args.verbose:
                 print("\n".join("    " + line for line in d.text().splitlines()))
             sys.stdout.flush()
@@ -117,9 +132,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"effects named on records without missing physics: {named} (over {len(clean)} "
           f"records); on out-of-library effects: "
           f"{sum(len(r['diagnosis'].effects) for r in out_lib)} (over {len(out_lib)})")
+    print(f"shadows of a mode not published: {sum(len(r['shadows']) for r in rows)} in "
+          f"{sum(bool(r['shadows']) for r in rows)} of {n} records")
     for key in ("record_s", "identify_s", "diagnose_s"):
         v = [r[key] for r in rows]
         print(f"{key[:-2]:>9}: median {np.median(v):.1f} s, max {max(v):.1f} s per case")
+    print("\nthe condensed clamp (2 MN·m/rad) from exact modes, no noise stated:")
+    exact_clamp(model)
     return 0
 
 

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sl
 
 E, RHO = 2.05e11, 7860.0
 AREA, INERTIA = 1.25e-3, 2.604e-7
@@ -119,6 +120,23 @@ def condense(b: Beam, name: str) -> Beam:
     K = b.K[np.ix_(keep, keep)] - np.outer(b.K[keep, i], b.K[i, keep]) / b.K[i, i]
     return Beam(K, b.C[np.ix_(keep, keep)], b.M[np.ix_(keep, keep)],
                 [b.dofs[k] for k in keep])
+
+
+def bending_modes(b: Beam, dofs: list[str], n_modes: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest ``n_modes`` complex modes with transverse motion (scipy's state-space
+    eigensolver): eigenvalues and shapes at ``dofs``."""
+    n = len(b.dofs)
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-np.linalg.solve(b.M, b.K), -np.linalg.solve(b.M, b.C)]])
+    lam, vec = sl.eig(A)
+    up = lam.imag > 0
+    lam, vec = lam[up], vec[:n, up]
+    order = np.argsort(np.abs(lam))
+    lam, vec = lam[order], vec[:, order]
+    uy = [b.dofs.index(d) for d in b.dofs if d.endswith(".uy")]
+    bend = [k for k in range(len(lam))
+            if np.linalg.norm(vec[uy, k]) > 0.1 * np.linalg.norm(vec[:, k])][:n_modes]
+    return lam[bend], vec[np.ix_([b.dofs.index(d) for d in dofs], bend)]
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,12 @@
 from __future__ import annotations
 
 import pytest
-from beam_truths import clamp_rotation, clamp_translation
+from beam_truths import bending_modes, clamp_rotation, clamp_translation
 
 from shm.diagnosis.search import diagnose
 from shm.engine.modal import model_modes
 from shm.engine.model import load_model
+from shm.estimates import make_estimate
 from shm.identify import identify
 from shm.simulate.ambient import ambient_model, simulate
 
@@ -62,3 +63,18 @@ def test_physics_near_the_librarys_form_is_named_with_what_it_leaves(model):
     (note,) = [n for n in d.notes if n.startswith("approximately")]
     assert "% of the misfit" in note and "× what noise explains" in note
     assert "approximately" in d.text()
+
+
+@pytest.mark.parametrize("at", ["every DOF", "uy"])
+def test_the_condensed_clamp_from_exact_modes_is_named_within_3_percent(model, at):
+    """Noise-free modes of the condensed clamp (no uncertainty stated: assumed noise), every
+    DOF of the model or its transverse ones only: the release the library has is named."""
+    b = clamp_rotation(100)
+    dofs = list(model.dofs) if at == "every DOF" else SENSORS
+    lam, shapes = bending_modes(b, dofs)
+    d = diagnose(model, [make_estimate("paper-beam", dofs, lam, shapes)], n_modes=10,
+                 family="bending")
+    assert d.verdict == "explained", d.text()
+    (effect,) = d.effects
+    assert (effect.effect, effect.location, effect.dof) == ("support-spring", "n0", "rz")
+    assert effect.value == pytest.approx(2e6, rel=0.03)

@@ -144,6 +144,10 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     (est,) = draws(model, modes, UY, LEVELS, 1, seed=21)
     dense = update(base, est)
     monkeypatch.setattr(likelihood, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
+    entries = tuple((f, n) for f in ("stiffness", "damping") for n in model.family(f).names)
+    twins = likelihood.ParameterizedModel(model, entries).twins  # Cₙ = 1e-3·Kₙ: γ rides on α
+    assert sorted(twins) == list(range(10, 20))
+    assert all(t == k - 10 and c == pytest.approx(1e-3) for k, (t, c) in twins.items())
     sparse = update(base, est)
     assert dense.success and sparse.success, (dense.message, sparse.message)
     assert np.allclose(sparse.x, dense.x, atol=1e-9)
