@@ -171,7 +171,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--estimator", default="ml", choices=["ml", "cmcm"])
-    ap.add_argument("--quick", action="store_true", help="40 draws, 0.2 % and 1 % only")
+    ap.add_argument("--quick", action="store_true", help="40 draws, 0.2 %% and 1 %% only")
     args = ap.parse_args()
     draws = 40 if args.quick else args.draws
     levels = LEVELS[:2] if args.quick else LEVELS

@@ -37,10 +37,12 @@ from shm.engine.model import Model
 POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 NEWTON_STEPS = 8
 NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
+CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
 STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
 MAX_STEP = 0.5  # no step changes a coefficient x by more than this × max(1, |x|)
+CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
 
 
@@ -58,6 +60,7 @@ class Refinement:
     dof: int
     rank: int
     evaluations: int
+    jacobians: int  # evaluations with the derivative solves; the others carry J (Broyden)
     converged: bool
     message: str
     eigenvalues: np.ndarray  # the model's eigenvalue paired with each measured mode
@@ -152,9 +155,11 @@ class Modes:
     lam: np.ndarray  # (Nⱼ,)
     phi: np.ndarray  # (ndof, Nⱼ)
     v: np.ndarray  # normalization vectors, vᵀφ = 1
-    x: np.ndarray | None = None
+    x: np.ndarray | None = None  # where lam, phi were followed to
+    derived: np.ndarray | None = None  # where dlam, dphi were derived
     dlam: np.ndarray | None = None  # (Nⱼ, p)
-    dphi: np.ndarray | None = None  # (Nⱼ, ndof or the measured DOFs, p)
+    dphi: np.ndarray | None = None  # (Nⱼ, p, ndof or the measured DOFs)
+    lus: tuple | None = field(default=None, repr=False)  # large models: each mode's last LU
 
     @classmethod
     def starting(cls, lam: np.ndarray, phi: np.ndarray) -> Modes:
@@ -171,8 +176,8 @@ class Modes:
         if self.x is not None and self.dlam is not None:
             dx = x - self.x
             self.lam = self.lam + self.dlam @ dx
-            if self.dphi.shape[1] == self.phi.shape[0]:
-                self.phi = self.phi + (self.dphi @ dx).T
+            if self.dphi.shape[2] == self.phi.shape[0]:
+                self.phi = self.phi + (dx @ self.dphi).T
 
 
 def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
@@ -184,6 +189,8 @@ def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: boo
     else:
         _follow_sparse(pm, K, C, M, x, modes, derivatives)
     modes.x = x.copy()
+    if derivatives:
+        modes.derived = modes.x
 
 
 def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
@@ -214,46 +221,90 @@ def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
     else:
         raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
     if derivatives:
-        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:]
+        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(0, 2, 1)
 
 
 def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
-    """Mode by mode, one sparse LU of the bordered matrix per Newton step."""
+    """Mode by mode, one sparse LU of the bordered matrix per Newton step — or none, where the
+    last point's LU still contracts (2 threads were no faster: SuperLU holds the GIL)."""
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
-    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(rows), len(x)), complex)
-    solved = pm.independent()  # entries solved for; their twins are multiples of them
-    rhs = np.zeros((n + 1, len(solved)), complex) if derivatives else None
-    twins = np.array(list(pm.twins), int)
-    of = np.searchsorted(solved, [pm.twins[k][0] for k in twins]).astype(int)
-    ratio = np.array([pm.twins[k][1] for k in twins])
-    dp = np.array([pm.power[k] - pm.power[pm.twins[k][0]] for k in twins], int)
-    at, twins_at, of = _as_slice(solved), _as_slice(twins), _as_slice(of)
-    for j in range(nj):
-        for _ in range(NEWTON_STEPS):
-            lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
-            Q = (K + lam * C + lam**2 * M).tocsc()
-            dq = (C + 2 * lam * M) @ phi
-            top = sp.hstack([Q, sp.csc_array(dq[:, None])])
-            lu = spl.splu(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]).tocsc())
-            step = lu.solve(np.append(-(Q @ phi), 1.0 - v @ phi))
-            modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
-            if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
-                   abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
-                break
-        else:
-            raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), len(rows)), complex)
+    lus = list(modes.lus or [None] * nj)
+
+    def one(j: int) -> None:
+        if not derivatives and lus[j] is not None and _chord_newton(K, C, M, modes, j, lus[j]):
+            return
+        lus[j] = _newton(K, C, M, modes, j)
         if derivatives:
-            rhs[:n] = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1], solved)[0]
-            part = lu.solve(-rhs)  # (n + 1, solved entries)
-            kept = part[:n] if pm.rows is None else part[rows]
-            dlam[j, at], dphi[j][:, at] = part[n], kept
-            if len(twins):
-                factor = ratio * modes.lam[j] ** dp
-                dlam[j, twins_at] = part[n, of] * factor
-                dphi[j][:, twins_at] = kept[:, of] * factor
+            _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
+
+    for j in range(nj):
+        one(j)
+    modes.lus = tuple(lus)
     if derivatives:
         modes.dlam, modes.dphi = dlam, dphi
+
+
+def _newton(K, C, M, modes: Modes, j: int):
+    """Newton steps on mode j's bordered matrix, in place; its last LU."""
+    n = len(modes.phi)
+    for _ in range(NEWTON_STEPS):
+        lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
+        Q = (K + lam * C + lam**2 * M).tocsc()
+        dq = (C + 2 * lam * M) @ phi
+        top = sp.hstack([Q, sp.csc_array(dq[:, None])])
+        lu = spl.splu(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]).tocsc())
+        step = lu.solve(np.append(-(Q @ phi), 1.0 - v @ phi))
+        modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
+        if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
+               abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
+            return lu
+    raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+
+
+def _mode_derivatives(pm, modes: Modes, j: int, lu, dlam: np.ndarray, dphi: np.ndarray) -> None:
+    """∂λⱼ/∂x and ∂φⱼ/∂x (at ``pm.rows``) into ``dlam`` (p,), ``dphi`` (p, rows): one solve
+    per independent entry, its proportional twins scaled from it."""
+    n = len(modes.phi)
+    solved = pm.independent()  # entries solved for; their twins are multiples of them
+    rhs = np.zeros((n + 1, len(solved)), complex)
+    rhs[:n] = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1], solved)[0]
+    part = lu.solve(-rhs)  # (n + 1, solved entries)
+    kept = (part[:n] if pm.rows is None else part[pm.rows]).T
+    at = _as_slice(solved)
+    dlam[at], dphi[at] = part[n], kept
+    twins = np.array(list(pm.twins), int)
+    if len(twins):
+        of = _as_slice(np.searchsorted(solved, [pm.twins[k][0] for k in twins]))
+        ratio = np.array([pm.twins[k][1] for k in twins])
+        dp = np.array([pm.power[k] - pm.power[pm.twins[k][0]] for k in twins], int)
+        factor = ratio * modes.lam[j] ** dp
+        twins = _as_slice(twins)
+        dlam[twins] = part[n, of] * factor
+        dphi[twins] = kept[of] * factor[:, None]
+
+
+def _chord_newton(K, C, M, modes: Modes, j: int, lu) -> bool:
+    """Mode j followed by Newton steps with an earlier point's bordered LU (the modified Newton
+    method: a solve per step, no factorization); False, the mode untouched, when the steps do
+    not contract fast enough. Stopped at a step of CHORD_NEWTON_TOL: linear convergence leaves
+    an error of about (contraction × step), not step²."""
+    n = len(modes.phi)
+    lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
+    last = np.inf
+    for _ in range(NEWTON_STEPS):
+        step = lu.solve(np.append(-(K @ phi + lam * (C @ phi) + lam**2 * (M @ phi)),
+                                  1.0 - v @ phi))
+        phi, lam = phi + step[:n], lam + step[n]
+        size = max(np.linalg.norm(step[:n]) / np.linalg.norm(phi), abs(step[n]) / abs(lam))
+        if size**2 <= CHORD_NEWTON_TOL:
+            modes.phi[:, j], modes.lam[j] = phi, lam
+            return True
+        if size > 0.25 * last:
+            return False
+        last = size
+    return False
 
 
 def _as_slice(index: np.ndarray) -> slice | np.ndarray:
@@ -316,40 +367,51 @@ class Likelihood:
         index = measured.dof_index  # every DOF in model order: a view, not a copy
         self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
 
-    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate(self, x: np.ndarray, jacobian: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The whitened residual at ``x`` and, with ``jacobian``, its Jacobian (else None:
+        the model's modes are followed without the derivative solves)."""
         md = self.modes
         before = md.phi
-        if md.x is None or not np.array_equal(md.x, x):  # else: followed there already
+        followed = md.x is not None and np.array_equal(md.x, x)
+        derived = md.derived is not None and np.array_equal(md.derived, x)
+        if not followed or (jacobian and not derived):
             md.predict(x)
-            follow(self.pm, x, md)
+            follow(self.pm, x, md, derivatives=jacobian)
         if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
                 np.sum(np.abs(before) ** 2, axis=0) * np.sum(np.abs(md.phi) ** 2, axis=0))) \
                 < SAME_MODE_MAC:
             raise np.linalg.LinAlgError("a followed mode turned into another one")
         lam, dlam = md.lam, md.dlam
         a = np.abs(lam)
-        da = (np.conj(lam)[:, None] * dlam).real / a[:, None]
         r_f = (a / 2 / np.pi - self.f) / self.sf
-        j_f = da / (2 * np.pi * self.sf[:, None])
         r_z = (-lam.real / a - self.z) / self.sz
-        j_z = (-dlam.real / a[:, None] + (lam.real / a**2)[:, None] * da) / self.sz[:, None]
         m = self.rows
         v = self.w * md.phi[m]  # (m, Nⱼ)
         vv = np.sum(np.abs(v) ** 2, axis=0)
         c = np.sum(v.conj() * self.y, axis=0) / vv
         r = c * v - self.y
-        dphi = md.dphi if self.pm.rows is not None else md.dphi[:, m]  # at the measured DOFs
+        residual = np.concatenate([r_f, r_z, r.T.ravel().view(float)])  # Re, Im side by side
+        if not jacobian:
+            return residual, None
+        da = (np.conj(lam)[:, None] * dlam).real / a[:, None]
+        j_f = da / (2 * np.pi * self.sf[:, None])
+        j_z = (-dlam.real / a[:, None] + (lam.real / a**2)[:, None] * da) / self.sz[:, None]
+        dphi = md.dphi if self.pm.rows is not None else md.dphi[:, :, m]  # at the measured DOFs
         nm, nj = v.shape
-        out = np.empty((2 * nj * (1 + nm), len(x)))  # rows: f, ζ, Re of each shape, Im of each
-        out[:nj], out[nj:2 * nj] = j_f, j_z
-        for j in range(nj):  # mode by mode: a large model's (m, p) blocks, one temporary each
-            dv = self.w[:, j, None] * dphi[j]
-            dv -= v[:, j, None] * ((v[:, j].conj() @ dv) / vv[j])[None]  # Kaufman's projection
-            dv *= c[j]
-            top = 2 * nj + j * nm
-            out[top:top + nm], out[top + nj * nm:top + (nj + 1) * nm] = dv.real, dv.imag
-        r_s = np.concatenate([r.real.T.ravel(), r.imag.T.ravel()])
-        return np.concatenate([r_f, r_z, r_s]), out
+        # Jᵀ, its columns f, ζ of each mode, then each mode's shape entries, Re and Im of each
+        # side by side: a mode's block is a complex (p, m) view, filled without a real copy
+        jt = np.empty((len(x), 2 * nj * (1 + nm)))
+        jt[:, :nj], jt[:, nj:2 * nj] = j_f.T, j_z.T
+        for j in range(nj):
+            top = 2 * nj + 2 * j * nm
+            block = jt[:, top:top + 2 * nm].view(complex)
+            np.multiply(dphi[j], (c[j] * self.w[:, j])[None, :], out=block)
+            # Kaufman's projection: minus v·(vᴴ W ∂φ)/‖v‖², row by row (no (p, m) temporary)
+            along = (dphi[j] @ (self.w[:, j] * v[:, j].conj())) * (c[j] / vv[j])
+            for k in range(len(x)):
+                block[k] -= along[k] * v[:, j]
+        return residual, jt.T
 
 
 def refine(model: Model, measured: Measurement, noise: Noise,
@@ -365,6 +427,11 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
     longer definite) is rejected like one that raises T. MINPACK's relative tests would cost
     one more model evaluation per estimate, a third of the time from a warm start.
+
+    The Jacobian (the derivative solves: most of a large model's cost) is derived at the start
+    and wherever a step lands farther than ``CHORD``·max(1, |x|) from where it last was; nearer,
+    it is carried by Broyden's update, exact along the step and off by O(CHORD) elsewhere —
+    the residual, and so the minimum, stay exact; the covariance is then within about 2·CHORD.
     """
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
@@ -375,11 +442,12 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
     reduce = (lambda J: J @ null) if len(A) else (lambda J: J)  # into the constraints' null space
-    r, J = lik.evaluate(xc + null @ z)
+    x_j = xc + null @ z  # where J was derived; near it, J is carried along the steps
+    r, J = lik.evaluate(x_j)
     J = reduce(J)
-    evaluations, converged, message = 1, False, "stopped at the evaluation limit"
+    evaluations, jacobians, converged, message = 1, 1, False, "stopped at the evaluation limit"
     damping, grow = 1e-6, 2.0  # Marquardt's λ relative to the largest eigenvalue of JᵀJ
-    normal = _Normal(J, r)
+    normal, stale = _Normal(J, r), False
     while evaluations < max_evaluations:
         step, predicted = normal.step(damping)
         x = xc + null @ z
@@ -392,21 +460,28 @@ def refine(model: Model, measured: Measurement, noise: Noise,
         saved = lik.modes.copy()
         evaluations += 1
         trial = xc + null @ (z + step)
+        carry = not stale and np.all(np.abs(trial - x_j) <= CHORD * np.maximum(1.0, np.abs(x_j)))
         try:
             if np.any(trial <= floor):  # an element without stiffness or mass: not a model
                 raise np.linalg.LinAlgError("a coefficient left its physical range")
-            r_new, J_new = lik.evaluate(trial)
+            r_new, J_new = lik.evaluate(trial, jacobian=not carry)
             gain = (r @ r - r_new @ r_new) / predicted  # actual over predicted decrease
         except np.linalg.LinAlgError:
             gain = -1.0
         if gain > 0:  # Nielsen's update of the damping
-            z, r, J = z + step, r_new, reduce(J_new)
-            normal = _Normal(J, r)
+            gram = None
+            if carry:
+                J_new, gram = _broyden(normal, step, r_new - r)
+            else:
+                J_new, x_j, jacobians = reduce(J_new), trial, jacobians + 1
+            z, r, J = z + step, r_new, J_new
+            normal, stale = _Normal(J, r, gram), False
             damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
             grow = 2.0
         else:
             lik.modes = saved
             damping, grow = damping * grow, 2 * grow
+            stale = carry  # a carried J that mispredicts: derive at the next trial
     delta = normal.step(0.0)[0]
     if converged and np.max(np.abs(null @ delta), initial=0.0) <= POLISH_LIMIT:
         z, r = z + delta, r + J @ delta  # the last Gauss–Newton step, to first order
@@ -414,16 +489,38 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     rank = int(np.count_nonzero(normal.keep))
     dof = 2 * int(np.count_nonzero(lik.informative)) - rank
     return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
-                      converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
+                      jacobians, converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
+
+
+def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Broyden's rank-one update J + u·wᵀ, the J nearest the old one with J·step = the residual's
+    change, and its Gram matrix from the old one (no product over a large model's rows). The
+    old J is overwritten (BLAS ger on its transpose: no temporary of J's size)."""
+    J = normal.J
+    w = step / (step @ step)
+    u = change - J @ step
+    ju = J.T @ u
+    gram = normal.gram + np.outer(ju, w) + np.outer(w, ju) + (u @ u) * np.outer(w, w)
+    ger = sl.get_blas_funcs("ger", (J,))
+    if J.flags.f_contiguous:
+        J = ger(1.0, u, w, a=J, overwrite_a=True)
+    elif J.flags.c_contiguous:
+        J = ger(1.0, w, u, a=J.T, overwrite_a=True).T
+    else:
+        J = J + np.outer(u, w)
+    return J, gram
 
 
 class _Normal:
     """The normal equations JᵀJ δ = −Jᵀr of one point, column-scaled and diagonalized once for
     every damped step tried there and for the covariance (JᵀJ)⁻¹ (rank-revealing)."""
 
-    def __init__(self, J: np.ndarray, r: np.ndarray):
+    def __init__(self, J: np.ndarray, r: np.ndarray, gram: np.ndarray | None = None):
         self.J, self.r = J, r
-        gram = J.T @ J  # one symmetric product, no scaled copy of a large model's J
+        if gram is None:
+            gram = J.T @ J  # one symmetric product, no scaled copy of a large model's J
+        self.gram = gram
         scale = np.sqrt(np.diag(gram))
         self.scale = np.where(scale > 0, scale, 1.0)
         self.s2, self.v = np.linalg.eigh(gram / np.outer(self.scale, self.scale))
