@@ -261,12 +261,15 @@ def update(model: Model | Baseline,
                     rcond=rcond, max_iterations=max_iterations,
                     tol=max(tol, START_TOL) if ml else tol)  # a start need not be at round-off
     # warm: refined from the caller's start (on a DOF subset after a one-shot CMCM solve, for
-    # the diagnostics); from the CMCM answer, iterated where it must be, only if that fails
+    # the diagnostics); cold on a DOF subset: refined from the one-shot SEREP answer. The
+    # iterated expansion (20–30 joint evaluations, most of a cold update's time) only if that
+    # does not fit or converge — or, cold, if the data alone leave the answer to its start
     warm = ml and start is not None
-    step = _solve(baseline, meas, noise, params, A, b,
-                  "serep" if warm and method == "dynamic" else method, ml, start, warm,
+    quick = "serep" if ml and method == "dynamic" else method
+    step = _solve(baseline, meas, noise, params, A, b, quick, ml, start, warm,
                   significance, settings)
-    if warm and not (step.ref is not None and step.fit_ok and step.ref.converged):
+    good = step.ref is not None and step.fit_ok and step.ref.converged
+    if (warm and not good) or (quick != method and not (good and _determined(step))):
         again = _solve(baseline, meas, noise, params, A, b, method, ml, start, False,
                        significance, settings)
         if again.ref is not None and (again.fit_ok or again.chi2 < step.chi2 or
@@ -374,6 +377,13 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                         f"{_noise_words(noise)}: misfit χ² = {chi2:.4g} for {dof:.4g} degrees "
                         f"of freedom ({limit})")
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
+
+
+def _determined(step: _Step) -> bool:
+    """Whether the data pin the refined answer down by themselves: at least twice as many
+    measured quantities as free coefficients, and every std within its plausible range."""
+    return (step.ref is not None and step.ref.dof >= step.ref.rank
+            and not np.any(np.sqrt(np.maximum(step.cov.diagonal(), 0)) > UNDETERMINED_STD))
 
 
 def _tail(chi2: float, dof: float, noise_dof: float) -> float:
