@@ -110,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{t.name:<22} {r['seed']:>4} {r['modes']:>5} {o.verdict:<26} "
                   f"{'yes' if o.right else 'NO':<3} {found[:52]:<52} {r['record_s']:>5.1f} "
                   f"{r['identify_s']:>5.1f} {r['diagnose_s']:>5.1f}")
+            kinds = [f"{k.id} {k.share:.0%}" for k in d.location if k.kind == "kind"]
+            if kinds:
+                print(f"    kind of misfit: {', '.join(kinds)}")
             for f, why in r["shadows"]:
                 print(f"    not published: {f:.1f} Hz, {why}")
             if args.verbose:

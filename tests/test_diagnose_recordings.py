@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 import pytest
-from beam_truths import bending_modes, clamp_rotation, clamp_translation
+from beam_truths import bending_modes, clamp_rotation, clamp_translation, damper
 
 from shm.diagnosis.search import diagnose
 from shm.engine.modal import model_modes
@@ -78,3 +78,17 @@ def test_the_condensed_clamp_from_exact_modes_is_named_within_3_percent(model, a
     (effect,) = d.effects
     assert (effect.effect, effect.location, effect.dof) == ("support-spring", "n0", "rz")
     assert effect.value == pytest.approx(2e6, rel=0.03)
+
+
+def test_a_damping_like_misfit_is_read_as_such_and_puts_dampers_in_play(model):
+    """A grounded dashpot (20 N·s/m at n5, numpy-built): the misfit is read as damping-like
+    (λ¹) — from the best local term and from how the predicted damping ratios miss — and the
+    damper is named within 2 stated std."""
+    d = diagnose(model, [recorded(model, damper).to_estimate("paper-beam")], n_modes=10,
+                 family="bending")
+    kinds = [s for s in d.location if s.kind == "kind"]
+    assert kinds and kinds[0].id == "damping-like (λ¹)" and kinds[0].share >= 0.5, d.location
+    assert "kind of misfit: damping-like" in d.text()
+    (effect,) = d.effects
+    assert (effect.effect, effect.location, effect.dof) == ("damper", "n5", "uy")
+    assert abs(effect.value - 20.0) <= 2 * effect.std, effect.text()

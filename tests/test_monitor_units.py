@@ -206,7 +206,8 @@ def test_dof_subsets_use_the_configured_expansion():
     from shm.simulate.estimates import Damage, subset_dofs
 
     cfg = config_from_dict({"structures": {
-        "paper-beam": {"model": "paper-beam"},  # expansion auto: dynamic on subsets
+        "paper-beam": {"model": "paper-beam"},  # expansion auto: on subsets, the maximum-
+        # likelihood update starts from the one-shot SEREP answer (dynamic only if that fails)
         "strict": {"model": "paper-beam", "expansion": "complete"}}})
     built = {n: Monitored.build(s) for n, s in cfg.structures.items()}
     pipe = Pipeline(cfg, built, lambda *a: False)
@@ -215,7 +216,7 @@ def test_dof_subsets_use_the_configured_expansion():
     est = sim.estimate(0)
     out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), time.time()))
     assert isinstance(out, Accepted) and out.status == "updated"
-    assert out.record["expansion"] == "dynamic"
+    assert out.record["expansion"] == "serep"
     assert abs(out.record["alpha"]["e4"] + 0.1) < 0.03
     strict = json.loads(est.to_json())
     strict["structure"] = "strict"

@@ -20,22 +20,24 @@ from typing import Any
 import numpy as np
 
 from shm.diagnosis import physics
-from shm.diagnosis.misfit import Fit, extra_jacobian
+from shm.diagnosis.misfit import Fit, Prediction, extra_jacobian
 from shm.engine.measurement import Noise
 from shm.engine.model import FAMILIES, Model
 
 LABEL = {"stiffness": "stiffness-like (λ⁰)", "damping": "damping-like (λ¹)",
          "mass": "mass-like (λ²)"}
+KIND_SHARE = 0.5  # a kind is in play when it carries at least this share of the misfit
 
 
 @dataclass(frozen=True)
 class Suspect:
     """A ranked place (node, DOF, element) or candidate term where the misfit lives."""
 
-    kind: str  # term | node | dof | element | candidate | force-residual
+    kind: str  # term | node | dof | element | candidate | kind | force-residual
     id: str
     score: float  # term/node/dof/element: % of the misfit the best local term there removes;
-    #               candidate: its χ²₁ score; force-residual: Σ standardized residual²
+    #               candidate: its χ²₁ score; kind: % of the misfit of that kind;
+    #               force-residual: Σ standardized residual²
     share: float  # of the misfit T (force-residual: of the residual map)
     scaling: str | None = None
 
@@ -168,3 +170,35 @@ def force_residuals(f: Fit, model: Model, noise: Noise) -> dict[str, float]:
     for d, v in zip(model.dofs, z2, strict=True):
         out[model.node_of(d)] = out.get(model.node_of(d), 0.0) + float(v)
     return out
+
+
+def residual_kinds(terms: list[Suspect], predictions: list[Prediction], noise: Noise
+                   ) -> list[Suspect]:
+    """The kinds of misfit (families: stiffness λ⁰, damping λ¹, mass λ²), as 'kind' suspects.
+
+    Two readings, since each sees what the other misses: the family carrying the best local
+    term of the CMCM residual (``terms``, refitted: their ``scaling``), and how the predicted
+    modes (fitted and held out) miss the measured ones — Σ(Δζ/σ_ζ)² against Σ(Δf/σ_f)², in
+    units of each mode's measurement std. A damping ratio the element damping absorbs at the
+    fitted modes shows only there. Shares are of the reading's own total; kinds below
+    :data:`KIND_SHARE` are not listed.
+    """
+    out: dict[str, float] = {}
+    best = next((s for s in terms if s.kind == "term" and s.scaling), None)
+    if best is not None:
+        family = next(f for f, lab in LABEL.items() if best.scaling.startswith(lab))
+        share = float(best.scaling.rsplit(", ", 1)[1].rstrip("%")) / 100
+        if share >= KIND_SHARE:
+            out[family] = share
+    zf = zz = 0.0
+    for p in predictions:
+        if not np.isfinite(p.predicted_frequency_hz):
+            continue
+        zf += ((p.predicted_frequency_hz - p.frequency_hz)
+               / max(noise.std_frequency_hz[p.measured], 1e-300)) ** 2
+        zz += ((p.predicted_damping_ratio - p.damping_ratio)
+               / max(noise.std_damping_ratio[p.measured], 1e-300)) ** 2
+    if zf + zz > 0 and zz / (zf + zz) >= KIND_SHARE:
+        out["damping"] = max(out.get("damping", 0.0), float(zz / (zf + zz)))
+    return [Suspect("kind", LABEL[f], round(100 * v, 2), v, LABEL[f])
+            for f, v in sorted(out.items(), key=lambda kv: -kv[1])]

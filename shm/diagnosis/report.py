@@ -227,6 +227,10 @@ def text(d) -> str:
             lines.append("  best local terms (k, c, m on a DOF or between nodes): " + ", ".join(
                 f"{s.id} (removes {s.share:.0%}; {s.scaling})" if s.scaling else
                 f"{s.id} (removes {s.share:.0%})" for s in terms))
+        kinds = [s for s in d.location if s.kind == "kind"]
+        if kinds:
+            lines.append("  kind of misfit: " + ", ".join(f"{s.id} ({s.share:.0%})"
+                                                          for s in kinds))
         cands = [s for s in d.location if s.kind == "candidate"][:3]
         if cands:
             lines.append("  strongest candidate terms: " + ", ".join(

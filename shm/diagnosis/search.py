@@ -33,7 +33,7 @@ import numpy as np
 from scipy import stats
 
 from shm.diagnosis import physics
-from shm.diagnosis.locate import Suspect, force_residuals, rank_places
+from shm.diagnosis.locate import LABEL, Suspect, force_residuals, rank_places, residual_kinds
 from shm.diagnosis.misfit import (
     Fit,
     Prediction,
@@ -179,6 +179,8 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     location = rank_places(naive, ctx.base_model, ctx.fit, refine=8 if mismatch else 0) + [
         Suspect("candidate", candidates[k].name, float(scores[k]),
                 float(reduction[k] / max(naive.misfit.T, 1e-300))) for k in ranked]
+    kinds = residual_kinds(location, before.fitted + held0, ctx.noise) if mismatch else []
+    location += kinds
     forces = force_residuals(naive, ctx.base_model, ctx.noise)
     total = max(sum(forces.values()), 1e-300)
     location += [Suspect("force-residual", n, v, v / total)
@@ -194,8 +196,9 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
                          "mismatch (measure more modes or DOFs)")
     if not mismatch:
         return out
+    in_play = [f for f, lab in LABEL.items() if any(k.id == lab for k in kinds)]
     best = explain(ctx, candidates, State(naive, held0, [], {}), u, reduction, scores,
-                   max_effects, top, out)
+                   max_effects, top, out, in_play)
     if not best.applied:
         out.verdict = "unexplained"
         out.notes.append("no candidate term explains the misfit")
@@ -248,8 +251,13 @@ class State:
 
 def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: np.ndarray,
             reduction: np.ndarray, scores: np.ndarray, max_effects: int, top: int,
-            out: Diagnosis, width: int = 3) -> State:
+            out: Diagnosis, kinds: Sequence[str] = (), width: int = 3) -> State:
     """Beam search over explanations (``width`` kept per round, ranked by evidence).
+
+    Each round tries the ``top`` candidates by the misfit their term removes, and the best
+    :data:`PER_KIND` of each family in ``kinds`` (the kinds of the misfit, see
+    :func:`~shm.diagnosis.locate.residual_kinds`) — a damping-like misfit the CMCM residual
+    barely sees still puts dampers in play.
 
     Greedy choice fails when two effects mask each other (either alone can predict held-out
     modes worse than the element-wise compensation of both); keeping a few partial
@@ -263,8 +271,11 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
         grown: list[State] = []
         for state in beams:
             red, sco, uu = screens.get(state.names) or screen(ctx, state.fit, candidates)
-            order = [k for k in np.argsort(-red) if sco[k] > threshold
-                     and candidates[k].name not in state.names][:top]
+            fresh = [k for k in np.argsort(-red) if candidates[k].name not in state.names]
+            order = [k for k in fresh if sco[k] > threshold][:top]
+            for family in kinds:
+                order += [k for k in fresh if candidates[k].family == family
+                          and k not in order][:PER_KIND]
             trials = [try_candidate(ctx, state.fit, state.applied, candidates[k],
                                     float(sco[k])) for k in order]
             out.tried.extend(t.summary() for t in trials)
@@ -300,6 +311,7 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
                                      evidence(st.fit, st.held)))
 
 
+PER_KIND = 2  # candidates of each kind in play tried beside the strongest ones
 NEAR = 3.0  # a fit leaving at most this many times the noise's misfit explains approximately
 
 

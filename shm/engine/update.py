@@ -228,8 +228,10 @@ def update(model: Model | Baseline,
     A rank-deficient or regularized CMCM system is not refined (there is no unique answer).
     ``expansion`` completes shapes measured on a subset of DOFs for the CMCM solve: 'complete'
     (all measured), 'guyan', 'serep' or 'dynamic'; 'auto' picks 'complete' when every DOF is
-    measured, else 'dynamic' (iterated with the update; above the dense limit 'serep'; the
-    'ml' refinement itself needs no expansion, but starts best from there). ``initial``
+    measured, else 'dynamic' (iterated with the update; above the dense limit 'serep'). The
+    'ml' refinement itself needs no expansion: cold on a DOF subset it starts from the one-shot
+    SEREP answer, and from the iterated one only when that does not fit, converge or is not
+    determined by the data alone. ``initial``
     ({label: value}, labels like 'e4.alpha') warm-starts it, e.g. from the previous estimate's
     answer: a monitored state changes slowly, so the refinement starts there (on a DOF subset
     after a one-shot SEREP solve for the diagnostics) and the CMCM start is taken only if that
