@@ -17,8 +17,9 @@ each name is loaded from its package on first use, so ``import shm`` stays cheap
 shm solves many small dense problems (30–1000 unknowns), for which multi-threaded BLAS costs far
 more in thread hand-off than it gains: on a loaded 2-core machine one joint-expansion evaluation
 of the paper beam took 10.8 ms with BLAS threads and 0.27 ms without. So BLAS runs with
-``SHM_BLAS_THREADS`` threads (default 1): through the environment when numpy is not loaded yet,
-through threadpoolctl when it is.
+``SHM_BLAS_THREADS`` threads (default 1): through the environment for every BLAS loaded after
+``import shm`` (numpy's, and scipy's own, loaded with scipy.linalg), through threadpoolctl for
+those loaded before.
 """
 
 import importlib
@@ -26,10 +27,9 @@ import os
 import sys
 
 _THREADS = os.environ.get("SHM_BLAS_THREADS", "1")
-if "numpy" not in sys.modules:
-    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(_var, _THREADS)
-else:
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, _THREADS)  # BLAS libraries loaded from now on (scipy's own)
+if "numpy" in sys.modules:  # and those loaded already
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=int(_THREADS), user_api="blas")

@@ -87,6 +87,7 @@ class ParameterizedModel:
             self.stack = (np.stack([stacks[f][k] for f, k in self.index]) if entries
                           else np.zeros((0, model.ndof, model.ndof)))
         self.twins = {} if self.dense else proportional_twins(model, entries)
+        self.order = None if self.dense else fill_order(model)
 
     def independent(self) -> np.ndarray:
         """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
@@ -235,7 +236,7 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
     def one(j: int) -> None:
         if not derivatives and lus[j] is not None and _chord_newton(K, C, M, modes, j, lus[j]):
             return
-        lus[j] = _newton(K, C, M, modes, j)
+        lus[j] = _newton(K, C, M, modes, j, pm.order)
         if derivatives:
             _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
 
@@ -246,21 +247,50 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
         modes.dlam, modes.dphi = dlam, dphi
 
 
-def _newton(K, C, M, modes: Modes, j: int):
-    """Newton steps on mode j's bordered matrix, in place; its last LU."""
+def _newton(K, C, M, modes: Modes, j: int, order: np.ndarray):
+    """Newton steps on mode j's bordered matrix, in place; its last LU (in ``order``)."""
     n = len(modes.phi)
     for _ in range(NEWTON_STEPS):
         lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
         Q = (K + lam * C + lam**2 * M).tocsc()
         dq = (C + 2 * lam * M) @ phi
         top = sp.hstack([Q, sp.csc_array(dq[:, None])])
-        lu = spl.splu(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]).tocsc())
+        lu = OrderedLU(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]), order)
         step = lu.solve(np.append(-(Q @ phi), 1.0 - v @ phi))
         modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
         if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
                abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
             return lu
     raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+
+
+def fill_order(model: Model) -> np.ndarray:
+    """A fill-reducing symmetric ordering for the bordered matrices of ``model``: minimum
+    degree on the pattern of K + C + M (SuperLU's MMD on A + Aᵀ, from a diagonally dominant
+    matrix of that pattern), the border's row and column last. On the 14,220-DOF frame the
+    factors hold 0.2 M entries where column AMD on the bordered matrix (its dense row and
+    column) leaves 0.5 M: the factorization 3× and each solve 1.2× faster."""
+    K, C, M = model.K, model.C, model.M
+    pattern = (abs(K) + abs(C) + abs(M)).tocsc()
+    pattern.data[:] = 1.0
+    pattern = pattern + (model.ndof + 1.0) * sp.identity(model.ndof, format="csc")
+    lu = spl.splu(pattern, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options=dict(SymmetricMode=True))
+    return np.append(np.argsort(lu.perm_c), model.ndof)
+
+
+class OrderedLU:
+    """Sparse LU of P A Pᵀ, P the symmetric ``order``, solving A x = b. Threshold pivoting
+    (0.1) keeps it stable where Q(λ) is singular at the eigenvalue (its last pivot ≈ 0: the
+    border's row takes over)."""
+
+    def __init__(self, A, order: np.ndarray):
+        self.order, self.inverse = order, np.argsort(order)
+        self.lu = spl.splu(sp.csc_array(A)[order][:, order].tocsc(), permc_spec="NATURAL",
+                           diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self.lu.solve(b[self.order])[self.inverse]
 
 
 def _mode_derivatives(pm, modes: Modes, j: int, lu, dlam: np.ndarray, dphi: np.ndarray) -> None:

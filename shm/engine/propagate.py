@@ -193,25 +193,30 @@ def fixed_shape_noise_covariance(products: tuple[np.ndarray, np.ndarray, np.ndar
     SEREP, Guyan: φ = T φ_m, ``transform`` T; None: every DOF measured), all modes at once.
 
     ``products``: ΦᵀK', ΦᵀC', ΦᵀM' (Nᵢ, ndof) of the fitted model. Per mode, the complex map
-    A = W Φᵀ Q(λ) T of the shape noise and g = W Φᵀ Q'(λ) φ · ∂λ/∂(f, ζ) of the eigenvalue
-    noise give the real factor F = [[Re A, −Im A, Re g], [Im A, Re A, Im g]] of the mode's
-    block FFᵀ (Re and Im of a shape entry each with variance σ²/2)."""
+    A = W Φᵀ Q(λ) T of the shape noise gives the block [[Re H, −Im H], [Im H, Re H]] with
+    H = A diag(σ²/2) Aᴴ, plus the eigenvalue terms."""
+    pk, pc, pm = products
     lam = measured.eigenvalues
-    P = np.stack(products)  # (3, Nᵢ, ndof)
-    ni, nj = P.shape[1], measured.n
+    ni, nj = pk.shape[0], measured.n
     w = np.asarray(weights).reshape(ni, nj).T  # (Nⱼ, Nᵢ)
-    powers = lam[:, None] ** np.arange(3)  # (Nⱼ, 3): Q(λ) = Σₖ λᵏ (ΦᵀK', ΦᵀC', ΦᵀM')ₖ
-    slope = np.stack([np.zeros(nj), np.ones(nj), 2 * lam], axis=1)  # Q'(λ)
-    dq = w * np.sum(slope.T[:, None, :] * (P @ shapes), axis=0).T  # W Φᵀ Q'(λ) φ, (Nⱼ, Nᵢ)
-    Pm = P @ transform if transform is not None else P[:, :, measured.dof_index]
-    A = (powers @ Pm.reshape(3, -1)).reshape(nj, ni, -1)
+    dq = w * ((pc @ shapes).T + 2 * lam[:, None] * (pm @ shapes).T)  # W Φᵀ(C + 2λM)φ
+    if transform is not None:
+        pk, pc, pm = pk @ transform, pc @ transform, pm @ transform
+    else:
+        pk, pc, pm = (a[:, measured.dof_index] for a in (pk, pc, pm))
+    A = pk + lam[:, None, None] * pc + (lam**2)[:, None, None] * pm
     A *= w[:, :, None] * (noise.std_shape.T / np.sqrt(2))[:, None, :]  # (Nⱼ, Nᵢ, m)
-    d = eigenvalue_derivatives(lam) * np.stack([noise.std_frequency_hz,
-                                                noise.std_damping_ratio], axis=1)
+    H = A @ A.conj().transpose(0, 2, 1)  # shapes
+    d = eigenvalue_derivatives(lam)
+    d[:, 0] *= noise.std_frequency_hz
+    d[:, 1] *= noise.std_damping_ratio
     g = dq[:, :, None] * d[:, None, :]  # (Nⱼ, Nᵢ, 2)
-    F = np.concatenate([np.concatenate([A.real, -A.imag, g.real], axis=2),
-                        np.concatenate([A.imag, A.real, g.imag], axis=2)], axis=1)
-    block = F @ F.transpose(0, 2, 1)  # (Nⱼ, 2Nᵢ, 2Nᵢ)
+    parts = np.concatenate([g.real, g.imag], axis=1)  # (Nⱼ, 2Nᵢ, 2)
+    block = parts @ parts.transpose(0, 2, 1)  # (Nⱼ, 2Nᵢ, 2Nᵢ): eigenvalue terms
+    block[:, :ni, :ni] += H.real
+    block[:, ni:, ni:] += H.real
+    block[:, :ni, ni:] -= H.imag
+    block[:, ni:, :ni] += H.imag
     S = np.zeros((2, ni, nj, 2, ni, nj))  # rows and columns: (re|im, i, j), as the equations
     j = np.arange(nj)
     S[:, :, j, :, :, j] = block.reshape(nj, 2, ni, 2, ni)
