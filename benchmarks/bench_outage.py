@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench_soak import shipped_config, start_service  # noqa: E402
 
-from shm.monitor.store import Store  # noqa: E402
+from shm.monitor.store import open_store  # noqa: E402
 from shm.simulate.estimates import Scenario, publish  # noqa: E402
 from shm.site.transport import free_port, loopback, open_session  # noqa: E402
 
@@ -35,7 +35,7 @@ from shm.site.transport import free_port, loopback, open_session  # noqa: E402
 def stored(path: Path) -> list[int]:
     if not path.exists():
         return []
-    return [s for s, _t in Store(path, readonly=True).keys("paper-beam")]
+    return [s for s, _t in open_store(path, readonly=True).keys("paper-beam")]
 
 
 def alive(session, key: str) -> bool:

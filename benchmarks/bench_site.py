@@ -38,7 +38,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from site_support import LAB, Router, client, make_certs, site_dict, wait_until  # noqa: E402
 
-from shm.monitor.store import Store  # noqa: E402
+from shm.monitor.store import open_store  # noqa: E402
 from shm.simulate.estimates import Scenario, publish  # noqa: E402
 
 
@@ -77,7 +77,7 @@ def missed(session, structure: str = "paper-beam") -> int:
 
 def _query(tmp: Path, ask, default: Any = 0) -> Any:
     try:
-        store = Store(tmp / "store.sqlite", readonly=True)
+        store = open_store(tmp / "store.sqlite", readonly=True)
     except Exception:
         return default
     try:

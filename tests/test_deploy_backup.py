@@ -11,7 +11,7 @@ import threading
 from monitor_support import query_state, running, service_config
 
 from shm.cli import main
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, publish
 from shm.site.transport import free_port
 
@@ -38,7 +38,7 @@ def test_backup_while_writing_then_restore(tmp_path, capsys):
         counts.append(db.execute("SELECT COUNT(*) FROM estimates").fetchone()[0])
         db.close()
     assert counts == sorted(counts) and counts[-1] <= 200
-    assert Store(final, readonly=True).count() == 200
+    assert open_store(final, readonly=True).count() == 200
 
     restored = tmp_path / "restored"
     restored.mkdir()

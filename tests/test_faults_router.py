@@ -17,7 +17,7 @@ import yaml
 from monitor_support import query_state, running
 from site_support import ROOT, Router, client, make_certs, site_config, wait_until
 
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, Simulator, publish
 from shm.site.service import Service
 
@@ -70,7 +70,7 @@ def _stream_through_outage(tmp, certs, count: int, recovery: bool, cache: int = 
             publisher.close()
         service.stop()
         router.stop()
-    result["stored"] = [s for s, _t in Store(tmp / "store.sqlite", readonly=True)
+    result["stored"] = [s for s, _t in open_store(tmp / "store.sqlite", readonly=True)
                         .keys("paper-beam")]
     return result
 

@@ -15,7 +15,7 @@ import pytest
 import yaml
 from site_support import LAB, ROOT, Router, client, make_certs, site_config, site_dict, wait_until
 
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, publish
 from shm.site.fleet import assign, owners_view
 from shm.site.service import Service
@@ -73,12 +73,12 @@ class Publishers:
             s.close()
 
 
-def _stored(tmp) -> dict[str, list[int]]:
-    store = Store(tmp / "store.sqlite", readonly=True)
+def _stored(tmp, location: str | None = None) -> dict[str, list[int]]:
+    store = open_store(location or tmp / "store.sqlite", readonly=True)
     try:
         return {s: sorted(q for q, _t in store.keys(s)) for s in STRUCTURES}
     finally:
-        store.db.close()
+        store.close()
 
 
 def _missing(tmp, *services: Service) -> str:
@@ -87,12 +87,12 @@ def _missing(tmp, *services: Service) -> str:
     return f"missing {missing}; missed {[x.misses.count for x in services]}"
 
 
-def _accepted(tmp) -> int:
-    store = Store(tmp / "store.sqlite", readonly=True)
+def _accepted(tmp, location: str | None = None) -> int:
+    store = open_store(location or tmp / "store.sqlite", readonly=True)
     try:
         return store.count()
     finally:
-        store.db.close()
+        store.close()
 
 
 def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stops(
@@ -128,13 +128,32 @@ def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stop
     assert state["fleet"] == {"member": "a", "owned": ["lab", "paper-beam"]}
 
 
-def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
+@pytest.fixture(scope="module")
+def postgres():
+    from pg_support import start
+
+    server = start()
+    yield server
+    server.stop()
+
+
+@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs, database,
+                                                                request):
+    """The take-over reads the killed member's detector state from the shared store: an SQLite
+    file on one machine, or a PostgreSQL database (what a site on several machines uses)."""
+    loc = str(tmp_path / "store.sqlite")
+    store: dict = {"path": loc, "synchronous": "normal"}
+    if database == "postgresql":
+        loc = request.getfixturevalue("postgres").database("fleet")
+        store = {"url": loc}
     router = Router(tmp_path, certs).start()
     path = tmp_path / "monitor.yaml"
     path.write_text(yaml.safe_dump(site_dict(tmp_path, router, STRUCTURES,
-                                             fleet={"settle": 0.5})))
+                                             fleet={"settle": 0.5}, store=store)))
     log = tmp_path / "b.log"
-    a = _member(tmp_path, router, "a")
+    a = Service(site_config(tmp_path, router, STRUCTURES, fleet={"member": "a", "settle": 0.5},
+                            store=store))
     b = pubs = dash = None
     try:
         with log.open("wb") as out:
@@ -147,10 +166,12 @@ def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
         assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
                           {"lab": ["a"], "paper-beam": ["b"]}, 40), log.read_text()
         pubs = Publishers(router).start()
-        assert wait_until(lambda: len(_stored(tmp_path)["paper-beam"]) >= 80, 30)
+        assert wait_until(lambda: len(_stored(tmp_path, loc)["paper-beam"]) >= 80, 30)
         b.send_signal(signal.SIGKILL)
         b.wait(10)
-        assert wait_until(lambda: _accepted(tmp_path) >= 2 * N, 60), _stored(tmp_path)
+        assert wait_until(lambda: _accepted(tmp_path, loc) >= 2 * N, 60), \
+            _stored(tmp_path, loc)
+        state = a.state("paper-beam")
     finally:
         if pubs is not None:
             pubs.close()
@@ -161,5 +182,6 @@ def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
             b.kill()
             b.wait()
         router.stop()
-    assert _stored(tmp_path) == {s: list(range(N)) for s in STRUCTURES}
+    assert _stored(tmp_path, loc) == {s: list(range(N)) for s in STRUCTURES}
     assert a.misses.count == 0
+    assert state["counters"]["accepted"] == N  # a continued b's counters from the store

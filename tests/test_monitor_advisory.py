@@ -18,7 +18,7 @@ from shm.monitor.config import config_from_dict
 from shm.monitor.offload import ProcessWorker
 from shm.monitor.pipeline import Accepted, Message, Pipeline
 from shm.monitor.stages import Monitored
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, Simulator, first_index_after, publish
 from shm.simulate.truth import Hidden
 from shm.site.service import Service
@@ -99,7 +99,7 @@ def test_a_loosening_clamp_is_advised_and_raises_no_stiffness_alarm(tmp_path):
     assert adv["attributed"]["alpha"]["e1"]["service_change"] < -0.25  # e1's false −37 %
     assert state["advisories"]["current"]["verdict"] == "explained"
     assert not state["active_alarms"]
-    store = Store(cfg.store, readonly=True)
+    store = open_store(cfg.store, readonly=True)
     try:
         (stored,) = store.advisories("paper-beam", published=True)
         assert stored["id"] == adv["id"] and stored["effects"] == adv["effects"]
@@ -124,7 +124,7 @@ def test_adopted_model_continues_detection_and_survives_a_restart(tmp_path):
     assert [(e["effect"], e["location"], e["dof"]) for e in adopted] == [
         ("support-spring", "n0", "rz")]
     assert state["estimates_charted"] > 20  # the charts re-learn on the augmented model
-    store = Store(cfg.store, readonly=True)
+    store = open_store(cfg.store, readonly=True)
     try:
         last = list(store.records("paper-beam"))[-1]
     finally:
@@ -147,7 +147,7 @@ def test_healthy_estimates_give_no_advisory(tmp_path):
     assert alerts == [] and advisories == []
     counters = state["advisories"]["counters"]
     assert counters["checks"] > 10 and counters.get("advisories", 0) == 0
-    store = Store(cfg.store, readonly=True)
+    store = open_store(cfg.store, readonly=True)
     try:
         diagnoses = store.advisories("paper-beam")
     finally:

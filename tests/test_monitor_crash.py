@@ -16,7 +16,7 @@ from pathlib import Path
 import yaml
 from monitor_support import Collector, column, query_state, rrd_entities, wait_token
 
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, Simulator
 from shm.site.transport import free_port, loopback, open_session
 
@@ -100,7 +100,7 @@ def test_kill_9_then_restart_loses_and_duplicates_nothing(tmp_path):
         for p in (first, second):
             if p is not None and p.poll() is None:
                 p.kill()
-    store = Store(tmp_path / "store.sqlite", readonly=True)
+    store = open_store(tmp_path / "store.sqlite", readonly=True)
     keys = store.keys("paper-beam")
     sequences = [s for s, _t in keys]
     assert len(sequences) == len(set(sequences)) == N  # nothing lost, nothing twice
@@ -130,7 +130,7 @@ def test_sigterm_flushes_store_and_recording(tmp_path):
         client.close()
         if proc.poll() is None:
             proc.kill()
-    assert Store(tmp_path / "store.sqlite", readonly=True).count() == 40
+    assert open_store(tmp_path / "store.sqlite", readonly=True).count() == 40
     assert not (tmp_path / "store.sqlite-wal").exists() or \
         (tmp_path / "store.sqlite-wal").stat().st_size == 0  # checkpointed on close
     rrd = next(tmp_path.glob("run-*.rrd"))

@@ -12,7 +12,7 @@ import yaml
 from monitor_support import query_state, wait_token
 
 from shm.monitor.config import config_from_dict
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, publish
 from shm.site.service import Service
 from shm.site.transport import free_port, loopback, open_session
@@ -68,7 +68,7 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
         session.close()
         if second is not None:
             second.stop()
-    store = Store(tmp_path / "store.sqlite", readonly=True)
+    store = open_store(tmp_path / "store.sqlite", readonly=True)
     stored = {s for s, _t in store.keys("paper-beam")}
     assert state["dropped"] == 0 and state["missed"] == 0
     assert stored == set(range(count))  # every estimate, once
@@ -123,7 +123,8 @@ def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
         wait_token(session, "shm/paper-beam/service", timeout=60)
         deadline = time.monotonic() + 120  # the store, not the state: while the backlog
         while time.monotonic() < deadline:  # floods in, state queries wait behind it
-            if len(Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")) >= count:
+            stored = open_store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")
+            if len(stored) >= count:
                 break
             time.sleep(1.0)
         state = query_state(session, "shm/paper-beam/state")
@@ -136,7 +137,7 @@ def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
         for p in (first, second):
             if p is not None and p.poll() is None:
                 p.kill()
-    keys = [s for s, _t in Store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")]
+    keys = [s for s, _t in open_store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")]
     assert sorted(keys) == list(range(count)), log.read_text()[-2000:]  # all, once
     assert state.get("dropped") == 0
     assert "Traceback" not in log.read_text()

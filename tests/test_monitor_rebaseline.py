@@ -12,7 +12,7 @@ import pytest
 from monitor_support import Collector, column, rrd_entities, running
 
 from shm.cli import main
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.estimates import Damage, Scenario, first_index_after, publish
 from shm.site.control import REBASELINE
 from shm.site.service import Service
@@ -68,7 +68,7 @@ def test_rebaseline_clears_alarms_learns_the_new_normal_and_still_detects(tmp_pa
     assert learned < onset <= min(a["sequence"] for a in raised) <= onset + 10
     assert not state["learning"]
 
-    store = Store(cfg.store, readonly=True)
+    store = open_store(cfg.store, readonly=True)
     try:
         (row,) = [v for v in store.advisories("paper-beam") if v["kind"] == "rebaseline"]
         assert row["kind"] == "rebaseline" and row["reason"] == "e4 bearing replaced"
@@ -106,7 +106,7 @@ def test_rebaseline_clears_alarms_learns_the_new_normal_and_still_detects(tmp_pa
 
 
 def state_time(cfg) -> str:
-    store = Store(cfg.store, readonly=True)
+    store = open_store(cfg.store, readonly=True)
     try:
         return store.latest("paper-beam")[0]
     finally:

@@ -19,7 +19,7 @@ from monitor_support import (
     wait_token,
 )
 
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.demo import demo_scenario, run_demo
 from shm.simulate.estimates import BAD_KINDS, Scenario, Simulator, first_index_after, publish
 from shm.site.transport import loopback, open_session
@@ -98,7 +98,7 @@ def test_history_rebuilds_the_same_series(demo, tmp_path):
     from shm.monitor.history import export_csv, rebuild_rrd
 
     _, tmp = demo
-    store = Store(tmp / "demo.sqlite", readonly=True)
+    store = open_store(tmp / "demo.sqlite", readonly=True)
     n = rebuild_rrd(store, str(tmp_path / "history.rrd"))
     csv = export_csv(store).splitlines()
     assert n == store.count() == len(csv) - 1

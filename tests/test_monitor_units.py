@@ -16,7 +16,7 @@ from shm.monitor.config import DetectionConfig, config_from_dict, load_config
 from shm.monitor.detect import Detector
 from shm.monitor.pipeline import Accepted, Duplicate, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored, Rejected, decode, pair, structure_of_key, validate
-from shm.monitor.store import Batch, Store
+from shm.monitor.store import Batch, open_store
 from shm.simulate.estimates import BAD_KINDS, Scenario, Simulator
 from shm.site.transport import HandOver
 
@@ -170,7 +170,7 @@ def test_pipeline_dedupes_within_a_batch(beam):
 # ----------------------------------------------------------------------------- store, queue
 
 def test_store_dedupes_and_keeps_state(tmp_path):
-    store = Store(tmp_path / "s.sqlite")
+    store = open_store(tmp_path / "s.sqlite")
     row = {"structure": "b", "sequence": 1, "time": "2027-01-01T00:00:00Z",
            "received": "r", "status": "updated", "reason": None, "record": {"x": 1},
            "payload": "{}", "alerts": []}
@@ -178,7 +178,7 @@ def test_store_dedupes_and_keeps_state(tmp_path):
     assert store.write(Batch([row]))[0] is None
     assert store.seen("b", 1, "2027-01-01T00:00:00Z") and store.count() == 1
     store.close()
-    again = Store(tmp_path / "s.sqlite")
+    again = open_store(tmp_path / "s.sqlite")
     assert again.state("b") == ({"used": 1}, {"accepted": 1})
 
 
@@ -225,7 +225,7 @@ def test_dof_subsets_use_the_configured_expansion():
 
 
 def test_store_retention_empties_old_payloads_and_keeps_the_last_rejections(tmp_path):
-    store = Store(tmp_path / "s.sqlite")
+    store = open_store(tmp_path / "s.sqlite")
     big = json.dumps({"modes": [[0.1] * 2000]})
     rows = [{"structure": "b", "sequence": k, "time": f"2026-01-01T00:00:{k:02d}Z",
              "received": f"2026-0{1 + k // 20}-01T00:00:00Z", "status": "updated",

@@ -107,6 +107,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from shm.monitor.store import redact
     from shm.site.service import run_forever
 
     cfg = load_monitor_config(args.config)
@@ -122,8 +123,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     def ready(service) -> None:
         print(f"shm run: watching {', '.join(service.structures)} on "
-              f"{cfg.key_prefix}/*/modal; store {cfg.store}; recording {service.rrd or '-'}",
-              file=sys.stderr, flush=True)
+              f"{cfg.key_prefix}/*/modal; store {redact(cfg.store)}; recording "
+              f"{service.rrd or '-'}", file=sys.stderr, flush=True)
 
     return run_forever(cfg, ready=ready)
 
@@ -218,13 +219,13 @@ def _demo_concealed(args: argparse.Namespace) -> int:
 
 def cmd_history(args: argparse.Namespace) -> int:
     from shm.monitor.history import export_csv, export_json, rebuild_rrd
-    from shm.monitor.store import Store
+    from shm.monitor.store import open_store
 
     cfg = load_monitor_config(args.config) if args.config else None
     path = args.store or (cfg.store if cfg else None)
     if not path:
         raise ShmError("give --store FILE or --config", "history")
-    store = Store(path, readonly=True)
+    store = open_store(path, readonly=True)
     try:
         if args.rrd:
             n = rebuild_rrd(store, args.rrd, cfg, args.structure)
@@ -237,5 +238,5 @@ def cmd_history(args: argparse.Namespace) -> int:
         else:
             sys.stdout.write(text)
     finally:
-        store.db.close()
+        store.close()
     return 0

@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from shm.errors import ShmError
+from shm.monitor.store import URL_SCHEMES, redact
 
 MODES = ("peer", "client", "router")
 EXPANSIONS = ("auto", "complete", "guyan", "serep", "dynamic")
@@ -307,7 +308,9 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         raise top.fail("structures", "must map at least one structure name to its settings")
     structures = {str(n): _structure(str(n), s, source, base, detection, advisories,
                                      temperature) for n, s in raw_structures.items()}
-    store = _Fields(top.raw("store"), "store", source, {"path", "synchronous", "retention"})
+    store = _Fields(top.raw("store"), "store", source,
+                    {"path", "url", "synchronous", "retention"})
+    location = _store_location(store, base)
     retention = _Fields(store.raw("retention"), "store.retention", source,
                         {"payload_days", "detail_days", "rejected_keep", "every_s"})
     queue = _Fields(top.raw("queue"), "queue", source, {"size", "policy", "spool", "spool_mb"})
@@ -315,7 +318,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         structures=structures,
         zenoh=_zenoh(top.raw("zenoh"), source, base, check_files),
         key_prefix=prefix,
-        store=_path(store.text("path", "monitor-store/monitor.sqlite"), base),
+        store=location,
         synchronous=store.text("synchronous", "full", SYNCHRONOUS),
         retention=Retention(
             payload_days=retention.number("payload_days", 90.0, lo=0, optional=True),
@@ -326,7 +329,7 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         queue_size=queue.number("size", 1024, lo=1, integer=True),
         queue_policy=queue.text("policy", "block", QUEUE_POLICIES),
         spool=_path(spool, base) if (spool := queue.text("spool", None, optional=True))
-        else None,
+        else _spool_beside(location, queue),
         spool_mb=queue.number("spool_mb", 1024.0, lo=1),
         recovery=_recovery(top.raw("recovery"), source),
         fleet=_fleet(top.raw("fleet"), source),
@@ -342,6 +345,29 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
 def _path(value: str, base: Path) -> str:
     p = Path(value)
     return os.path.normpath(p if p.is_absolute() else base / p)
+
+
+def _store_location(store: _Fields, base: Path) -> str:
+    """``store.url`` (``postgresql://user@host:port/db``: a site on several machines) or
+    ``store.path`` (an SQLite file, the default)."""
+    if store.has("url") and store.has("path"):
+        raise store.fail("url", "give either url (PostgreSQL) or path (SQLite), not both")
+    if store.has("url"):
+        url = store.text("url", None)
+        if not url.startswith(URL_SCHEMES):
+            raise store.fail("url", f"{redact(url)!r} is not a postgresql:// URL (an SQLite "
+                                    "file is store.path)")
+        return url
+    return _path(store.text("path", "monitor-store/monitor.sqlite"), base)
+
+
+def _spool_beside(location: str, queue: _Fields) -> None:
+    """No spool file given: beside an SQLite store (chosen at run time); a database URL has no
+    'beside'."""
+    if queue.text("policy", "block", QUEUE_POLICIES) == "spool" and location.startswith(
+            URL_SCHEMES):
+        raise queue.fail("spool", "give a spool file: the store is a database URL")
+    return None
 
 
 def _zenoh(obj: Any, source: str, base: Path, check_files: bool = True) -> ZenohConfig:

@@ -54,14 +54,9 @@ def export_csv(store: Store, structure: str | None = None) -> str:
 def export_json(store: Store, structure: str | None = None) -> str:
     out = {"estimates": list(store.records(structure)), "alerts": store.alerts(structure),
            "rejected": store.rejected(structure)}
-    if _has_table(store, "advisories"):  # stores written before advisories have none
+    if store.has_table("advisories"):  # stores written before advisories have none
         out["advisories"] = store.advisories(structure)
     return json.dumps(out, indent=1)
-
-
-def _has_table(store: Store, name: str) -> bool:
-    return store.db.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?",
-                            (name,)).fetchone() is not None
 
 
 def structures_for(store: Store, cfg: MonitorConfig | None) -> dict[str, Monitored]:
@@ -114,6 +109,6 @@ def rebuild_rrd(store: Store, path: str, cfg: MonitorConfig | None = None,
                for r in store.records(structure) if r["structure"] in structures)
     counts = {s: count_points(store, s) for s in structures}
     published = [v for v in (store.advisories(structure, published=True)
-                             if _has_table(store, "advisories") else [])
+                             if store.has_table("advisories") else [])
                  if v["structure"] in structures]
     return rebuild(structures, records, path, counts, advisories=published)

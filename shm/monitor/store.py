@@ -1,17 +1,24 @@
-"""Durable history in SQLite (WAL): accepted estimates with their results, alarms, rejections
-and each structure's detector state, written in one transaction per batch *before* anything of
-that batch is published.
+"""Durable history: accepted estimates with their results, alarms, rejections and each
+structure's detector state, written in one transaction per batch *before* anything of that
+batch is published — in SQLite (WAL; the embedded default, one machine, nothing to set up) or
+PostgreSQL (``postgresql://…``: a site on several machines), behind one interface.
 
-An estimate is identified by (structure, sequence, time); a second copy is a duplicate and is
-neither stored nor charted again. The detector state is saved in the same transaction as the
-estimates that produced it, so a restart after kill -9 continues exactly where the last commit
-left off.
+An estimate is identified by (structure, sequence, time); a second copy is a duplicate, refused
+by that unique key inside the insert (not by a read-then-write race between members) and neither
+stored nor charted again. The detector state is saved in the same transaction as the estimates
+that produced it, so a restart after kill -9 — or another member taking the structure over —
+continues exactly where the last commit left off.
+
+The schema is versioned: the plain SQL files in ``migrations/<dialect>/`` are applied in order,
+each recorded in ``schema_migrations`` (one member at a time: an advisory lock in PostgreSQL, an
+immediate transaction in SQLite).
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import re
 import sqlite3
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -22,58 +29,9 @@ from typing import Any
 from shm.errors import ShmError
 from shm.estimates import format_time
 
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS estimates (
-    id INTEGER PRIMARY KEY,
-    structure TEXT NOT NULL,
-    sequence INTEGER NOT NULL,
-    time TEXT NOT NULL,
-    received TEXT NOT NULL,
-    status TEXT NOT NULL,
-    reason TEXT,
-    record TEXT NOT NULL,
-    payload TEXT NOT NULL,
-    UNIQUE (structure, sequence, time)
-);
-CREATE INDEX IF NOT EXISTS estimates_by_time ON estimates (structure, time);
-CREATE TABLE IF NOT EXISTS alerts (
-    id INTEGER PRIMARY KEY,
-    estimate_id INTEGER REFERENCES estimates (id),
-    structure TEXT NOT NULL,
-    element TEXT NOT NULL,
-    parameter TEXT NOT NULL,
-    kind TEXT NOT NULL,
-    severity TEXT NOT NULL,
-    state TEXT NOT NULL,
-    time TEXT NOT NULL,
-    sequence INTEGER NOT NULL,
-    alert TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS rejected (
-    id INTEGER PRIMARY KEY,
-    structure TEXT,
-    key TEXT NOT NULL,
-    received TEXT NOT NULL,
-    reason TEXT NOT NULL,
-    size INTEGER NOT NULL
-);
-CREATE TABLE IF NOT EXISTS advisories (
-    id INTEGER PRIMARY KEY,
-    structure TEXT NOT NULL,
-    kind TEXT NOT NULL,
-    verdict TEXT,
-    time TEXT,
-    first_sequence INTEGER,
-    last_sequence INTEGER,
-    published INTEGER NOT NULL,
-    advisory TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS state (
-    structure TEXT PRIMARY KEY,
-    detector TEXT,
-    counters TEXT NOT NULL
-);
-"""
+MIGRATIONS = Path(__file__).with_name("migrations")
+TABLES = ("estimates", "alerts", "rejected", "advisories", "state")  # in dependency order
+URL_SCHEMES = ("postgresql://", "postgres://")
 MAX_REASON = 500
 
 
@@ -95,10 +53,246 @@ class Batch:
 
 
 class Store:
-    """The service's SQLite database (one writer: the worker thread that opened it)."""
+    """The service's history (one writer per structure: the worker thread that opened it).
+
+    Written once over a DB-API connection; :class:`SqliteStore` and :class:`PostgresStore` add
+    the few statements the dialects spell differently. Open one with :func:`open_store`."""
+
+    dialect = ""
+    db: Any
+    location = ""
+
+    def _x(self, sql: str, args: tuple | list = ()) -> Any:
+        """Execute ``sql`` written with ``?`` placeholders."""
+        return self.db.execute(sql, args)
+
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[None]:
+        with self.db:
+            yield
+
+    def _migrate(self) -> list[str]:
+        """Apply the dialect's migrations not yet recorded; their names."""
+        applied = []
+        with self._transaction():
+            self._lock()
+            self._x("CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY KEY, "
+                    "name TEXT NOT NULL, applied TEXT NOT NULL)")
+            done = {int(v) for (v,) in self._x("SELECT version FROM schema_migrations")}
+            for path in sorted((MIGRATIONS / self.dialect).glob("[0-9]*.sql")):
+                version = int(path.name.split("_", 1)[0])
+                if version in done:
+                    continue
+                for statement in _statements(path.read_text()):
+                    self._x(statement)
+                self._x("INSERT INTO schema_migrations (version, name, applied) VALUES (?,?,?)",
+                        (version, path.stem, format_time(datetime.now(UTC))))
+                applied.append(path.stem)
+        return applied
+
+    def _lock(self) -> None:
+        """Serialize migrations between members (inside the migration's transaction)."""
+
+    def migrations(self) -> list[str]:
+        """The applied migrations, in order."""
+        return [n for (n,) in self._x("SELECT name FROM schema_migrations ORDER BY version")]
+
+    def has_table(self, name: str) -> bool:
+        raise NotImplementedError
+
+    # -- writing --------------------------------------------------------------------------
+
+    def seen(self, structure: str, sequence: int, time: str) -> bool:
+        row = self._x("SELECT 1 FROM estimates WHERE structure=? AND sequence=? AND "
+                              "time=?", (structure, sequence, time)).fetchone()
+        return row is not None
+
+    def time_of(self, structure: str, sequence: int) -> str | None:
+        """The time of the stored estimate with this sequence (the first), or None."""
+        row = self._x("SELECT time FROM estimates WHERE structure=? AND sequence=? "
+                              "ORDER BY id LIMIT 1", (structure, sequence)).fetchone()
+        return None if row is None else row[0]
+
+    def prune(self, payload_days: float | None, rejected_keep: int | None,
+              now: datetime | None = None, detail_days: float | None = None
+              ) -> dict[str, int]:
+        """Retention: raw payloads received more than ``payload_days`` ago are emptied, the
+        per-estimate details of results older than ``detail_days`` (``charts``: the detector's
+        values, ``fit``: per-mode fit quality) are dropped — α, γ, their std, the fit test,
+        pairing and alarms stay forever —, only the last ``rejected_keep`` rejections are kept
+        (the counters keep counting); freed space is returned (SQLite: incremental vacuum, the
+        WAL truncated). None keeps everything."""
+        out = {"payloads": 0, "rejected": 0, "details": 0}
+        now = now or datetime.now(UTC)
+        with self._transaction():
+            if payload_days is not None:
+                cutoff = now - timedelta(days=payload_days)
+                out["payloads"] = self._x(
+                    "UPDATE estimates SET payload='' WHERE payload!='' AND received<?",
+                    (format_time(cutoff),)).rowcount
+            if detail_days is not None:
+                cutoff = now - timedelta(days=detail_days)
+                out["details"] = self._x(self.DROP_DETAILS, (format_time(cutoff),)).rowcount
+            if rejected_keep is not None:
+                top = self._x("SELECT max(id) FROM rejected").fetchone()[0] or 0
+                out["rejected"] = self._x("DELETE FROM rejected WHERE id<=?",
+                                                  (top - rejected_keep,)).rowcount
+        if any(out.values()):
+            self._compact()
+        return out
+
+    DROP_DETAILS = ""  # UPDATE … SET record = record without charts and fit WHERE received < ?
+
+    def _compact(self) -> None:
+        """Return freed space after a prune (PostgreSQL: its autovacuum does)."""
+
+    def size(self) -> int:
+        raise NotImplementedError
+
+    def write(self, batch: Batch) -> list[int | None]:
+        """Commit a batch atomically; the row id of each estimate (None: already stored)."""
+        ids: list[int | None] = []
+        with self._transaction():
+            for e in batch.estimates:
+                row = self._x(
+                    "INSERT INTO estimates (structure, sequence, time, received, status, "
+                    "reason, record, payload) VALUES (?,?,?,?,?,?,?,?) ON CONFLICT (structure, "
+                    "sequence, time) DO NOTHING RETURNING id",
+                    (e["structure"], e["sequence"], e["time"], e["received"], e["status"],
+                     e["reason"], json.dumps(e["record"]), e["payload"])).fetchone()
+                rowid = None if row is None else int(row[0])
+                ids.append(rowid)
+                if rowid is None:
+                    continue
+                for a in e.get("alerts", []):
+                    self._alert(rowid, a)
+            for a in batch.alerts:
+                row = self._x("SELECT id FROM estimates WHERE structure=? AND "
+                                      "sequence=? AND time=?",
+                                      (a["structure"], a["sequence"], a["time"])).fetchone()
+                self._alert(row[0] if row else None, a)
+            for v in batch.advisories:
+                seq = v.get("sequence") or [None, None]
+                self._x(
+                    "INSERT INTO advisories (structure, kind, verdict, time, first_sequence, "
+                    "last_sequence, published, advisory) VALUES (?,?,?,?,?,?,?,?)",
+                    (v["structure"], v.get("kind", "advisory"), v.get("verdict"), v.get("time"),
+                     seq[0], seq[-1], int(bool(v.get("publish"))), json.dumps(v)))
+            for r in batch.rejected:
+                self._x("INSERT INTO rejected (structure, key, received, reason, size) "
+                        "VALUES (?,?,?,?,?)", (r["structure"], r["key"][:MAX_REASON],
+                                               r["received"], r["reason"][:MAX_REASON],
+                                               r["size"]))
+            for structure, (detector, counters) in batch.states.items():
+                self._x(
+                    "INSERT INTO state (structure, detector, counters) VALUES (?,?,?) "
+                    "ON CONFLICT (structure) DO UPDATE SET detector=excluded.detector, "
+                    "counters=excluded.counters",
+                    (structure, None if detector is None else json.dumps(detector),
+                     json.dumps(counters)))
+        return ids
+
+    def _alert(self, estimate_id: int | None, a: dict[str, Any]) -> None:
+        self._x(
+            "INSERT INTO alerts (estimate_id, structure, element, parameter, kind, "
+            "severity, state, time, sequence, alert) VALUES (?,?,?,?,?,?,?,?,?,?)",
+            (estimate_id, a["structure"], a["element"], a["parameter"], a["kind"],
+             a["severity"], a["state"], a["time"], a["sequence"], json.dumps(a)))
+
+    def close(self) -> None:
+        self.db.close()
+
+    # -- reading --------------------------------------------------------------------------
+
+    def state(self, structure: str) -> tuple[dict | None, dict]:
+        row = self._x("SELECT detector, counters FROM state WHERE structure=?",
+                              (structure,)).fetchone()
+        if row is None:
+            return None, {}
+        return (None if row[0] is None else json.loads(row[0])), json.loads(row[1])
+
+    def structures(self) -> list[str]:
+        return [r[0] for r in self._x(
+            "SELECT DISTINCT structure FROM estimates ORDER BY structure")]
+
+    def records(self, structure: str | None = None) -> Iterator[dict[str, Any]]:
+        """Stored result records in measurement-time order (then arrival order)."""
+        sql = "SELECT record FROM estimates"
+        args: tuple = ()
+        if structure:
+            sql, args = sql + " WHERE structure=?", (structure,)
+        for (rec,) in self._x(sql + " ORDER BY structure, time, id", args):
+            yield json.loads(rec)
+
+    def latest(self, structure: str) -> tuple[str, int] | None:
+        """(time, sequence) of the structure's latest estimate in measurement time."""
+        row = self._x("SELECT time, sequence FROM estimates WHERE structure=? "
+                              "ORDER BY time DESC, id DESC LIMIT 1", (structure,)).fetchone()
+        return None if row is None else (row[0], int(row[1]))
+
+    def alerts(self, structure: str | None = None) -> list[dict[str, Any]]:
+        sql = "SELECT alert FROM alerts"
+        args: tuple = ()
+        if structure:
+            sql, args = sql + " WHERE structure=?", (structure,)
+        return [json.loads(a) for (a,) in self._x(sql + " ORDER BY time, id", args)]
+
+    def advisories(self, structure: str | None = None, published: bool | None = None
+                   ) -> list[dict[str, Any]]:
+        """Recorded diagnoses and advisories in order (``published``: only those, or not)."""
+        sql, args = "SELECT advisory FROM advisories WHERE 1=1", []
+        if structure:
+            sql, args = sql + " AND structure=?", [structure]
+        if published is not None:
+            sql, args = sql + " AND published=?", args + [int(published)]
+        return [json.loads(a) for (a,) in self._x(sql + " ORDER BY id", args)]
+
+    def rejected(self, structure: str | None = None) -> list[dict[str, Any]]:
+        sql = "SELECT structure, key, received, reason, size FROM rejected"
+        args: tuple = ()
+        if structure:
+            sql, args = sql + " WHERE structure=?", (structure,)
+        cols = ("structure", "key", "received", "reason", "size")
+        return [dict(zip(cols, r, strict=True)) for r in self._x(sql + " ORDER BY id",
+                                                                         args)]
+
+    def count(self, structure: str | None = None) -> int:
+        if structure:
+            return self._x("SELECT COUNT(*) FROM estimates WHERE structure=?",
+                                   (structure,)).fetchone()[0]
+        return self._x("SELECT COUNT(*) FROM estimates").fetchone()[0]
+
+    def payloads(self, structure: str, first: int, last: int) -> list[str]:
+        """The received estimates with sequences ``first``…``last``, in order."""
+        return [p for (p,) in self._x(
+            "SELECT payload FROM estimates WHERE structure=? AND sequence BETWEEN ? AND ? "
+            "ORDER BY sequence, id", (structure, first, last))]
+
+    def keys(self, structure: str) -> list[tuple[int, str]]:
+        """(sequence, time) of every stored estimate of ``structure``."""
+        return [(s, t) for s, t in self._x(
+            "SELECT sequence, time FROM estimates WHERE structure=? ORDER BY id", (structure,))]
+
+
+
+
+def _statements(text: str) -> list[str]:
+    """The statements of a migration file (``;`` at a line's end ends one; ``--`` comments)."""
+    text = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("--"))
+    return [s.strip() for s in re.split(r";\s*\n", text + "\n") if s.strip()]
+
+
+class SqliteStore(Store):
+    """SQLite in WAL mode: the embedded default (members on one machine share the file)."""
+
+    dialect = "sqlite"
+    DROP_DETAILS = ("UPDATE estimates SET record=json_remove(record, '$.charts', '$.fit') "
+                    "WHERE received<? AND (json_type(record, '$.charts') IS NOT NULL OR "
+                    "json_type(record, '$.fit') IS NOT NULL)")
 
     def __init__(self, path: str | Path, synchronous: str = "full", readonly: bool = False):
         self.path = Path(path)
+        self.location = str(path)
         try:
             if readonly:
                 if not self.path.is_file():
@@ -114,209 +308,160 @@ class Store:
                     self.db.execute("PRAGMA auto_vacuum=INCREMENTAL")
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute(f"PRAGMA synchronous={synchronous.upper()}")
-                self.db.executescript(SCHEMA)
+                self._migrate()
         except sqlite3.Error as exc:
             raise ShmError(f"cannot open the store ({exc})", str(path)) from None
 
-    # -- writing --------------------------------------------------------------------------
+    def _lock(self) -> None:
+        if not self.db.in_transaction:
+            self.db.execute("BEGIN IMMEDIATE")
 
-    def seen(self, structure: str, sequence: int, time: str) -> bool:
-        row = self.db.execute("SELECT 1 FROM estimates WHERE structure=? AND sequence=? AND "
-                              "time=?", (structure, sequence, time)).fetchone()
-        return row is not None
+    def has_table(self, name: str) -> bool:
+        return self._x("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?",
+                       (name,)).fetchone() is not None
 
-    def time_of(self, structure: str, sequence: int) -> str | None:
-        """The time of the stored estimate with this sequence (the first), or None."""
-        row = self.db.execute("SELECT time FROM estimates WHERE structure=? AND sequence=? "
-                              "ORDER BY id LIMIT 1", (structure, sequence)).fetchone()
-        return None if row is None else row[0]
-
-    def prune(self, payload_days: float | None, rejected_keep: int | None,
-              now: datetime | None = None, detail_days: float | None = None
-              ) -> dict[str, int]:
-        """Retention: raw payloads received more than ``payload_days`` ago are emptied, the
-        per-estimate details of results older than ``detail_days`` (``charts``: the detector's
-        values, ``fit``: per-mode fit quality) are dropped — α, γ, their std, the fit test,
-        pairing and alarms stay forever —, only the last ``rejected_keep`` rejections are kept
-        (the counters keep counting); freed pages are returned (incremental vacuum) and the
-        WAL truncated. None keeps everything."""
-        out = {"payloads": 0, "rejected": 0, "details": 0}
-        now = now or datetime.now(UTC)
-        with self.db:
-            if payload_days is not None:
-                cutoff = now - timedelta(days=payload_days)
-                out["payloads"] = self.db.execute(
-                    "UPDATE estimates SET payload='' WHERE payload!='' AND received<?",
-                    (format_time(cutoff),)).rowcount
-            if detail_days is not None:
-                cutoff = now - timedelta(days=detail_days)
-                out["details"] = self.db.execute(
-                    "UPDATE estimates SET record=json_remove(record, '$.charts', '$.fit') "
-                    "WHERE received<? AND (json_type(record, '$.charts') IS NOT NULL OR "
-                    "json_type(record, '$.fit') IS NOT NULL)", (format_time(cutoff),)).rowcount
-            if rejected_keep is not None:
-                top = self.db.execute("SELECT max(id) FROM rejected").fetchone()[0] or 0
-                out["rejected"] = self.db.execute("DELETE FROM rejected WHERE id<=?",
-                                                  (top - rejected_keep,)).rowcount
-        if any(out.values()):
-            self.db.execute("PRAGMA incremental_vacuum")
-            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-        return out
+    def _compact(self) -> None:
+        self._x("PRAGMA incremental_vacuum")
+        self._x("PRAGMA wal_checkpoint(TRUNCATE)")
 
     def size(self) -> int:
         """Bytes on disk: the database and its WAL."""
         return sum(p.stat().st_size for p in (self.path, Path(f"{self.path}-wal"))
                    if p.exists())
 
-    def write(self, batch: Batch) -> list[int | None]:
-        """Commit a batch atomically; the row id of each estimate (None: already stored)."""
-        ids: list[int | None] = []
-        with self.db:
-            for e in batch.estimates:
-                cur = self.db.execute(
-                    "INSERT OR IGNORE INTO estimates (structure, sequence, time, received, "
-                    "status, reason, record, payload) VALUES (?,?,?,?,?,?,?,?)",
-                    (e["structure"], e["sequence"], e["time"], e["received"], e["status"],
-                     e["reason"], json.dumps(e["record"]), e["payload"]))
-                rowid = cur.lastrowid if cur.rowcount else None
-                ids.append(rowid)
-                if rowid is None:
-                    continue
-                for a in e.get("alerts", []):
-                    self._alert(rowid, a)
-            for a in batch.alerts:
-                row = self.db.execute("SELECT id FROM estimates WHERE structure=? AND "
-                                      "sequence=? AND time=?",
-                                      (a["structure"], a["sequence"], a["time"])).fetchone()
-                self._alert(row[0] if row else None, a)
-            for v in batch.advisories:
-                seq = v.get("sequence") or [None, None]
-                self.db.execute(
-                    "INSERT INTO advisories (structure, kind, verdict, time, first_sequence, "
-                    "last_sequence, published, advisory) VALUES (?,?,?,?,?,?,?,?)",
-                    (v["structure"], v.get("kind", "advisory"), v.get("verdict"), v.get("time"),
-                     seq[0], seq[-1], int(bool(v.get("publish"))), json.dumps(v)))
-            self.db.executemany(
-                "INSERT INTO rejected (structure, key, received, reason, size) "
-                "VALUES (?,?,?,?,?)",
-                [(r["structure"], r["key"][:MAX_REASON], r["received"],
-                  r["reason"][:MAX_REASON], r["size"]) for r in batch.rejected])
-            for structure, (detector, counters) in batch.states.items():
-                self.db.execute(
-                    "INSERT INTO state (structure, detector, counters) VALUES (?,?,?) "
-                    "ON CONFLICT (structure) DO UPDATE SET detector=excluded.detector, "
-                    "counters=excluded.counters",
-                    (structure, None if detector is None else json.dumps(detector),
-                     json.dumps(counters)))
-        return ids
-
-    def _alert(self, estimate_id: int | None, a: dict[str, Any]) -> None:
-        self.db.execute(
-            "INSERT INTO alerts (estimate_id, structure, element, parameter, kind, "
-            "severity, state, time, sequence, alert) VALUES (?,?,?,?,?,?,?,?,?,?)",
-            (estimate_id, a["structure"], a["element"], a["parameter"], a["kind"],
-             a["severity"], a["state"], a["time"], a["sequence"], json.dumps(a)))
-
     def close(self) -> None:
         """Checkpoint the WAL into the database file and close."""
         with contextlib.suppress(sqlite3.Error):
-            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            self._x("PRAGMA wal_checkpoint(TRUNCATE)")
         self.db.close()
 
-    # -- reading --------------------------------------------------------------------------
 
-    def state(self, structure: str) -> tuple[dict | None, dict]:
-        row = self.db.execute("SELECT detector, counters FROM state WHERE structure=?",
-                              (structure,)).fetchone()
-        if row is None:
-            return None, {}
-        return (None if row[0] is None else json.loads(row[0])), json.loads(row[1])
+class PostgresStore(Store):
+    """PostgreSQL through psycopg 3: the store of a site on several machines."""
 
-    def structures(self) -> list[str]:
-        return [r[0] for r in self.db.execute(
-            "SELECT DISTINCT structure FROM estimates ORDER BY structure")]
+    dialect = "postgresql"
+    DROP_DETAILS = ("UPDATE estimates SET record=((record::jsonb) - 'charts' - 'fit')::text "
+                    "WHERE received<? AND jsonb_exists_any(record::jsonb, "
+                    "array['charts', 'fit'])")
+    LOCK = 7447_0001  # pg_advisory_xact_lock key of the migrations
 
-    def records(self, structure: str | None = None) -> Iterator[dict[str, Any]]:
-        """Stored result records in measurement-time order (then arrival order)."""
-        sql = "SELECT record FROM estimates"
-        args: tuple = ()
-        if structure:
-            sql, args = sql + " WHERE structure=?", (structure,)
-        for (rec,) in self.db.execute(sql + " ORDER BY structure, time, id", args):
-            yield json.loads(rec)
+    def __init__(self, url: str, readonly: bool = False, connect_timeout: float = 10.0):
+        self.location = redact(url)
+        try:
+            import psycopg
+        except ImportError:
+            raise ShmError("the PostgreSQL store needs psycopg 3: pip install "
+                           "'shm[postgresql]'", self.location) from None
+        self._errors = (psycopg.Error,)
+        try:
+            self.db = psycopg.connect(url, autocommit=True,
+                                      connect_timeout=max(1, int(connect_timeout)))
+            if readonly:
+                self.db.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
+            else:
+                self._migrate()
+        except psycopg.Error as exc:
+            raise ShmError(f"cannot open the store ({_first_line(exc)})", self.location) \
+                from None
 
-    def latest(self, structure: str) -> tuple[str, int] | None:
-        """(time, sequence) of the structure's latest estimate in measurement time."""
-        row = self.db.execute("SELECT time, sequence FROM estimates WHERE structure=? "
-                              "ORDER BY time DESC, id DESC LIMIT 1", (structure,)).fetchone()
-        return None if row is None else (row[0], int(row[1]))
+    def _x(self, sql: str, args: tuple | list = ()) -> Any:
+        return self.db.execute(sql.replace("?", "%s"), args)
 
-    def alerts(self, structure: str | None = None) -> list[dict[str, Any]]:
-        sql = "SELECT alert FROM alerts"
-        args: tuple = ()
-        if structure:
-            sql, args = sql + " WHERE structure=?", (structure,)
-        return [json.loads(a) for (a,) in self.db.execute(sql + " ORDER BY time, id", args)]
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[None]:
+        with self.db.transaction():
+            yield
 
-    def advisories(self, structure: str | None = None, published: bool | None = None
-                   ) -> list[dict[str, Any]]:
-        """Recorded diagnoses and advisories in order (``published``: only those, or not)."""
-        sql, args = "SELECT advisory FROM advisories WHERE 1=1", []
-        if structure:
-            sql, args = sql + " AND structure=?", [structure]
-        if published is not None:
-            sql, args = sql + " AND published=?", args + [int(published)]
-        return [json.loads(a) for (a,) in self.db.execute(sql + " ORDER BY id", args)]
+    def _lock(self) -> None:
+        self.db.execute("SELECT pg_advisory_xact_lock(%s)", (self.LOCK,))
 
-    def rejected(self, structure: str | None = None) -> list[dict[str, Any]]:
-        sql = "SELECT structure, key, received, reason, size FROM rejected"
-        args: tuple = ()
-        if structure:
-            sql, args = sql + " WHERE structure=?", (structure,)
-        cols = ("structure", "key", "received", "reason", "size")
-        return [dict(zip(cols, r, strict=True)) for r in self.db.execute(sql + " ORDER BY id",
-                                                                         args)]
+    def has_table(self, name: str) -> bool:
+        return self._x("SELECT to_regclass(?) IS NOT NULL", (name,)).fetchone()[0]
 
-    def count(self, structure: str | None = None) -> int:
-        if structure:
-            return self.db.execute("SELECT COUNT(*) FROM estimates WHERE structure=?",
-                                   (structure,)).fetchone()[0]
-        return self.db.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
+    def size(self) -> int:
+        """Bytes of the database on the server."""
+        return int(self._x("SELECT pg_database_size(current_database())").fetchone()[0])
 
-    def payloads(self, structure: str, first: int, last: int) -> list[str]:
-        """The received estimates with sequences ``first``…``last``, in order."""
-        return [p for (p,) in self.db.execute(
-            "SELECT payload FROM estimates WHERE structure=? AND sequence BETWEEN ? AND ? "
-            "ORDER BY sequence, id", (structure, first, last))]
 
-    def keys(self, structure: str) -> list[tuple[int, str]]:
-        """(sequence, time) of every stored estimate of ``structure``."""
-        return [(s, t) for s, t in self.db.execute(
-            "SELECT sequence, time FROM estimates WHERE structure=? ORDER BY id", (structure,))]
+def is_url(location: str | Path) -> bool:
+    return str(location).startswith(URL_SCHEMES)
+
+
+def redact(url: str) -> str:
+    """A database URL without its password (for logs and errors)."""
+    return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
+
+
+def _first_line(exc: Exception) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def open_store(location: str | Path, synchronous: str = "full", readonly: bool = False
+               ) -> Store:
+    """The store at ``location``: a ``postgresql://user@host:port/db`` URL, else an SQLite
+    file."""
+    if is_url(location):
+        return PostgresStore(str(location), readonly)
+    return SqliteStore(location, synchronous, readonly)
 
 
 def backup(source: str | Path, target: str | Path) -> int:
-    """Copy a store, live or not, with SQLite's online backup API (consistent while the service
-    writes; the WAL included), check the copy and move it into place. Returns its estimates."""
-    source, target = Path(source), Path(target)
-    if not source.is_file():
-        raise ShmError("no such store file", str(source))
+    """Copy a store, live or not, into the SQLite file ``target``: an SQLite store with SQLite's
+    online backup API (consistent while the service writes; the WAL included), a PostgreSQL
+    store table by table in one repeatable-read snapshot. The copy is checked, then moved into
+    place. Returns its estimates."""
+    target = Path(target)
     partial = target.with_name(target.name + ".partial")
     partial.unlink(missing_ok=True)
     try:
-        src = sqlite3.connect(source, timeout=30)
+        if is_url(source):
+            _copy_postgres(str(source), partial)
+        else:
+            _copy_sqlite(Path(source), partial)
         dst = sqlite3.connect(partial)
         try:
-            src.backup(dst)  # one step: a WAL reader never blocks the writer
             check = dst.execute("PRAGMA integrity_check").fetchone()[0]
             if check != "ok":
                 raise ShmError(f"the copy fails its integrity check ({check})", str(target))
             count = dst.execute("SELECT COUNT(*) FROM estimates").fetchone()[0]
         finally:
             dst.close()
-            src.close()
     except sqlite3.Error as exc:
         partial.unlink(missing_ok=True)
         raise ShmError(f"backup failed ({exc})", str(source)) from None
+    except ShmError:
+        partial.unlink(missing_ok=True)
+        raise
     partial.replace(target)
     return count
+
+
+def _copy_sqlite(source: Path, target: Path) -> None:
+    if not source.is_file():
+        raise ShmError("no such store file", str(source))
+    src, dst = sqlite3.connect(source, timeout=30), sqlite3.connect(target)
+    try:
+        src.backup(dst)  # one step: a WAL reader never blocks the writer
+    finally:
+        dst.close()
+        src.close()
+
+
+def _copy_postgres(url: str, target: Path) -> None:
+    src = PostgresStore(url, readonly=True)
+    dst = SqliteStore(target, synchronous="off")
+    try:
+        with src.db.transaction():
+            src.db.execute("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ")
+            for table in TABLES:
+                cur = src.db.execute(f"SELECT * FROM {table}")  # our own table names
+                cols = [c.name for c in cur.description]
+                sql = (f"INSERT INTO {table} ({', '.join(cols)}) VALUES "
+                       f"({', '.join('?' * len(cols))})")
+                with dst.db:
+                    dst.db.executemany(sql, cur)
+    except src._errors as exc:
+        raise ShmError(f"backup failed ({_first_line(exc)})", src.location) from None
+    finally:
+        dst.close()
+        src.close()

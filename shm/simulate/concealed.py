@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from shm.monitor.config import MonitorConfig, config_from_dict
-from shm.monitor.store import Store
+from shm.monitor.store import open_store
 from shm.simulate.demo import serve_scenario
 from shm.simulate.estimates import Scenario, first_index_after
 from shm.simulate.truth import Hidden
@@ -124,7 +124,7 @@ def run_concealed(rrd: str | None = "concealed.rrd", rate: float = 100.0, adopt:
     start = time.perf_counter()
     run = serve_scenario(cfg, port, scenario, rate, ("alerts", "advisories"), lockstep=True)
     got, state = run.got, run.state
-    db = Store(store, readonly=True)
+    db = open_store(store, readonly=True)
     try:
         records, stored = list(db.records(scenario.structure)), db.alerts(scenario.structure)
         onset = scenario.first_sequence + first_index_after(scenario, CLAMP.day)
@@ -135,7 +135,7 @@ def run_concealed(rrd: str | None = "concealed.rrd", rate: float = 100.0, adopt:
             out.diagnosis_rrd = _diagnosis_pictures(
                 db.payloads(scenario.structure, *adv["sequence"]), rrd)
     finally:
-        db.db.close()
+        db.close()
         shutil.rmtree(tmp, ignore_errors=True)
     return out
 

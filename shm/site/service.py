@@ -38,7 +38,7 @@ from shm.monitor.detect import Detector
 from shm.monitor.drawer import Drawer
 from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored
-from shm.monitor.store import Batch, Store
+from shm.monitor.store import Batch, open_store
 from shm.monitor.viz import RerunSink
 from shm.site.control import REBASELINE, parse_rebaseline
 from shm.site.fleet import Fleet
@@ -95,7 +95,7 @@ class Service:
     def start(self) -> Service:
         """Open store, Rerun and zenoh; restore state; start the worker."""
         try:
-            self.store = Store(self.cfg.store, self.cfg.synchronous)
+            self.store = open_store(self.cfg.store, self.cfg.synchronous)
             self.pipeline = self._restore()
             self.viz = RerunSink(self.structures, self.rrd, self.cfg.rerun.connect,
                                  recording_id=f"shm-monitor-{run_name()}")
