@@ -125,7 +125,9 @@ def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stop
     assert _stored(tmp_path) == {s: list(range(N)) for s in STRUCTURES}
     assert b.pipeline.counters["lab"]["accepted"] == 0  # b never touched a's structure
     assert state["counters"]["accepted"] == N  # a continued b's counters and charts
-    assert state["fleet"] == {"member": "a", "owned": ["lab", "paper-beam"]}
+    fleet = state["fleet"]
+    assert (fleet["member"], fleet["owned"], fleet["fenced"]) == ("a", ["lab", "paper-beam"], 0)
+    assert fleet["leases"]["paper-beam"] == 2  # b held it first: a's lease is the next token
 
 
 @pytest.fixture(scope="module")
@@ -185,3 +187,67 @@ def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs, 
     assert _stored(tmp_path, loc) == {s: list(range(N)) for s in STRUCTURES}
     assert a.misses.count == 0
     assert state["counters"]["accepted"] == N  # a continued b's counters from the store
+
+
+def test_a_member_cut_off_is_taken_over_after_its_lease_and_fenced_when_it_returns(
+        tmp_path, certs, postgres):
+    """Member b is frozen (SIGSTOP: cut off, not stopped — its sockets stay open). Its zenoh
+    session and its 2 s lease run out; a takes paper-beam over with the next fencing token and
+    gets what b missed from the publishers' caches. When b resumes, it learns it lost the lease
+    (its renewal or its late write is refused) and stores nothing of a's tenure: every estimate
+    once, 0 lost, and the store's audit trail shows no b row inside a's."""
+    import time
+
+    loc = postgres.database("cut")
+    store = {"url": loc}
+    fleet = {"settle": 0.5, "lease_s": 2.0}
+    router = Router(tmp_path, certs).start()
+    path = tmp_path / "monitor.yaml"
+    path.write_text(yaml.safe_dump(site_dict(tmp_path, router, STRUCTURES, fleet=fleet,
+                                             store=store)))
+    log = tmp_path / "b.log"
+    a = Service(site_config(tmp_path, router, STRUCTURES, fleet={**fleet, "member": "a"},
+                            store=store))
+    b = pubs = dash = None
+    db = open_store(loc, readonly=True)
+    try:
+        with log.open("wb") as out:
+            b = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
+                                  str(path), "--member", "b"], stdout=out,
+                                 stderr=subprocess.STDOUT, env=dict(os.environ,
+                                                                    PYTHONPATH=str(ROOT)))
+        a.start()
+        dash = client(router, "dashboard")
+        assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
+                          {"lab": ["a"], "paper-beam": ["b"]}, 40), log.read_text()
+        pubs = Publishers(router).start()
+        assert wait_until(lambda: len(_stored(tmp_path, loc)["paper-beam"]) >= 80, 30)
+        b.send_signal(signal.SIGSTOP)
+        cut = time.monotonic()
+        assert wait_until(lambda: db.leases().get("paper-beam", ("",))[0] == "a", 40), \
+            db.leases()
+        taken = time.monotonic() - cut
+        assert wait_until(lambda: _accepted(tmp_path, loc) >= 2 * N, 60), \
+            _missing(tmp_path, a)
+        b.send_signal(signal.SIGCONT)
+        assert wait_until(lambda: "lost paper-beam" in log.read_text(), 30), log.read_text()
+        trail = [m for _q, m in db.members("paper-beam")]
+    finally:
+        if pubs is not None:
+            pubs.close()
+        if dash is not None:
+            dash.close()
+        a.stop()
+        if b is not None and b.poll() is None:
+            b.send_signal(signal.SIGCONT)
+            b.terminate()
+            b.wait(20)
+        db.close()
+        router.stop()
+    assert _stored(tmp_path, loc) == {s: list(range(N)) for s in STRUCTURES}
+    first, last = trail.index("a"), len(trail) - 1 - trail[::-1].index("a")
+    assert "b" not in trail[first:last + 1], trail  # no write of b during a's lease
+    assert trail[0] == "b" and taken < 2.0 + 15, taken  # b's lease + zenoh's session lease
+    assert a.misses.count == 0
+    print(f"take-over {taken:.1f} s after the cut; b stored {trail.count('b')}, "
+          f"a {trail.count('a')}")

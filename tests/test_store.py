@@ -66,7 +66,7 @@ def test_a_batch_commits_whole_and_reads_back_the_same(location):
     assert store.rejected("beam")[0]["reason"] == "bad"
     assert store.advisories("beam", published=True)[0]["verdict"] == "explained"
     assert store.state("beam") == ({"n": 2}, {"accepted": 2})
-    assert store.has_table("advisories") and store.migrations() == ["0001_initial"]
+    assert store.has_table("advisories") and store.migrations() == ["0001_initial", "0002_leases"]
     assert store.size() > 0
     store.close()
 
@@ -143,7 +143,8 @@ def test_migrations_apply_once_even_when_members_start_together(location):
         t.start()
     for t in threads:
         t.join()
-    assert len(stores) == 3 and all(s.migrations() == ["0001_initial"] for s in stores)
+    assert len(stores) == 3
+    assert all(s.migrations() == ["0001_initial", "0002_leases"] for s in stores)
     for s in stores:
         s.close()
 
@@ -165,3 +166,33 @@ def test_a_server_that_is_not_there_is_one_clear_error_without_the_password():
         open_store(url)
     assert "cannot open the store" in str(err.value) and "hunter2" not in str(err.value)
     assert redact(url) == "postgresql://shm:***@127.0.0.1:1/none"
+
+
+def test_a_lease_is_held_renewed_taken_over_when_expired_and_fences_late_writes(location):
+    """Member a leases the structure; b cannot while a's lease runs; once it has expired b takes
+    it over with a higher token, and a's late write — a was cut off, not stopped — is refused
+    whole; b's goes through. A clean release lets the next owner in at once."""
+    import time
+
+    from shm.monitor.store import Fenced
+
+    a, b = open_store(location), open_store(location)
+    token_a = a.acquire("beam", "a", 0.5)
+    assert token_a == 1 and a.acquire("beam", "a", 0.5) == 1  # renewed, same token
+    assert b.acquire("beam", "b", 0.5) is None  # a's lease runs
+    assert a.renew({"beam": token_a}, "a", 0.5) == set()
+    a.write(Batch(estimates=[estimate(1)]), fence={"beam": ("a", token_a)})
+    time.sleep(0.7)  # a is silent: its lease expires
+    token_b = b.acquire("beam", "b", 30)
+    assert token_b == 2
+    with pytest.raises(Fenced):
+        a.write(Batch(estimates=[estimate(2)], states={"beam": ({"n": 9}, {})}),
+                fence={"beam": ("a", token_a)})
+    assert a.renew({"beam": token_a}, "a", 30) == {"beam"}  # a learns it lost the lease
+    b.write(Batch(estimates=[estimate(2)]), fence={"beam": ("b", token_b)})
+    assert [r["sequence"] for r in a.records()] == [1, 2] and a.state("beam") == (None, {})
+    assert b.leases()["beam"][:2] == ("b", 2)
+    b.release("beam", "b", token_b)
+    assert a.acquire("beam", "a", 30) == 3  # released: no wait
+    for s in (a, b):
+        s.close()

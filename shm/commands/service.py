@@ -4,6 +4,7 @@ commands are in :mod:`shm.commands.site`)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from datetime import timedelta
@@ -119,7 +120,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         if not KEY_CHUNK.match(args.member) or "." in args.member:
             raise ShmError(f"{args.member!r} is not one zenoh key chunk", "--member")
-        cfg = cfg.with_(fleet=cfg.fleet.__class__(member=args.member, settle=cfg.fleet.settle))
+        cfg = cfg.with_(fleet=dataclasses.replace(cfg.fleet, member=args.member))
 
     def ready(service) -> None:
         print(f"shm run: watching {', '.join(service.structures)} on "

@@ -65,6 +65,8 @@ class FleetConfig:
 
     member: str | None = None  # None: one process owns every structure
     settle: float = 1.0  # s to learn the other members before claiming structures
+    lease: float = 10.0  # s a structure's lease in the store lasts unless renewed: a member
+    #                      cut off (not stopped) is taken over after this, and then fenced out
 
 
 @dataclass(frozen=True)
@@ -416,11 +418,12 @@ def _recovery(obj: Any, source: str) -> RecoveryConfig:
 
 
 def _fleet(obj: Any, source: str) -> FleetConfig:
-    f = _Fields(obj, "fleet", source, {"member", "settle"})
+    f = _Fields(obj, "fleet", source, {"member", "settle", "lease_s"})
     member = f.text("member", None, optional=True)
     if member is not None and (not KEY_CHUNK.match(member) or "." in member):
         raise f.fail("member", f"{member!r} is not one zenoh key chunk (letters, digits, _ -)")
-    return FleetConfig(member=member, settle=f.number("settle", 1.0, lo=0))
+    return FleetConfig(member=member, settle=f.number("settle", 1.0, lo=0),
+                       lease=f.number("lease_s", 10.0, lo=0.5))
 
 
 def _limits(obj: Any, where: str, source: str, default: Limits) -> Limits:

@@ -30,8 +30,19 @@ from shm.errors import ShmError
 from shm.estimates import format_time
 
 MIGRATIONS = Path(__file__).with_name("migrations")
+
+
+class Fenced(ShmError):
+    """A write for a structure whose lease this member no longer holds (another member took
+    it over, with a higher fencing token): refused, nothing of the batch committed."""
+
+    def __init__(self, structure: str, member: str):
+        super().__init__(f"{member} no longer holds the lease of {structure}", structure)
+        self.structure, self.member = structure, member
 TABLES = ("estimates", "alerts", "rejected", "advisories", "state")  # in dependency order
 URL_SCHEMES = ("postgresql://", "postgres://")
+IDLE_IN_TRANSACTION_MS = 10_000  # PostgreSQL ends a session idle this long inside a transaction
+LOCK_TIMEOUT_MS = 5_000  # a statement waiting this long for a lock fails (and is retried)
 MAX_REASON = 500
 
 
@@ -149,17 +160,25 @@ class Store:
     def size(self) -> int:
         raise NotImplementedError
 
-    def write(self, batch: Batch) -> list[int | None]:
-        """Commit a batch atomically; the row id of each estimate (None: already stored)."""
+    def write(self, batch: Batch, fence: dict[str, tuple[str, int]] | None = None
+              ) -> list[int | None]:
+        """Commit a batch atomically; the row id of each estimate (None: already stored).
+
+        ``fence`` ({structure: (member, token)}): first check, in the same transaction and
+        with the lease rows locked, that each structure of the batch is still leased to that
+        member with that token — else :class:`Fenced`, and nothing is written."""
         ids: list[int | None] = []
         with self._transaction():
+            if fence is not None:
+                self._check_fence(batch, fence)
             for e in batch.estimates:
                 row = self._x(
                     "INSERT INTO estimates (structure, sequence, time, received, status, "
-                    "reason, record, payload) VALUES (?,?,?,?,?,?,?,?) ON CONFLICT (structure, "
-                    "sequence, time) DO NOTHING RETURNING id",
+                    "reason, record, payload, member) VALUES (?,?,?,?,?,?,?,?,?) ON CONFLICT "
+                    "(structure, sequence, time) DO NOTHING RETURNING id",
                     (e["structure"], e["sequence"], e["time"], e["received"], e["status"],
-                     e["reason"], json.dumps(e["record"]), e["payload"])).fetchone()
+                     e["reason"], json.dumps(e["record"]), e["payload"],
+                     e.get("member"))).fetchone()
                 rowid = None if row is None else int(row[0])
                 ids.append(rowid)
                 if rowid is None:
@@ -191,6 +210,66 @@ class Store:
                     (structure, None if detector is None else json.dumps(detector),
                      json.dumps(counters)))
         return ids
+
+    # -- leases: which fleet member owns a structure ----------------------------------------
+
+    NOW = ""  # the database's clock, seconds since 1970
+    LOCK_ROW = ""  # appended to the lease read of a fenced write (PostgreSQL: FOR UPDATE)
+
+    def acquire(self, structure: str, member: str, seconds: float) -> int | None:
+        """Lease ``structure`` to ``member`` for ``seconds``: its fencing token — the same
+        token when it holds the lease already (renewed), a higher one when it takes over an
+        expired lease — or None while another member's lease runs."""
+        with self._transaction():
+            self._lock()
+            row = self._x("SELECT owner, token, expires < " + self.NOW +
+                          " FROM leases WHERE structure=?", (structure,)).fetchone()
+            if row is None:
+                self._x("INSERT INTO leases (structure, owner, token, expires) VALUES "
+                        f"(?, ?, 1, {self.NOW} + ?)", (structure, member, seconds))
+                return 1
+            owner, token, expired = row[0], int(row[1]), bool(row[2])
+            if owner != member and not expired:
+                return None
+            if owner != member:
+                token += 1
+            self._x(f"UPDATE leases SET owner=?, token=?, expires={self.NOW} + ? "
+                    "WHERE structure=?", (member, token, seconds, structure))
+            return token
+
+    def renew(self, leases: dict[str, int], member: str, seconds: float) -> set[str]:
+        """Extend ``member``'s leases ({structure: token}) by ``seconds`` from now; the
+        structures whose lease it no longer holds."""
+        lost = set()
+        with self._transaction():
+            for structure, token in leases.items():
+                if not self._x(f"UPDATE leases SET expires={self.NOW} + ? WHERE structure=? "
+                               "AND owner=? AND token=?",
+                               (seconds, structure, member, token)).rowcount:
+                    lost.add(structure)
+        return lost
+
+    def release(self, structure: str, member: str, token: int) -> None:
+        """End ``member``'s lease now (a clean hand-over: the next owner need not wait)."""
+        with self._transaction():
+            self._x(f"UPDATE leases SET expires={self.NOW} WHERE structure=? AND owner=? AND "
+                    "token=?", (structure, member, token))
+
+    def leases(self) -> dict[str, tuple[str, int, float]]:
+        """{structure: (owner, token, seconds left)}."""
+        return {s: (o, int(t), float(left)) for s, o, t, left in self._x(
+            f"SELECT structure, owner, token, expires - {self.NOW} FROM leases")}
+
+    def _check_fence(self, batch: Batch, fence: dict[str, tuple[str, int]]) -> None:
+        touched = ({e["structure"] for e in batch.estimates} | set(batch.states)
+                   | {a["structure"] for a in batch.alerts}
+                   | {v["structure"] for v in batch.advisories})
+        for structure in sorted(touched & set(fence)):
+            member, token = fence[structure]
+            row = self._x("SELECT owner, token FROM leases WHERE structure=?" + self.LOCK_ROW,
+                          (structure,)).fetchone()
+            if row is None or row[0] != member or int(row[1]) != token:
+                raise Fenced(structure, member)
 
     def _alert(self, estimate_id: int | None, a: dict[str, Any]) -> None:
         self._x(
@@ -268,6 +347,12 @@ class Store:
             "SELECT payload FROM estimates WHERE structure=? AND sequence BETWEEN ? AND ? "
             "ORDER BY sequence, id", (structure, first, last))]
 
+    def members(self, structure: str) -> list[tuple[int, str | None]]:
+        """(sequence, member that stored it) of every stored estimate of ``structure``."""
+        return [(int(q), m) for q, m in self._x(
+            "SELECT sequence, member FROM estimates WHERE structure=? ORDER BY id",
+            (structure,))]
+
     def keys(self, structure: str) -> list[tuple[int, str]]:
         """(sequence, time) of every stored estimate of ``structure``."""
         return [(s, t) for s, t in self._x(
@@ -286,6 +371,7 @@ class SqliteStore(Store):
     """SQLite in WAL mode: the embedded default (members on one machine share the file)."""
 
     dialect = "sqlite"
+    NOW = "((julianday('now') - 2440587.5) * 86400.0)"
     DROP_DETAILS = ("UPDATE estimates SET record=json_remove(record, '$.charts', '$.fit') "
                     "WHERE received<? AND (json_type(record, '$.charts') IS NOT NULL OR "
                     "json_type(record, '$.fit') IS NOT NULL)")
@@ -316,6 +402,14 @@ class SqliteStore(Store):
         if not self.db.in_transaction:
             self.db.execute("BEGIN IMMEDIATE")
 
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[None]:
+        """A write transaction that takes the database's write lock at once: what it reads
+        (a lease, the applied migrations) cannot change before it commits."""
+        with self.db:
+            self._lock()
+            yield
+
     def has_table(self, name: str) -> bool:
         return self._x("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?",
                        (name,)).fetchone() is not None
@@ -340,6 +434,8 @@ class PostgresStore(Store):
     """PostgreSQL through psycopg 3: the store of a site on several machines."""
 
     dialect = "postgresql"
+    NOW = "extract(epoch from clock_timestamp())::double precision"
+    LOCK_ROW = " FOR UPDATE"
     DROP_DETAILS = ("UPDATE estimates SET record=((record::jsonb) - 'charts' - 'fit')::text "
                     "WHERE received<? AND jsonb_exists_any(record::jsonb, "
                     "array['charts', 'fit'])")
@@ -356,6 +452,11 @@ class PostgresStore(Store):
         try:
             self.db = psycopg.connect(url, autocommit=True,
                                       connect_timeout=max(1, int(connect_timeout)))
+            # a member frozen or cut off inside a transaction must not hold its locks for
+            # ever, nor block the one taking over
+            for name, ms in (("idle_in_transaction_session_timeout", IDLE_IN_TRANSACTION_MS),
+                             ("lock_timeout", LOCK_TIMEOUT_MS)):
+                self.db.execute("SELECT set_config(%s, %s, false)", (name, str(ms)))
             if readonly:
                 self.db.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
             else:
@@ -373,6 +474,7 @@ class PostgresStore(Store):
             yield
 
     def _lock(self) -> None:
+        """Serialize migrations and lease changes (transaction-scoped advisory lock)."""
         self.db.execute("SELECT pg_advisory_xact_lock(%s)", (self.LOCK,))
 
     def has_table(self, name: str) -> bool:

@@ -38,7 +38,7 @@ from shm.monitor.detect import Detector
 from shm.monitor.drawer import Drawer
 from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored
-from shm.monitor.store import Batch, open_store
+from shm.monitor.store import Batch, Fenced, open_store
 from shm.monitor.viz import RerunSink
 from shm.site.control import REBASELINE, parse_rebaseline
 from shm.site.fleet import Fleet
@@ -73,8 +73,12 @@ class Service:
         self.misses = Misses()
         self.links: dict[str, Link] = {}  # the structures this process owns
         self.fleet: Fleet | None = None
+        self.leases: dict[str, int] = {}  # fleet: the fencing token of each owned structure
+        self._renewed = 0.0  # monotonic time of the last successful lease renewal
+        self._tried: dict[str, float] = {}  # when a lease held by another was last asked for
         self.processed = 0
         self.store_errors = 0
+        self.fenced = 0  # writes refused because another member holds the lease now
         self._idle = threading.Condition()
         self._advice_lock = threading.Lock()  # held while finished checks/diagnoses apply
         self._controls: deque[tuple[str, Any]] = deque()  # operator queries to answer
@@ -174,7 +178,17 @@ class Service:
             self._claim(s)
 
     def _claim(self, structure: str) -> None:
-        """Continue ``structure`` from the shared store, then subscribe (history included)."""
+        """Lease ``structure`` in the store, continue it from there, then subscribe (history
+        included). While another member's lease runs (it may be cut off, not stopped), wait."""
+        now = time.monotonic()
+        if now - self._tried.get(structure, -math.inf) < min(1.0, self.cfg.fleet.lease / 4):
+            return
+        self._tried[structure] = now
+        token = self.store.acquire(structure, self.cfg.fleet.member, self.cfg.fleet.lease)
+        if token is None:
+            return
+        self.leases[structure] = token
+        self._renewed = self._renewed or now
         m = self.structures[structure]
         state, counts = self.store.state(structure)
         self.pipeline.adopt(structure, Detector.restore(structure, m.elements,
@@ -194,7 +208,42 @@ class Service:
         link.close_intake()
         self._drain()
         link.close()
+        token = self.leases.pop(structure, None)
+        if token is not None:
+            try:
+                self.store.release(structure, self.cfg.fleet.member, token)
+            except Exception:  # the lease then runs out by itself
+                log.exception("releasing the lease of %s failed", structure)
         self.fleet.release(structure)
+
+    def _lose(self, structure: str, why: str) -> None:
+        """The lease is gone (another member took the structure over, or it could not be
+        renewed in time): stop at once, commit nothing more of it."""
+        log.warning("fleet member %s lost %s: %s", self.cfg.fleet.member, structure, why)
+        self.leases.pop(structure, None)
+        link = self.links.pop(structure, None)
+        if link is not None:
+            link.close_intake()
+            link.close()
+        self.fleet.release(structure)
+
+    def _renew(self) -> None:
+        """Renew the leases every lease/3 s; a lease another member holds now is lost, and
+        all are given up when the store could not be reached for a whole lease."""
+        lease, now = self.cfg.fleet.lease, time.monotonic()
+        if not self.leases or now - self._renewed < lease / 3:
+            return
+        try:
+            lost = self.store.renew(self.leases, self.cfg.fleet.member, lease)
+        except Exception:
+            log.exception("renewing the leases failed")
+            if now - self._renewed > lease:
+                for s in list(self.leases):
+                    self._lose(s, f"the store was out of reach for {lease:g} s")
+            return
+        self._renewed = now
+        for s in sorted(lost):
+            self._lose(s, "another member holds its lease")
 
     def _drain(self) -> None:
         while items := self.queue.take(BATCH, 0):
@@ -266,6 +315,7 @@ class Service:
             self._worker_idle.set()
             if self.fleet is not None and not self._closing:
                 try:
+                    self._renew()
                     self._rebalance()
                 except Exception:
                     log.exception("fleet hand-over failed")
@@ -387,13 +437,27 @@ class Service:
     def _round(self, items: list[Message]) -> None:
         pipe = self.pipeline
         outcomes = [pipe.process(m) for m in items]
+        if self.fleet is not None:  # a structure given up or lost meanwhile is not written
+            outcomes = [o for o in outcomes if o.structure is None or o.structure in self.leases
+                        or o.structure not in self.structures]
         accepted = [o for o in outcomes if isinstance(o, Accepted)]
         refused = [o for o in outcomes if isinstance(o, Refused)]
         touched = {o.structure for o in outcomes if o.structure in self.structures}
-        batch = Batch([a.row() for a in accepted], [r.row() for r in refused],
-                      {s: pipe.snapshot(s) for s in touched})
         try:
-            self.store.write(batch)
+            while True:
+                batch = Batch([{**a.row(), "member": self.cfg.fleet.member}
+                               for a in accepted], [r.row() for r in refused],
+                              {s: pipe.snapshot(s) for s in touched})
+                try:
+                    self.store.write(batch, self._fence())
+                    break
+                except Fenced as exc:  # cut off, it came back: the new owner has it
+                    self.fenced += 1
+                    self._lose(exc.structure, "its write was refused (fenced: another member "
+                                              "holds the lease)")
+                    accepted = [a for a in accepted if a.structure != exc.structure]
+                    refused = [r for r in refused if r.structure != exc.structure]
+                    touched.discard(exc.structure)
         except Exception:
             self.store_errors += 1
             log.exception("store write failed; %d estimates not recorded", len(accepted))
@@ -408,6 +472,12 @@ class Service:
                         {s: (self._last_time.get(s), self.counters(s)) for s in touched})
         for s in touched:
             self._refresh_state(s)
+
+    def _fence(self) -> dict[str, tuple[str, int]] | None:
+        """What each write must still hold: this member's lease of each owned structure."""
+        if self.fleet is None:
+            return None
+        return {s: (self.cfg.fleet.member, t) for s, t in self.leases.items()}
 
     def _publish(self, accepted: list[Accepted], refused: list[Refused]) -> None:
         for a in accepted:
@@ -460,7 +530,9 @@ class Service:
             "detail_days": self.cfg.retention.detail_days,
             "rejected_keep": self.cfg.retention.rejected_keep}}
         if self.cfg.fleet.member:
-            state["fleet"] = {"member": self.cfg.fleet.member, "owned": sorted(self.links)}
+            state["fleet"] = {"member": self.cfg.fleet.member, "owned": sorted(self.links),
+                              "leases": dict(sorted(self.leases.items())),
+                              "fenced": self.fenced}
         self._state[structure] = json.dumps(state).encode()
 
     def state(self, structure: str) -> dict[str, Any]:
