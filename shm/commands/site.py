@@ -77,6 +77,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--operator", action="append", default=[],
                    help="certificate common name of an operator, who may send control "
                    "requests such as shm rebaseline (default operator)")
+    p.add_argument("--peer", action="append", default=[],
+                   help="another router of the site's mesh to connect to, e.g. "
+                        "tls/router-b.site:7447 (repeat for each)")
+    p.add_argument("--router-name", action="append", default=[],
+                   help="common name of the routers' certificates (default zenohd)")
     p.add_argument("--output", "-o", help="write here (default: stdout)")
     p.set_defaults(func=cmd_router_config)
 
@@ -212,7 +217,8 @@ def cmd_router_config(args: argparse.Namespace) -> int:
                                 listen=args.listen or ("tls/0.0.0.0:7447",),
                                 services=args.service or ("shm-service",),
                                 dashboards=args.dashboard or ("dashboard",),
-                                operators=args.operator or ("operator",)),
+                                operators=args.operator or ("operator",),
+                                peers=args.peer, routers=args.router_name or ("zenohd",)),
                   Path(args.config).name)
     if args.output:
         Path(args.output).write_text(text)

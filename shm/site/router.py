@@ -13,7 +13,9 @@ Access control (default deny; subjects are the common names of the clients' cert
 * a dashboard (``--dashboard`` names) may only subscribe to those outputs, query ``state`` and
   watch the liveliness tokens: it can put nothing;
 * an operator (``--operator`` names, default ``operator``) may query ``state`` and send control
-  requests (``p/<s>/control/**``: ``shm rebaseline``), which only the service answers.
+  requests (``p/<s>/control/**``: ``shm rebaseline``), which only the service answers;
+* another router of the site's mesh (certificate ``zenohd``; ``--peer`` connects to it) may
+  forward everything under the prefix: each router enforces the rules on its own clients.
 """
 
 from __future__ import annotations
@@ -31,6 +33,9 @@ log = logging.getLogger(__name__)
 OUTPUT_LEAVES = ("alerts", "advisories", "rejected", "updates")
 TLS_FILES = {"root_ca_certificate": "ca.pem", "listen_certificate": "router.pem",
              "listen_private_key": "router-key.pem"}
+PEER_FILES = {"connect_certificate": "router.pem", "connect_private_key": "router-key.pem"}
+MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+            "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 
 
 class _Acl:
@@ -59,9 +64,13 @@ class _Acl:
 
 
 def access_control(prefix: str, structures: Iterable[str], services: Sequence[str],
-                   dashboards: Sequence[str], operators: Sequence[str] = ()) -> dict[str, Any]:
+                   dashboards: Sequence[str], operators: Sequence[str] = (),
+                   routers: Sequence[str] = ()) -> dict[str, Any]:
     """The router's ``access_control`` section (see the module docstring)."""
     p, acl = prefix, _Acl()
+    if routers:  # the other routers of a mesh forward what their own clients may send
+        acl.role("router", routers, [("forward", MESSAGES, "ingress", [f"{p}/**"]),
+                                     ("forwarded", MESSAGES, "egress", [f"{p}/**"])])
     any_est, any_adv = f"{p}/*/modal", f"{p}/*/modal/@adv/**"
     for s in sorted(structures):
         est, adv = f"{p}/{s}/modal", f"{p}/{s}/modal/@adv/**"
@@ -110,16 +119,26 @@ def router_config(prefix: str, structures: Iterable[str], certs: str = "/etc/shm
                   listen: Sequence[str] = ("tls/0.0.0.0:7447",),
                   services: Sequence[str] = ("shm-service",),
                   dashboards: Sequence[str] = ("dashboard",),
-                  operators: Sequence[str] = ("operator",)) -> dict[str, Any]:
+                  operators: Sequence[str] = ("operator",),
+                  peers: Sequence[str] = (),
+                  routers: Sequence[str] = ("zenohd",)) -> dict[str, Any]:
     """A zenohd configuration: router mode, TLS with client certificates, no multicast
-    scouting, and :func:`access_control`."""
+    scouting, and :func:`access_control`. ``peers``: the other routers of a mesh
+    (``tls/host:7447``), connected with this router's certificate; ``routers``: the common
+    names of routers' certificates, which may forward everything (default ``zenohd``, what
+    ``make-certs.sh`` issues)."""
     tls = {k: f"{certs.rstrip('/')}/{v}" for k, v in TLS_FILES.items()}
+    if peers:
+        tls.update({k: f"{certs.rstrip('/')}/{v}" for k, v in PEER_FILES.items()})
     tls.update(enable_mtls=True, verify_name_on_connect=True)
-    return {"mode": "router", "listen": {"endpoints": list(listen)},
-            "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tls": tls}},
-            "access_control": access_control(prefix, structures, services, dashboards,
-                                             operators)}
+    out: dict[str, Any] = {"mode": "router", "listen": {"endpoints": list(listen)}}
+    if peers:
+        out["connect"] = {"endpoints": list(peers)}
+    out.update({"scouting": {"multicast": {"enabled": False}},
+                "transport": {"link": {"tls": tls}},
+                "access_control": access_control(prefix, structures, services, dashboards,
+                                                 operators, routers)})
+    return out
 
 
 def render(config: dict[str, Any], source: str) -> str:
@@ -157,7 +176,7 @@ def load(path: str | Path, listen: Sequence[str] = (), certs: str | None = None)
     if listen:
         c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if certs:
-        for key in TLS_FILES:
+        for key in [*TLS_FILES, *PEER_FILES]:
             old = json.loads(c.get_json(f"transport/link/tls/{key}") or "null")
             if old:
                 c.insert_json5(f"transport/link/tls/{key}",
