@@ -3,6 +3,7 @@ and the access rules of deploy/zenohd.json5, run by ``shm router`` in place of z
 ``shm run`` service processes:
 
     python benchmarks/bench_site.py [--outages 2 10 30] [--rate 50] [--estimates 1500]
+                                    [--postgresql]
 
 1. *Outage*: a publisher (advanced, cache 10 000) streams estimates at ``--rate``/s; the router
    is killed with -9, kept down for each outage length, restarted; estimates lost (not in the
@@ -11,7 +12,8 @@ and the access rules of deploy/zenohd.json5, run by ``shm router`` in place of z
    service stores after it.
 2. *Two processes*: a fleet of two ``shm run`` members (one structure each) and two publishers
    as fast as zenoh takes them; estimates per second stored by both together (and by one
-   process watching both, for comparison).
+   process watching both, for comparison) — in an SQLite file and, with ``--postgresql``, in a
+   PostgreSQL database; and the store's cost per estimate (a write with the lease check).
 3. *Access rules*: every case of tests/test_deploy_access.py, allowed put arrives / forbidden
    does not.
 """
@@ -21,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -53,14 +54,14 @@ def service(tmp: Path, router: Router, name: str, **top) -> subprocess.Popen:
                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
 
 
-def stored(tmp: Path, structure: str | None = None) -> int:
+def stored(loc: str | Path, structure: str | None = None) -> int:
     """Estimates in the store (0 while it does not exist yet)."""
-    return _query(tmp, lambda store: store.count(structure))
+    return _query(loc, lambda store: store.count(structure))
 
 
-def first_received_after(tmp: Path, sequence: int) -> float | None:
+def first_received_after(loc: str | Path, sequence: int) -> float | None:
     """When the service received the first estimate of sequence > ``sequence`` (time.time)."""
-    text = _query(tmp, lambda store: store.db.execute(
+    text = _query(loc, lambda store: store._x(
         "SELECT MIN(received) FROM estimates WHERE sequence > ?", (sequence,)).fetchone()[0],
         None)
     return None if text is None else datetime.fromisoformat(text.replace("Z", "+00:00")
@@ -75,17 +76,17 @@ def missed(session, structure: str = "paper-beam") -> int:
     return -1
 
 
-def _query(tmp: Path, ask, default: Any = 0) -> Any:
+def _query(loc: str | Path, ask, default: Any = 0) -> Any:
     try:
-        store = open_store(tmp / "store.sqlite", readonly=True)
+        store = open_store(loc, readonly=True)
     except Exception:
         return default
     try:
         return ask(store)
-    except sqlite3.Error:
+    except Exception:  # a table not created yet
         return default
     finally:
-        store.db.close()
+        store.close()
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -101,6 +102,7 @@ def outage(certs: Path, seconds: float, rate: float, recovery: bool
     """(published, lost, counted as missed, reconnect seconds) for one outage, with the
     reconnection back-off of deploy/monitor.yaml (200 ms doubling to 2 s)."""
     tmp = Path(tempfile.mkdtemp(prefix="shm-outage-"))
+    loc = tmp / "store.sqlite"
     router = Router(tmp, certs).start()
     proc = service(tmp, router, "service", recovery={"enabled": recovery},
                    retry=(200, 2000))
@@ -118,18 +120,18 @@ def outage(certs: Path, seconds: float, rate: float, recovery: bool
                                       "on_sent": on_sent})
     try:
         sender.start()
-        if not wait_until(lambda: stored(tmp) >= 2 * rate, 60):
+        if not wait_until(lambda: stored(loc) >= 2 * rate, 60):
             raise SystemExit(f"the service stores nothing: {tmp}")
         router.kill()
         at_kill = last[0]
         time.sleep(seconds)
         router.start()
         # back in business: the first estimate published after the kill reaches the service
-        wait_until(lambda: first_received_after(tmp, at_kill) is not None, 60)
-        reconnect = max(0.0, first_received_after(tmp, at_kill) - router.up_at)
+        wait_until(lambda: first_received_after(loc, at_kill) is not None, 60)
+        reconnect = max(0.0, first_received_after(loc, at_kill) - router.up_at)
         done.wait(seconds + 60)
-        wait_until(lambda: stored(tmp) >= count, 60 if recovery else 3)
-        lost = count - stored(tmp)
+        wait_until(lambda: stored(loc) >= count, 60 if recovery else 3)
+        lost = count - stored(loc)
         dash = client(router, "dashboard")
         counted = missed(dash)
         dash.close()
@@ -142,13 +144,18 @@ def outage(certs: Path, seconds: float, rate: float, recovery: bool
     return count, lost, counted, reconnect
 
 
-def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, dict[str, int]]:
+def fleet_rate(certs: Path, n: int, members: tuple[str, ...], url: str | None = None
+               ) -> tuple[float, dict[str, int]]:
     """Estimates per second stored by ``members`` (one process without a fleet when a single
-    name is given), both structures' publishers as fast as zenoh takes them."""
+    name is given), both structures' publishers as fast as zenoh takes them; in an SQLite
+    file, or the PostgreSQL database at ``url``."""
     tmp = Path(tempfile.mkdtemp(prefix="shm-fleet-"))
+    loc = url or tmp / "store.sqlite"
     router = Router(tmp, certs).start()
     structures = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
-    extra = {"fleet": {"settle": 1.0}} if len(members) > 1 else {}
+    extra: dict[str, Any] = {"fleet": {"settle": 1.0}} if len(members) > 1 else {}
+    if url:
+        extra["store"] = {"url": url}
     procs = [service(tmp, router, m, structures=structures,
                      queue={"size": 16384, "policy": "block"}, **extra) for m in members]
     scenarios = [Scenario(count=n, seed=7),
@@ -169,9 +176,9 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, di
         t0 = time.monotonic()
         for t in threads:
             t.start()
-        wait_until(lambda: stored(tmp) >= 2 * n, 600, 0.02)
+        wait_until(lambda: stored(loc) >= 2 * n, 600, 0.02)
         seconds = time.monotonic() - t0
-        per = {s: stored(tmp, s) for s in structures}
+        per = {s: stored(loc, s) for s in structures}
     finally:
         for p in procs:
             stop(p)
@@ -181,6 +188,31 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...]) -> tuple[float, di
             s.close()
         router.stop()
     return sum(per.values()) / seconds, per
+
+
+def write_cost(loc: str, n: int = 256) -> tuple[float, float]:
+    """Seconds per estimate committed by ``Store.write`` with the fleet's lease check, in
+    batches of 1 and of 64 (the service's batches), a realistic record (≈ 6 kB)."""
+    from shm.monitor.store import Batch
+
+    store = open_store(loc)
+    token = store.acquire("beam", "a", 60)
+    record = {"alpha": {f"e{k}": 0.01 for k in range(20)}, "charts": {"x": list(range(400))}}
+    rows = [{"structure": "beam", "sequence": q, "time": f"2026-01-01T00:00:{q % 60:02d}Z",
+             "received": "2026-01-01T00:00:00Z", "status": "updated", "reason": None,
+             "record": {**record, "sequence": q}, "payload": "x" * 2000, "member": "a"}
+            for q in range(2 * n)]
+    fence = {"beam": ("a", token)}
+    t0 = time.perf_counter()
+    for r in rows[:n]:
+        store.write(Batch(estimates=[r], states={"beam": ({}, {})}), fence)
+    one = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    for k in range(n, 2 * n, 64):
+        store.write(Batch(estimates=rows[k:k + 64], states={"beam": ({}, {})}), fence)
+    many = (time.perf_counter() - t0) / n
+    store.close()
+    return one, many
 
 
 def access_rules(certs: Path) -> list[tuple[str, bool, bool]]:
@@ -199,9 +231,11 @@ def access_rules(certs: Path) -> list[tuple[str, bool, bool]]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--outages", type=float, nargs="+", default=[2.0, 10.0, 30.0])
+    ap.add_argument("--outages", type=float, nargs="*", default=[2.0, 10.0, 30.0])
     ap.add_argument("--rate", type=float, default=50.0, help="estimates/s during outages")
     ap.add_argument("--estimates", type=int, default=1500, help="per structure, fleet run")
+    ap.add_argument("--postgresql", action="store_true",
+                    help="also on a PostgreSQL store (a throw-away server: tests/pg_support.py)")
     args = ap.parse_args()
     certs = make_certs(Path(tempfile.mkdtemp(prefix="shm-certs-")) / "certs")
     print(f"shm site benchmark ({os.cpu_count()} cores, loopback, mutual TLS + access control,"
@@ -217,10 +251,30 @@ def main() -> int:
                   f"{counted if rec else '-'} | {reconnect:.2f} s |", flush=True)
     print(f"\n| service processes (paper-beam + lab, {args.estimates} estimates each, "
           "publishers flat out) | estimates/s stored |\n|---|---|")
-    for members in (("solo",), ("a", "b")):
-        rate, _ = fleet_rate(certs, args.estimates, members)
-        label = "one" if len(members) == 1 else "two fleet members (one structure each)"
-        print(f"| {label} | {rate:.0f} |", flush=True)
+    server = None
+    if args.postgresql:
+        from pg_support import start
+
+        server = start(durable=True)  # fsync and synchronous commits on, as SQLite's "full"
+    try:
+        for database in ("SQLite", "PostgreSQL") if server else ("SQLite",):
+            for members in (("solo",), ("a", "b")):
+                url = server.database(f"fleet_{len(members)}") if database != "SQLite" \
+                    else None
+                rate, _ = fleet_rate(certs, args.estimates, members, url)
+                label = "one" if len(members) == 1 else "two fleet members (one structure each)"
+                print(f"| {label}, {database} | {rate:.0f} |", flush=True)
+        print("\n| store round trip (loopback) | per estimate, batches of 1 | batches of 64 |"
+              "\n|---|---|---|")
+        locations = {"SQLite": str(Path(tempfile.mkdtemp()) / "cost.sqlite")}
+        if server:
+            locations["PostgreSQL"] = server.database("cost")
+        for database, loc in locations.items():
+            one, many = write_cost(loc)
+            print(f"| {database} | {one * 1e3:.2f} ms | {many * 1e3:.3f} ms |", flush=True)
+    finally:
+        if server:
+            server.stop()
     print("\n| access rule | expected | observed |\n|---|---|---|")
     ok = True
     for rule, allowed, arrived in access_rules(certs):

@@ -36,16 +36,25 @@ class Server:
     port: int
     bin: Path
     user: str | None
+    address: str = "127.0.0.1"
+    namespace: str | None = None  # a network namespace to run in (tests/netns_support.py)
 
     def url(self, database: str = "postgres") -> str:
-        return f"postgresql://shm@127.0.0.1:{self.port}/{database}"
+        return f"postgresql://shm@{self.address}:{self.port}/{database}"
+
+    def command(self, *args: str) -> list[str]:
+        cmd = [str(self.bin / args[0]), *args[1:]]
+        if self.namespace:  # ip netns exec needs root: drop to the user after it
+            prefix = ["ip", "netns", "exec", self.namespace]
+            return prefix + (["runuser", "-u", self.user, "--"] if self.user else []) + cmd
+        return cmd
 
     def run(self, *args: str) -> None:
-        subprocess.run([str(self.bin / args[0]), *args[1:]], check=True, user=self.user,
-                       capture_output=True, timeout=120)
+        subprocess.run(self.command(*args), check=True, capture_output=True, timeout=120,
+                       user=None if self.namespace else self.user)
 
     def database(self, name: str) -> str:
-        """A fresh, empty database; its URL."""
+        """A fresh, empty database; its URL (from this namespace: not in another's)."""
         import psycopg
 
         with psycopg.connect(self.url(), autocommit=True) as db:
@@ -54,13 +63,17 @@ class Server:
         return self.url(name)
 
     def stop(self) -> None:
-        subprocess.run([str(self.bin / "pg_ctl"), "-D", str(self.folder / "data"), "-m",
-                        "immediate", "stop"], user=self.user, capture_output=True, timeout=60)
+        subprocess.run(self.command("pg_ctl", "-D", str(self.folder / "data"), "-m",
+                                    "immediate", "stop"),
+                       user=None if self.namespace else self.user, capture_output=True,
+                       timeout=60)
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def start() -> Server:
-    """Start a server, or skip the test with the reason."""
+def start(durable: bool = False, address: str = "127.0.0.1", namespace: str | None = None,
+          port: int | None = None) -> Server:
+    """Start a server, or skip the test with the reason. Not ``durable`` (the tests): fsync
+    and synchronous commits off. ``address`` it listens on, in network ``namespace``."""
     pytest.importorskip("psycopg", reason="psycopg 3 is not installed (pip install "
                                           "'shm[postgresql]')")
     folder_bin = binaries()
@@ -78,11 +91,14 @@ def start() -> Server:
     if user:
         entry = pwd.getpwnam(user)
         os.chown(folder, entry.pw_uid, entry.pw_gid)
-    server = Server(folder, free_port(), folder_bin, user)
+    server = Server(folder, port or free_port(), folder_bin, user, address, namespace)
     data = folder / "data"
     server.run("initdb", "-D", str(data), "-A", "trust", "-U", "shm", "--no-sync",
                "-E", "UTF8")
+    if address != "127.0.0.1":  # clients on the hosts of the test's own network
+        with (data / "pg_hba.conf").open("a") as hba:
+            hba.write("host all all samenet trust\n")
+    fast = "" if durable else " -c fsync=off -c synchronous_commit=off -c full_page_writes=off"
     server.run("pg_ctl", "-D", str(data), "-l", str(folder / "log"), "-w", "-o",
-               f"-c listen_addresses=127.0.0.1 -p {server.port} -k {folder} -c fsync=off "
-               "-c synchronous_commit=off -c full_page_writes=off", "start")
+               f"-c listen_addresses={address} -p {server.port} -k {folder}{fast}", "start")
     return server

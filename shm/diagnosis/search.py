@@ -254,10 +254,11 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
             out: Diagnosis, kinds: Sequence[str] = (), width: int = 3) -> State:
     """Beam search over explanations (``width`` kept per round, ranked by evidence).
 
-    Each round tries the ``top`` candidates by the misfit their term removes, and the best
-    :data:`PER_KIND` of each family in ``kinds`` (the kinds of the misfit, see
-    :func:`~shm.diagnosis.locate.residual_kinds`) — a damping-like misfit the CMCM residual
-    barely sees still puts dampers in play.
+    Each round tries the ``top`` candidates by the misfit their term removes, and, for each
+    family in ``kinds`` (the kinds of the misfit, see
+    :func:`~shm.diagnosis.locate.residual_kinds`) none of those belongs to, its best
+    :data:`PER_KIND` — a damping-like misfit the CMCM residual barely sees still puts dampers
+    in play.
 
     Greedy choice fails when two effects mask each other (either alone can predict held-out
     modes worse than the element-wise compensation of both); keeping a few partial
@@ -273,9 +274,9 @@ def explain(ctx: Context, candidates: list[physics.Candidate], start: State, u: 
             red, sco, uu = screens.get(state.names) or screen(ctx, state.fit, candidates)
             fresh = [k for k in np.argsort(-red) if candidates[k].name not in state.names]
             order = [k for k in fresh if sco[k] > threshold][:top]
-            for family in kinds:
-                order += [k for k in fresh if candidates[k].family == family
-                          and k not in order][:PER_KIND]
+            for family in kinds:  # a kind the strongest leave out (each costs a fit)
+                if all(candidates[k].family != family for k in order):
+                    order += [k for k in fresh if candidates[k].family == family][:PER_KIND]
             trials = [try_candidate(ctx, state.fit, state.applied, candidates[k],
                                     float(sco[k])) for k in order]
             out.tried.extend(t.summary() for t in trials)
