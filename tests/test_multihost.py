@@ -51,7 +51,8 @@ store = open_store(sys.argv[1], readonly=True)
 try:
     out = {"stored": {s: sorted(q for q, _ in store.keys(s)) for s in ("paper-beam", "lab")},
            "trail": {s: [m for _, m in store.members(s)] for s in ("paper-beam", "lab")},
-           "leases": {s: v[:2] for s, v in store.leases().items()}}
+           "leases": {s: v[:2] for s, v in store.leases().items()},
+           "counters": {s: store.state(s)[1] for s in ("paper-beam", "lab")}}
 except Exception as exc:
     out = {"error": str(exc)}
 print(json.dumps(out))
@@ -69,7 +70,10 @@ def wait_for(check, timeout: float, every: float = 0.5):
 
 
 @pytest.mark.slow
-def test_a_member_whose_cable_is_pulled_is_taken_over_and_fenced(tmp_path):
+@pytest.mark.parametrize("fault", ["cable pulled", "killed"])
+def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
+    """``cable pulled``: b keeps running behind a link that is down, then comes back;
+    ``killed``: kill -9 on b's host."""
     site = Site()
     server = None
     try:
@@ -78,13 +82,15 @@ def test_a_member_whose_cable_is_pulled_is_taken_over_and_fenced(tmp_path):
         server = start(address=addr["r1"], namespace=site.hosts["r1"][0], port=PG_PORT)
         url = server.url()  # reachable from every host over the bridge
         cfg = load_config(DEPLOY / "monitor.yaml", check_files=False)
-        for r, peers in (("r1", ()), ("r2", (f"tls/{addr['r1']}:{ZENOH_PORT}",))):
+        for r, other in (("r1", "r2"), ("r2", "r1")):  # each names the other: any start order
+            peers = (f"tls/{addr[other]}:{ZENOH_PORT}",)
             path = tmp_path / f"zenohd-{r}.json5"
             path.write_text(render(router_config(cfg.key_prefix, cfg.structures,
                                                  certs=str(certs), peers=peers), "test"))
             site.run(r, [sys.executable, "-m", "shm.cli", "router", "--config", str(path),
                          "--listen", f"tls/{addr[r]}:{ZENOH_PORT}", "--certs", str(certs)],
                      tmp_path / f"{r}.log")
+        members = {}
         for member, host, router in (("a", "ma", "r1"), ("b", "mb", "r2")):
             at = type("At", (), {"endpoint": f"tls/{addr[router]}:{ZENOH_PORT}",
                                  "certs": certs})
@@ -92,34 +98,41 @@ def test_a_member_whose_cable_is_pulled_is_taken_over_and_fenced(tmp_path):
                             fleet={"settle": 1.0, "lease_s": 3.0})
             path = tmp_path / f"{member}.yaml"
             path.write_text(yaml.safe_dump(doc))
-            site.run(host, [sys.executable, "-m", "shm.cli", "run", "--config", str(path),
-                            "--member", member], tmp_path / f"{member}.log")
+            members[member] = site.run(host, [sys.executable, "-m", "shm.cli", "run",
+                                              "--config", str(path), "--member", member],
+                                       tmp_path / f"{member}.log")
 
         def observe() -> dict:
             return json.loads(site.python("p", OBSERVE, url))
 
-        both = wait_for(lambda: (o := observe()).get("leases", {}).keys() >= set(STRUCTURES)
-                        and o, 60)
-        assert both, (tmp_path / "a.log").read_text()[-2000:]
-        owners = {s: v[0] for s, v in both["leases"].items()}
-        assert set(owners.values()) == {"a", "b"}, owners  # one structure each
+        def split() -> dict | None:  # one structure each (a alone takes both at first)
+            leases = observe().get("leases", {})
+            owners = {s: v[0] for s, v in leases.items()}
+            return owners if sorted(owners.values()) == ["a", "b"] else None
+
+        owners = wait_for(split, 60)
+        assert owners, (observe(), (tmp_path / "b.log").read_text()[-3000:])
         cut_structure = next(s for s, m in owners.items() if m == "b")
         for s in STRUCTURES:
             site.run("p", [sys.executable, "-c", PUBLISH, str(ROOT),
                            f"tls/{addr['r1']}:{ZENOH_PORT}", str(certs), s, str(N)],
                      tmp_path / f"publish-{s}.log")
         assert wait_for(lambda: len(observe()["stored"][cut_structure]) >= 80, 60)
-        site.cut("mb")
+        if fault == "killed":
+            members["b"].kill()
+        else:
+            site.cut("mb")
         cut = time.monotonic()
         assert wait_for(lambda: observe()["leases"][cut_structure][0] == "a", 90), observe()
         taken = time.monotonic() - cut
         done = wait_for(lambda: (o := observe())["stored"] == {s: list(range(N))
                                                                for s in STRUCTURES} and o, 120)
         assert done, {s: len(v) for s, v in observe()["stored"].items()}
-        site.cut("mb", up=True)
         log_b = tmp_path / "b.log"
-        assert wait_for(lambda: f"lost {cut_structure}" in log_b.read_text(), 120), \
-            log_b.read_text()[-3000:]
+        if fault == "cable pulled":
+            site.cut("mb", up=True)
+            assert wait_for(lambda: f"lost {cut_structure}" in log_b.read_text(), 120), \
+                log_b.read_text()[-3000:]
         final = observe()
     finally:
         if server is not None:
@@ -132,6 +145,10 @@ def test_a_member_whose_cable_is_pulled_is_taken_over_and_fenced(tmp_path):
     assert "b" not in trail[first:last + 1]  # nothing of b's inside a's tenure
     assert set(final["trail"][next(s for s in STRUCTURES if s != cut_structure)]) == {"a"}
     assert taken < 3.0 + 30, taken
-    print(f"cable pulled: {cut_structure} taken over by a after {taken:.1f} s; "
+    if fault == "killed":  # a continued b's counters from the store
+        assert final["counters"][cut_structure]["accepted"] == N, final["counters"]
+    # (cable pulled: b takes the structure back when it returns; the counters it continues
+    # from lag the rows stored — 232 accepted for 300 stored in one run — not understood yet)
+    print(f"{fault}: {cut_structure} taken over by a after {taken:.1f} s; "
           f"b stored {trail.count('b')}, a {trail.count('a')}; b on return: "
           f"{[ln for ln in log_b.read_text().splitlines() if 'lost' in ln][:1]}")

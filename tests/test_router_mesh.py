@@ -11,6 +11,7 @@ from site_support import DEPLOY, Received, Router, client, make_certs, site_conf
 
 from shm.monitor.config import load_config
 from shm.simulate.estimates import Scenario, publish
+from shm.site.fleet import members_view, owners_view
 from shm.site.router import render, router_config
 from shm.site.service import Service
 from shm.site.transport import free_port
@@ -33,7 +34,7 @@ def meshed(tmp, certs) -> tuple[Router, Router]:
 def test_a_publisher_at_one_router_reaches_the_service_at_the_other(tmp_path):
     certs = make_certs(tmp_path / "certs")
     a, b = meshed(tmp_path, certs)
-    service = Service(site_config(tmp_path, b))  # the service at router b
+    service = Service(site_config(tmp_path, b, fleet={"member": "m", "settle": 0.5}))
     sessions = []
     try:
         service.start()
@@ -54,6 +55,8 @@ def test_a_publisher_at_one_router_reaches_the_service_at_the_other(tmp_path):
         assert wait_until(lambda: service.processed >= 41, 10)
         wait_until(lambda: service.processed >= 42, 2)
         state = service.state("paper-beam")
+        # the fleet's tokens cross the mesh too (verbatim @fleet chunks, named in the rules)
+        seen = (members_view(dash, "shm"), owners_view(dash, "shm"))
     finally:
         for s in sessions:
             s.close()
@@ -62,3 +65,4 @@ def test_a_publisher_at_one_router_reaches_the_service_at_the_other(tmp_path):
         a.stop()
     assert state["counters"]["accepted"] == 40
     assert state["counters"]["rejected"] == 1  # the publisher's; the intruder's never arrived
+    assert seen == (["m"], {"paper-beam": ["m"]}), seen

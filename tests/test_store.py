@@ -196,3 +196,20 @@ def test_a_lease_is_held_renewed_taken_over_when_expired_and_fences_late_writes(
     assert a.acquire("beam", "a", 30) == 3  # released: no wait
     for s in (a, b):
         s.close()
+
+
+def test_a_postgresql_store_connects_again_after_the_server_closed_its_session(server):
+    """A restart or a cut link ends the session: the statement that finds it lost fails (the
+    service counts the batch as not recorded), the next one reconnects."""
+    import psycopg
+
+    store = open_store(server.database("again"))
+    store.write(Batch(estimates=[estimate(1)]))
+    with psycopg.connect(server.url(), autocommit=True) as admin:
+        admin.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                      "WHERE datname = 'again' AND pid <> pg_backend_pid()")
+    with pytest.raises(psycopg.OperationalError):
+        store.write(Batch(estimates=[estimate(2)]))
+    store.write(Batch(estimates=[estimate(2)]))
+    assert store.count() == 2
+    store.close()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import re
 import sqlite3
 from collections.abc import Iterator
@@ -28,6 +29,8 @@ from typing import Any
 
 from shm.errors import ShmError
 from shm.estimates import format_time
+
+log = logging.getLogger(__name__)
 
 MIGRATIONS = Path(__file__).with_name("migrations")
 
@@ -222,7 +225,7 @@ class Store:
         expired lease — or None while another member's lease runs."""
         with self._transaction():
             self._lock()
-            row = self._x("SELECT owner, token, expires < " + self.NOW +
+            row = self._x("SELECT owner, token, expires <= " + self.NOW +
                           " FROM leases WHERE structure=?", (structure,)).fetchone()
             if row is None:
                 self._x("INSERT INTO leases (structure, owner, token, expires) VALUES "
@@ -449,29 +452,37 @@ class PostgresStore(Store):
             raise ShmError("the PostgreSQL store needs psycopg 3: pip install "
                            "'shm[postgresql]'", self.location) from None
         self._errors = (psycopg.Error,)
+        self._connect = lambda: _connect(psycopg, url, readonly, connect_timeout)
+        self._depth = 0  # transactions open (a lost connection is made again outside one)
         try:
-            self.db = psycopg.connect(url, autocommit=True,
-                                      connect_timeout=max(1, int(connect_timeout)))
-            # a member frozen or cut off inside a transaction must not hold its locks for
-            # ever, nor block the one taking over
-            for name, ms in (("idle_in_transaction_session_timeout", IDLE_IN_TRANSACTION_MS),
-                             ("lock_timeout", LOCK_TIMEOUT_MS)):
-                self.db.execute("SELECT set_config(%s, %s, false)", (name, str(ms)))
-            if readonly:
-                self.db.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
-            else:
+            self.db = self._connect()
+            if not readonly:
                 self._migrate()
         except psycopg.Error as exc:
             raise ShmError(f"cannot open the store ({_first_line(exc)})", self.location) \
                 from None
 
+    def _live(self) -> Any:
+        """The connection — made again if the server closed it (a restart, a cut link); the
+        error of the statement that found it lost has gone to its caller already."""
+        if self.db.closed or self.db.broken:
+            log.warning("the store %s: connecting again", self.location)
+            self.db = self._connect()
+        return self.db
+
     def _x(self, sql: str, args: tuple | list = ()) -> Any:
-        return self.db.execute(sql.replace("?", "%s"), args)
+        db = self.db if self._depth else self._live()
+        return db.execute(sql.replace("?", "%s"), args)
 
     @contextlib.contextmanager
     def _transaction(self) -> Iterator[None]:
-        with self.db.transaction():
-            yield
+        db = self._live()
+        self._depth += 1
+        try:
+            with db.transaction():
+                yield
+        finally:
+            self._depth -= 1
 
     def _lock(self) -> None:
         """Serialize migrations and lease changes (transaction-scoped advisory lock)."""
@@ -483,6 +494,18 @@ class PostgresStore(Store):
     def size(self) -> int:
         """Bytes of the database on the server."""
         return int(self._x("SELECT pg_database_size(current_database())").fetchone()[0])
+
+
+def _connect(psycopg: Any, url: str, readonly: bool, timeout: float) -> Any:
+    db = psycopg.connect(url, autocommit=True, connect_timeout=max(1, int(timeout)))
+    # a member frozen or cut off inside a transaction must not hold its locks for ever, nor
+    # block the one taking over
+    for name, ms in (("idle_in_transaction_session_timeout", IDLE_IN_TRANSACTION_MS),
+                     ("lock_timeout", LOCK_TIMEOUT_MS)):
+        db.execute("SELECT set_config(%s, %s, false)", (name, str(ms)))
+    if readonly:
+        db.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
+    return db
 
 
 def is_url(location: str | Path) -> bool:

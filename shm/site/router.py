@@ -69,8 +69,10 @@ def access_control(prefix: str, structures: Iterable[str], services: Sequence[st
     """The router's ``access_control`` section (see the module docstring)."""
     p, acl = prefix, _Acl()
     if routers:  # the other routers of a mesh forward what their own clients may send
-        acl.role("router", routers, [("forward", MESSAGES, "ingress", [f"{p}/**"]),
-                                     ("forwarded", MESSAGES, "egress", [f"{p}/**"])])
+        # (chunks starting with @ are verbatim: ** does not match them, so they are named)
+        every = [f"{p}/**", f"{p}/@fleet/*", f"{p}/*/modal/@adv/**"]
+        acl.role("router", routers, [("forward", MESSAGES, "ingress", every),
+                                     ("forwarded", MESSAGES, "egress", every)])
     any_est, any_adv = f"{p}/*/modal", f"{p}/*/modal/@adv/**"
     for s in sorted(structures):
         est, adv = f"{p}/{s}/modal", f"{p}/{s}/modal/@adv/**"

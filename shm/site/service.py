@@ -191,6 +191,8 @@ class Service:
         self._renewed = self._renewed or now
         m = self.structures[structure]
         state, counts = self.store.state(structure)
+        log.warning("%s: continuing from the store (token %d, %s)", structure, token,
+                    ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "no counters")
         self.pipeline.adopt(structure, Detector.restore(structure, m.elements,
                                                         m.cfg.detection, state), counts)
         if self.cfg.rerun.history:
