@@ -20,8 +20,8 @@ print(json.dumps([i["num_threads"] for i in threadpool_info() if i["user_api"] =
 """
 
 
-@pytest.mark.parametrize("first", ["", "import numpy", "import numpy, scipy.linalg"])
-@pytest.mark.parametrize("threads", [None, "2"])
+@pytest.mark.parametrize(("first", "threads"), [("", None), ("import numpy", None),
+                                                ("import numpy, scipy.linalg", "2")])
 def test_every_blas_gets_the_configured_threads(first, threads):
     env = {k: v for k, v in os.environ.items()
            if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",

@@ -139,11 +139,11 @@ def postgres():
     server.stop()
 
 
-@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+@pytest.mark.parametrize("database", ["sqlite"])  # PostgreSQL: tests/test_multihost.py
 def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs, database,
                                                                 request):
     """The take-over reads the killed member's detector state from the shared store: an SQLite
-    file on one machine, or a PostgreSQL database (what a site on several machines uses)."""
+    file on one machine (a PostgreSQL database across hosts: tests/test_multihost.py)."""
     loc = str(tmp_path / "store.sqlite")
     store: dict = {"path": loc, "synchronous": "normal"}
     if database == "postgresql":

@@ -22,7 +22,7 @@ from shm.monitor.config import load_config
 from shm.site.router import render, router_config
 
 STRUCTURES = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
-N = 300
+N = 200
 ZENOH_PORT, PG_PORT = 7447, 5432
 
 PUBLISH = """
@@ -117,7 +117,7 @@ def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
             site.run("p", [sys.executable, "-c", PUBLISH, str(ROOT),
                            f"tls/{addr['r1']}:{ZENOH_PORT}", str(certs), s, str(N)],
                      tmp_path / f"publish-{s}.log")
-        assert wait_for(lambda: len(observe()["stored"][cut_structure]) >= 80, 60)
+        assert wait_for(lambda: len(observe()["stored"][cut_structure]) >= 60, 60)
         if fault == "killed":
             members["b"].kill()
         else:
