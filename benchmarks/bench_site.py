@@ -220,7 +220,8 @@ def access_rules(certs: Path) -> list[tuple[str, bool, bool]]:
 
     tmp = Path(tempfile.mkdtemp(prefix="shm-acl-"))
     with Router(tmp, certs) as router:
-        got, state, tokens = run_exchange(router)
+        got, queries, tokens = run_exchange(router)
+    state = queries["state"]  # replies by asker (the control request's: queries["control"])
     rows = [(c.rule, c.allowed, f"case-{n}".encode() in got[c.observer])
             for n, c in enumerate(PUTS)]
     rows.append(("dashboard queries state", True, state["dashboard"] > 0))
