@@ -81,6 +81,32 @@ def _stored(tmp, location: str | None = None) -> dict[str, list[int]]:
         store.close()
 
 
+def _run_member(path, log, name: str) -> subprocess.Popen:
+    """``shm run --member name`` on the config file ``path`` as a child process."""
+    with log.open("wb") as out:
+        return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config", str(path),
+                                 "--member", name], stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONPATH=str(ROOT)))
+
+
+def _split_and_stream(router, a: Service, log, tmp, loc: str, opened: dict) -> None:
+    """Start a beside b (a child process), wait for the split (b: paper-beam), then stream both
+    structures until b has stored 80; ``opened`` keeps the dashboard and the publishers."""
+    a.start()
+    dash = opened["dash"] = client(router, "dashboard")
+    assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
+                      {"lab": ["a"], "paper-beam": ["b"]}, 40), log.read_text()
+    opened["pubs"] = Publishers(router).start()
+    assert wait_until(lambda: len(_stored(tmp, loc)["paper-beam"]) >= 80, 30)
+
+
+def _close(opened: dict) -> None:
+    if opened.get("pubs") is not None:
+        opened["pubs"].close()
+    if opened.get("dash") is not None:
+        opened["dash"].close()
+
+
 def _missing(tmp, *services: Service) -> str:
     """What is not stored (for a failure's message)."""
     missing = {s: sorted(set(range(N)) - set(q)) for s, q in _stored(tmp).items()}
@@ -156,29 +182,17 @@ def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs, 
     log = tmp_path / "b.log"
     a = Service(site_config(tmp_path, router, STRUCTURES, fleet={"member": "a", "settle": 0.5},
                             store=store))
-    b = pubs = dash = None
+    b, opened = None, {}
     try:
-        with log.open("wb") as out:
-            b = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
-                                  str(path), "--member", "b"], stdout=out,
-                                 stderr=subprocess.STDOUT, env=dict(os.environ,
-                                                                    PYTHONPATH=str(ROOT)))
-        a.start()
-        dash = client(router, "dashboard")
-        assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
-                          {"lab": ["a"], "paper-beam": ["b"]}, 40), log.read_text()
-        pubs = Publishers(router).start()
-        assert wait_until(lambda: len(_stored(tmp_path, loc)["paper-beam"]) >= 80, 30)
+        b = _run_member(path, log, "b")
+        _split_and_stream(router, a, log, tmp_path, loc, opened)
         b.send_signal(signal.SIGKILL)
         b.wait(10)
         assert wait_until(lambda: _accepted(tmp_path, loc) >= 2 * N, 60), \
             _stored(tmp_path, loc)
         state = a.state("paper-beam")
     finally:
-        if pubs is not None:
-            pubs.close()
-        if dash is not None:
-            dash.close()
+        _close(opened)
         a.stop()
         if b is not None and b.poll() is None:
             b.kill()
@@ -208,20 +222,11 @@ def test_a_member_cut_off_is_taken_over_after_its_lease_and_fenced_when_it_retur
     log = tmp_path / "b.log"
     a = Service(site_config(tmp_path, router, STRUCTURES, fleet={**fleet, "member": "a"},
                             store=store))
-    b = pubs = dash = None
+    b, opened = None, {}
     db = open_store(loc, readonly=True)
     try:
-        with log.open("wb") as out:
-            b = subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
-                                  str(path), "--member", "b"], stdout=out,
-                                 stderr=subprocess.STDOUT, env=dict(os.environ,
-                                                                    PYTHONPATH=str(ROOT)))
-        a.start()
-        dash = client(router, "dashboard")
-        assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
-                          {"lab": ["a"], "paper-beam": ["b"]}, 40), log.read_text()
-        pubs = Publishers(router).start()
-        assert wait_until(lambda: len(_stored(tmp_path, loc)["paper-beam"]) >= 80, 30)
+        b = _run_member(path, log, "b")
+        _split_and_stream(router, a, log, tmp_path, loc, opened)
         b.send_signal(signal.SIGSTOP)
         cut = time.monotonic()
         assert wait_until(lambda: db.leases().get("paper-beam", ("",))[0] == "a", 40), \
@@ -233,10 +238,7 @@ def test_a_member_cut_off_is_taken_over_after_its_lease_and_fenced_when_it_retur
         assert wait_until(lambda: "lost paper-beam" in log.read_text(), 30), log.read_text()
         trail = [m for _q, m in db.members("paper-beam")]
     finally:
-        if pubs is not None:
-            pubs.close()
-        if dash is not None:
-            dash.close()
+        _close(opened)
         a.stop()
         if b is not None and b.poll() is None:
             b.send_signal(signal.SIGCONT)
