@@ -28,6 +28,11 @@ def test_the_router_config_is_generated_from_the_site_config():
     text = render(router_config(cfg.key_prefix, cfg.structures), "monitor.yaml")
     assert (DEPLOY / "zenohd.json5").read_text() == text, \
         "regenerate: shm router-config --config deploy/monitor.yaml -o deploy/zenohd.json5"
+    peer = render(router_config(cfg.key_prefix, cfg.structures,
+                                peers=("tls/router-a.site:7447",)), "monitor.yaml")
+    assert (DEPLOY / "zenohd-b.json5").read_text() == peer, \
+        ("regenerate: shm router-config --config deploy/monitor.yaml --peer "
+         "tls/router-a.site:7447 -o deploy/zenohd-b.json5")
 
 
 def test_mutual_tls_accepts_the_sites_certificates(site):
