@@ -206,23 +206,25 @@ class Service:
 
     def _give_up(self, structure: str) -> None:
         """Stop intake, finish and commit what is queued, then let the others have it."""
-        link = self.links.pop(structure)
-        link.close_intake()
+        self.links[structure].close_intake()
         self._drain()
-        link.close()
         token = self.leases.pop(structure, None)
-        if token is not None:
+        if token is not None:  # before the owner token goes: the next owner need not wait
             try:
                 self.store.release(structure, self.cfg.fleet.member, token)
             except Exception:  # the lease then runs out by itself
                 log.exception("releasing the lease of %s failed", structure)
-        self.fleet.release(structure)
+        self._unlink(structure)
 
     def _lose(self, structure: str, why: str) -> None:
         """The lease is gone (another member took the structure over, or it could not be
         renewed in time): stop at once, commit nothing more of it."""
         log.warning("fleet member %s lost %s: %s", self.cfg.fleet.member, structure, why)
         self.leases.pop(structure, None)
+        self._unlink(structure)
+
+    def _unlink(self, structure: str) -> None:
+        """Close the structure's intake and keys and drop its owner token (given up or lost)."""
         link = self.links.pop(structure, None)
         if link is not None:
             link.close_intake()
