@@ -79,6 +79,7 @@ class Service:
         self.processed = 0
         self.store_errors = 0
         self.fenced = 0  # writes refused because another member holds the lease now
+        self._sized = (-math.inf, 0)  # (monotonic time, bytes) of the last store size read
         self._idle = threading.Condition()
         self._advice_lock = threading.Lock()  # held while finished checks/diagnoses apply
         self._controls: deque[tuple[str, Any]] = deque()  # operator queries to answer
@@ -529,7 +530,7 @@ class Service:
                           "blocked": q.blocked, "policy": q.policy, "spooled": q.spooled}
         state["missed"] = self.misses.count  # by zenoh's advanced subscriber, unrecoverable
         state["store_errors"] = self.store_errors
-        state["store"] = {"bytes": self.store.size(), "retention": {
+        state["store"] = {"bytes": self._store_bytes(), "retention": {
             "payload_days": self.cfg.retention.payload_days,
             "detail_days": self.cfg.retention.detail_days,
             "rejected_keep": self.cfg.retention.rejected_keep}}
@@ -538,6 +539,14 @@ class Service:
                               "leases": dict(sorted(self.leases.items())),
                               "fenced": self.fenced}
         self._state[structure] = json.dumps(state).encode()
+
+    def _store_bytes(self) -> int:
+        """The store's size, read at most once a second (on PostgreSQL a round trip: not one
+        per structure per round on the worker's path)."""
+        now = time.monotonic()
+        if now - self._sized[0] >= 1.0:
+            self._sized = (now, self.store.size())
+        return self._sized[1]
 
     def state(self, structure: str) -> dict[str, Any]:
         return json.loads(self._state[structure])
