@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import Phase, example, given, settings
 from hypothesis import strategies as st
 from test_properties import chains
 
+from shm.engine import generate
 from shm.engine.cmcm import prepare
 from shm.engine.modal import model_modes
-from shm.engine.model import load_model
+from shm.engine.model import load_model, model_from_dict
 from shm.engine.update import update
 from shm.simulate.estimates import NoiseLevels, add_noise, stated_estimate
 
@@ -30,8 +31,30 @@ def draws(model, modes, dofs, levels, n, seed):
     return out
 
 
-@settings(max_examples=6, deadline=None)
+def chain_case(masses, k, c, alpha=None, gamma=None):
+    """A chain of ``chains()``'s form, its coefficients 0 except those given."""
+    model = model_from_dict(generate.chain(masses, k, c))
+    zero = {e: 0.0 for e in model.stiffness.names}
+    return model, zero | (alpha or {}), {m: 0.0 for m in model.mass.names}, zero | (gamma or {})
+
+
+# a uniform chain's shapes have exact zeros (nodal points): they are no data, not infinitely
+# precise data (weighted as such they pinned x to 0 on every draw)
+UNIFORM = chain_case([1.0] * 7, [0.5] * 7, [0.01] * 7)
+# a CMCM start far from the answer (γ off by 1.3): the trust region's edge found by bisection,
+# or 4 draws in 60 stopped at the evaluation limit on a path of gain ≈ 1 (CI, 2026-12-15)
+FAR_START = chain_case([19.12466015, 17.78318654, 2.0, 18.72512343, 2.50117213, 13.56378954, 1.1],
+                       [1.94738624, 5.0, 3.77023494, 3.23003169, 2.28264024, 3.28838155, 1.5],
+                       [0.04955324, 0.02140715, 0.02, 0.014, 0.04155005, 0.00541258, 0.00566744],
+                       alpha={"e3": -0.3, "e4": 0.15509352797415366, "e6": 0.2820156382139644},
+                       gamma={"e6": -0.29610308758958803})
+
+
+# no shrinking: each example is 60 updates, and shrinking a failure ran past CI's 15 minutes
+@settings(max_examples=6, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
 @given(chains(), st.integers(0, 2**16))
+@example(UNIFORM, 0)
+@example(FAR_START, 4962)
 def test_reported_std_matches_the_monte_carlo_scatter_on_random_chains(case, seed):
     model, alpha, _beta, gamma = case  # the property tests' random chains; masses exact
     modes = model_modes(model, alpha=alpha, gamma=gamma)

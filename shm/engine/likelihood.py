@@ -391,8 +391,10 @@ class Likelihood:
         self.sz = np.maximum(noise.std_damping_ratio, 1e-9)
         s = np.asarray(noise.std_shape, float)
         floor = FLOOR * s.max(axis=0, keepdims=True) + 1e-300
-        self.informative = s > floor  # entries that carry data
-        self.w = np.sqrt(2.0) / np.maximum(s, floor)  # Re and Im each have std s/√2
+        self.informative = s > floor  # entries that carry data; the others weigh nothing
+        # (weighed at 1/floor, a shape's exact zeros — a uniform chain's nodal points — pinned
+        # the model to where they are zero: x = 0 on every draw, its std no scatter's)
+        self.w = np.where(self.informative, np.sqrt(2.0) / np.maximum(s, floor), 0.0)
         self.y = self.w * measured.shapes
         index = measured.dof_index  # every DOF in model order: a view, not a copy
         self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
@@ -419,6 +421,7 @@ class Likelihood:
         m = self.rows
         v = self.w * md.phi[m]  # (m, Nⱼ)
         vv = np.sum(np.abs(v) ** 2, axis=0)
+        vv = np.where(vv > 0, vv, 1.0)  # a mode without shape data: c = 0, no shape residual
         c = np.sum(v.conj() * self.y, axis=0) / vv
         r = c * v - self.y
         residual = np.concatenate([r_f, r_z, r.T.ravel().view(float)])  # Re, Im side by side
@@ -479,12 +482,9 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     damping, grow = 1e-6, 2.0  # Marquardt's λ relative to the largest eigenvalue of JᵀJ
     normal, stale = _Normal(J, r), False
     while evaluations < max_evaluations:
-        step, predicted = normal.step(damping)
-        x = xc + null @ z
-        while np.any(np.abs(null @ step) > MAX_STEP * np.maximum(1.0, np.abs(x))):
-            damping, grow = max(damping, 1e-9) * grow, 2 * grow  # a trust region: no step
-            step, predicted = normal.step(damping)  # moves a coefficient by more than half
-        if predicted <= tol:  # itself (or 0.5)
+        limit = MAX_STEP * np.maximum(1.0, np.abs(xc + null @ z))
+        damping, step, predicted = _bounded_step(normal, damping, lambda s: null @ s, limit)
+        if predicted <= tol:
             converged, message = True, f"the next step lowers T by {predicted:.2g} ≤ {tol:g}"
             break
         saved = lik.modes.copy()
@@ -520,6 +520,34 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     dof = 2 * int(np.count_nonzero(lik.informative)) - rank
     return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
                       jacobians, converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
+
+
+def _bounded_step(normal: _Normal, damping: float, lift, limit: np.ndarray
+                  ) -> tuple[float, np.ndarray, float]:
+    """The damped step at ``damping`` or, when it moves a coefficient (``lift``: the step in
+    the coefficients) by more than ``limit``, the least damping at which none moves farther
+    (a trust region; geometric bisection, the steps are cheap once ``normal`` is diagonalized).
+    Growing the damping by doubling factors instead overshot the boundary by up to 2×, and a
+    long path from a poor start then took 40+ evaluations of gain ≈ 1."""
+    step, predicted = normal.step(damping)
+    if np.all(np.abs(lift(step)) <= limit):
+        return damping, step, predicted
+    lo, hi = damping, max(damping, 1e-9)
+    while True:  # bracket: hi far enough that the step fits
+        hi *= 10.0
+        step, predicted = normal.step(hi)
+        if np.all(np.abs(lift(step)) <= limit):
+            break
+    for _ in range(12):  # a factor √(hi/lo) per halving, in log space: within 3 % of the edge
+        if hi <= 1.03 * lo:
+            break
+        mid = np.sqrt(hi * max(lo, 1e-12 * hi))
+        trial, pred = normal.step(mid)
+        if np.all(np.abs(lift(trial)) <= limit):
+            hi, step, predicted = mid, trial, pred
+        else:
+            lo = mid
+    return hi, step, predicted
 
 
 def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
