@@ -10,10 +10,12 @@ and the access rules of deploy/zenohd.json5, run by ``shm router`` in place of z
    store once everything settled) with the advanced subscriber, and without it for the first
    outage (the control). *Reconnect*: from the router's restart to the first estimate the
    service stores after it.
-2. *Two processes*: a fleet of two ``shm run`` members (one structure each) and two publishers
-   as fast as zenoh takes them; estimates per second stored by both together (and by one
-   process watching both, for comparison) — in an SQLite file and, with ``--postgresql``, in a
-   PostgreSQL database; and the store's cost per estimate (a write with the lease check).
+2. *Fleets*: one ``shm run`` process, then fleets of two and three members, watching three
+   structures whose publishers go as fast as zenoh takes them; estimates per second stored by
+   all together — in an SQLite file and, with ``--postgresql``, in a PostgreSQL database; and
+   the store's cost per estimate (a write with the lease check). *Take-over*: of two members,
+   the owner of paper-beam killed (-9): when the other holds its lease (10 s, the default),
+   when it stores paper-beam's next estimate, and what was lost.
 3. *Access rules*: every case of tests/test_deploy_access.py, allowed put arrives / forbidden
    does not.
 """
@@ -41,6 +43,7 @@ from site_support import LAB, Router, client, make_certs, site_dict, wait_until 
 
 from shm.monitor.store import open_store  # noqa: E402
 from shm.simulate.estimates import Scenario, publish  # noqa: E402
+from shm.site.router import render, router_config  # noqa: E402
 
 
 def service(tmp: Path, router: Router, name: str, **top) -> subprocess.Popen:
@@ -144,29 +147,37 @@ def outage(certs: Path, seconds: float, rate: float, recovery: bool
     return count, lost, counted, reconnect
 
 
+FLEET = {"paper-beam": ({"model": "paper-beam"}, Scenario(count=1, seed=7)),
+         "lab": (LAB, Scenario(structure="lab", model="paper-4dof", family=None, count=1,
+                               seed=8)),
+         "tower": ({"model": "paper-beam"}, Scenario(structure="tower", count=1, seed=9))}
+
+
 def fleet_rate(certs: Path, n: int, members: tuple[str, ...], url: str | None = None
                ) -> tuple[float, dict[str, int]]:
     """Estimates per second stored by ``members`` (one process without a fleet when a single
-    name is given), both structures' publishers as fast as zenoh takes them; in an SQLite
-    file, or the PostgreSQL database at ``url``."""
+    name is given) watching the three structures of :data:`FLEET`, their publishers as fast as
+    zenoh takes them; in an SQLite file, or the PostgreSQL database at ``url``. The router's
+    access rules are generated for the three (``shm router-config``'s code)."""
     tmp = Path(tempfile.mkdtemp(prefix="shm-fleet-"))
     loc = url or tmp / "store.sqlite"
-    router = Router(tmp, certs).start()
-    structures = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
+    config = tmp / "zenohd.json5"
+    config.write_text(render(router_config("shm", list(FLEET), certs=str(certs)), "bench"))
+    router = Router(tmp, certs, config=config).start()
+    structures = {s: cfg for s, (cfg, _) in FLEET.items()}
     extra: dict[str, Any] = {"fleet": {"settle": 1.0}} if len(members) > 1 else {}
     if url:
         extra["store"] = {"url": url}
     procs = [service(tmp, router, m, structures=structures,
                      queue={"size": 16384, "policy": "block"}, **extra) for m in members]
-    scenarios = [Scenario(count=n, seed=7),
-                 Scenario(structure="lab", model="paper-4dof", family=None, count=n, seed=8)]
+    scenarios = [sc.with_(count=n) for _, sc in FLEET.values()]
     sessions = [client(router, f"publisher-{sc.structure}") for sc in scenarios]
     threads: list[threading.Thread] = []
     try:
         dash = client(router, "dashboard")
         from shm.site.fleet import owners_view
 
-        want = 2 if len(members) > 1 else 0
+        want = len(members) if len(members) > 1 else 0
         wait_until(lambda: len({m for o in owners_view(dash, "shm", 0.5).values() for m in o})
              == want, 60)
         dash.close()
@@ -176,7 +187,7 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...], url: str | None = 
         t0 = time.monotonic()
         for t in threads:
             t.start()
-        wait_until(lambda: stored(loc) >= 2 * n, 600, 0.02)
+        wait_until(lambda: stored(loc) >= len(FLEET) * n, 900, 0.02)
         seconds = time.monotonic() - t0
         per = {s: stored(loc, s) for s in structures}
     finally:
@@ -188,6 +199,58 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...], url: str | None = 
             s.close()
         router.stop()
     return sum(per.values()) / seconds, per
+
+
+def takeover(certs: Path, url: str | None, lease: float = 10.0) -> tuple[float, float, int]:
+    """Two members share the three structures, estimates at 20/s each; the owner of
+    paper-beam is killed (-9): seconds until the other holds its lease, seconds until it stores
+    paper-beam's next estimate, and estimates of paper-beam lost (published, never stored)."""
+    tmp = Path(tempfile.mkdtemp(prefix="shm-takeover-"))
+    loc = url or tmp / "store.sqlite"
+    config = tmp / "zenohd.json5"
+    config.write_text(render(router_config("shm", list(FLEET), certs=str(certs)), "bench"))
+    router = Router(tmp, certs, config=config).start()
+    structures = {s: cfg for s, (cfg, _) in FLEET.items()}
+    extra: dict[str, Any] = {"fleet": {"settle": 1.0, "lease_s": lease}}
+    if url:
+        extra["store"] = {"url": url}
+    procs = {m: service(tmp, router, m, structures=structures, **extra) for m in ("a", "b")}
+    n = 2000
+    scenarios = [sc.with_(count=n) for _, sc in FLEET.values()]
+    sessions = [client(router, f"publisher-{sc.structure}") for sc in scenarios]
+    threads = [threading.Thread(target=publish, args=(s, sc),
+                                kwargs={"rate": 20, "wait": 30, "linger": 300}, daemon=True)
+               for s, sc in zip(sessions, scenarios, strict=True)]
+    try:
+        def owner() -> str | None:
+            return _query(loc, lambda st: st.leases().get("paper-beam", (None,))[0], None)
+
+        def split() -> bool:
+            leases = _query(loc, lambda st: st.leases(), {})
+            return len(leases) == len(FLEET) and {v[0] for v in leases.values()} == {"a", "b"}
+
+        wait_until(split, 60)
+        for t in threads:
+            t.start()
+        wait_until(lambda: stored(loc, "paper-beam") >= 100, 120, 0.05)
+        victim = owner()
+        procs[victim].kill()
+        killed = time.monotonic()
+        last = _query(loc, lambda st: max(q for q, _ in st.keys("paper-beam")), -1)
+        wait_until(lambda: owner() not in (None, victim), 120, 0.05)
+        leased = time.monotonic() - killed
+        wait_until(lambda: _query(loc, lambda st: max(q for q, _ in st.keys("paper-beam")),
+                                  -1) > last + 1, 120, 0.05)
+        stores = time.monotonic() - killed
+        wait_until(lambda: stored(loc, "paper-beam") >= n, 300, 0.2)
+        lost = n - stored(loc, "paper-beam")
+    finally:
+        for p in procs.values():
+            stop(p)
+        for s in sessions:
+            s.close()
+        router.stop()
+    return leased, stores, lost
 
 
 def write_cost(loc: str, n: int = 256) -> tuple[float, float]:
@@ -238,7 +301,8 @@ def main() -> int:
     ap.add_argument("--postgresql", action="store_true",
                     help="also on a PostgreSQL store (a throw-away server: tests/pg_support.py)")
     args = ap.parse_args()
-    certs = make_certs(Path(tempfile.mkdtemp(prefix="shm-certs-")) / "certs")
+    certs = make_certs(Path(tempfile.mkdtemp(prefix="shm-certs-")) / "certs",
+                       "--publisher", "tower")
     print(f"shm site benchmark ({os.cpu_count()} cores, loopback, mutual TLS + access control,"
           " Python router standing in for zenohd, shm run processes)")
     print(f"\nestimates at {args.rate:g}/s; publisher cache 10000, recovery.history 10000")
@@ -250,8 +314,8 @@ def main() -> int:
             n, lost, counted, reconnect = outage(certs, seconds, args.rate, rec)
             print(f"| {seconds:g} s | {'on' if rec else 'off'} | {n} | {lost} | "
                   f"{counted if rec else '-'} | {reconnect:.2f} s |", flush=True)
-    print(f"\n| service processes (paper-beam + lab, {args.estimates} estimates each, "
-          "publishers flat out) | estimates/s stored |\n|---|---|")
+    print(f"\n| service processes ({' + '.join(FLEET)}, {args.estimates} estimates each, "
+          f"publishers flat out; {os.cpu_count()} cores) | estimates/s stored |\n|---|---|")
     server = None
     if args.postgresql:
         from pg_support import start
@@ -259,12 +323,19 @@ def main() -> int:
         server = start(durable=True)  # fsync and synchronous commits on, as SQLite's "full"
     try:
         for database in ("SQLite", "PostgreSQL") if server else ("SQLite",):
-            for members in (("solo",), ("a", "b")):
+            for members in (("solo",), ("a", "b"), ("a", "b", "c")):
                 url = server.database(f"fleet_{len(members)}") if database != "SQLite" \
                     else None
                 rate, _ = fleet_rate(certs, args.estimates, members, url)
-                label = "one" if len(members) == 1 else "two fleet members (one structure each)"
+                label = ("one process" if len(members) == 1 else
+                         f"{len(members)} fleet members")
                 print(f"| {label}, {database} | {rate:.0f} |", flush=True)
+        print("\n| member killed (-9), lease 10 s | other member holds the lease | stores "
+              "its next estimate | lost |\n|---|---|---|---|")
+        for database in ("SQLite", "PostgreSQL") if server else ("SQLite",):
+            url = server.database("takeover") if database != "SQLite" else None
+            leased, stores, lost = takeover(certs, url)
+            print(f"| {database} | {leased:.1f} s | {stores:.1f} s | {lost} |", flush=True)
         print("\n| store round trip (loopback) | per estimate, batches of 1 | batches of 64 |"
               "\n|---|---|---|")
         locations = {"SQLite": str(Path(tempfile.mkdtemp()) / "cost.sqlite")}

@@ -133,6 +133,8 @@ def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
             site.cut("mb", up=True)
             assert wait_for(lambda: f"lost {cut_structure}" in log_b.read_text(), 120), \
                 log_b.read_text()[-3000:]
+            # b is the structure's first choice: it takes it back from a, from the store
+            assert wait_for(lambda: observe()["leases"][cut_structure][0] == "b", 60), observe()
         final = observe()
     finally:
         if server is not None:
@@ -145,10 +147,9 @@ def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
     assert "b" not in trail[first:last + 1]  # nothing of b's inside a's tenure
     assert set(final["trail"][next(s for s in STRUCTURES if s != cut_structure)]) == {"a"}
     assert taken < 3.0 + 30, taken
-    if fault == "killed":  # a continued b's counters from the store
-        assert final["counters"][cut_structure]["accepted"] == N, final["counters"]
-    # (cable pulled: b takes the structure back when it returns; the counters it continues
-    # from lag the rows stored — 232 accepted for 300 stored in one run — not understood yet)
+    # the counters continued from the store through every hand-over (cable pulled: once b's
+    # unfenced advisory writes overwrote a's state with b's stale one — 232 accepted for 300)
+    assert final["counters"][cut_structure]["accepted"] == N, final["counters"]
     print(f"{fault}: {cut_structure} taken over by a after {taken:.1f} s; "
           f"b stored {trail.count('b')}, a {trail.count('a')}; b on return: "
           f"{[ln for ln in log_b.read_text().splitlines() if 'lost' in ln][:1]}")

@@ -192,6 +192,12 @@ def test_a_lease_is_held_renewed_taken_over_when_expired_and_fences_late_writes(
     b.write(Batch(estimates=[estimate(2)]), fence={"beam": ("b", token_b)})
     assert [r["sequence"] for r in a.records()] == [1, 2] and a.state("beam") == (None, {})
     assert b.leases()["beam"][:2] == ("b", 2)
+    # a's advisory for the structure it lost, written with the leases a still holds (none of
+    # beam): refused too — unfenced, its stale state and counters overwrote b's
+    b.write(Batch(states={"beam": ({"n": 2}, {"accepted": 2})}), fence={"beam": ("b", token_b)})
+    with pytest.raises(Fenced):
+        a.write(Batch(states={"beam": ({"n": 1}, {"accepted": 1})}), fence={})
+    assert a.state("beam") == ({"n": 2}, {"accepted": 2})
     b.release("beam", "b", token_b)
     assert a.acquire("beam", "a", 30) == 3  # released: no wait
     for s in (a, b):

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from shm.monitor.advisor import Advice
-from shm.monitor.store import Batch, Store
+from shm.monitor.store import Batch, Fenced, Store
 from shm.monitor.viz import advisory_text
 
 log = logging.getLogger(__name__)
@@ -26,12 +26,17 @@ def public(body: dict[str, Any]) -> dict[str, Any]:
 
 def deliver(structure: str, advice: Advice, store: Store,
             put: Callable[[str, str, dict[str, Any]], None], viz,
-            snapshot: tuple[dict, dict]) -> bool:
-    """Record, then publish and draw; False (nothing sent) when the store write failed."""
+            snapshot: tuple[dict, dict], fence: dict[str, tuple[str, int]] | None = None) -> bool:
+    """Record, then publish and draw; False (nothing sent) when the store write failed.
+
+    ``fence``: the leases the write must still hold (a fleet member's); :class:`Fenced` is
+    raised, nothing written, when it no longer holds the structure's."""
     batch = Batch(states={structure: snapshot}, alerts=advice.publish + advice.suppressed,
                   advisories=advice.advisories)
     try:
-        store.write(batch)
+        store.write(batch, fence)
+    except Fenced:
+        raise
     except Exception:
         log.exception("%s: recording an advisory failed; nothing of it is published", structure)
         return False

@@ -168,8 +168,8 @@ class Store:
         """Commit a batch atomically; the row id of each estimate (None: already stored).
 
         ``fence`` ({structure: (member, token)}): first check, in the same transaction and
-        with the lease rows locked, that each structure of the batch is still leased to that
-        member with that token — else :class:`Fenced`, and nothing is written."""
+        with the lease rows locked, that each structure of the batch is in it and still leased
+        to that member with that token — else :class:`Fenced`, and nothing is written."""
         ids: list[int | None] = []
         with self._transaction():
             if fence is not None:
@@ -267,7 +267,9 @@ class Store:
         touched = ({e["structure"] for e in batch.estimates} | set(batch.states)
                    | {a["structure"] for a in batch.alerts}
                    | {v["structure"] for v in batch.advisories})
-        for structure in sorted(touched & set(fence)):
+        for structure in sorted(touched):
+            if structure not in fence:  # a structure this member holds no lease of
+                raise Fenced(structure, "this member")
             member, token = fence[structure]
             row = self._x("SELECT owner, token FROM leases WHERE structure=?" + self.LOCK_ROW,
                           (structure,)).fetchone()

@@ -383,8 +383,15 @@ class Service:
         with self._advice_lock:
             try:
                 for s, advice in self.pipeline.advise(final):
-                    deliver(s, advice, self.store, self._put, self.viz,
-                            self.pipeline.snapshot(s))
+                    if self.fleet is not None and s not in self.leases:
+                        continue  # given up or lost: its owner continues from the store
+                    try:
+                        deliver(s, advice, self.store, self._put, self.viz,
+                                self.pipeline.snapshot(s), self._fence())
+                    except Fenced as exc:  # unfenced, a lost structure's stale state and
+                        self.fenced += 1  # counters overwrote its new owner's
+                        self._lose(exc.structure, "its advisory's write was refused (fenced)")
+                        continue
                     self._refresh_state(s)
             except Exception:
                 log.exception("applying advisories failed")
@@ -422,8 +429,14 @@ class Service:
             return fail(str(exc))
         with self._advice_lock:
             advice = self.pipeline.rebaseline(structure, req.reason, req.by)
-            if not deliver(structure, advice, self.store, self._put, self.viz,
-                           self.pipeline.snapshot(structure)):
+            try:
+                done = deliver(structure, advice, self.store, self._put, self.viz,
+                               self.pipeline.snapshot(structure), self._fence())
+            except Fenced:
+                self.fenced += 1
+                self._lose(structure, "its rebaseline's write was refused (fenced)")
+                return fail(f"{key}: this member no longer owns {structure}; nothing changed")
+            if not done:
                 self.pipeline = self._restore()  # back to what the store holds
                 return fail(f"{key}: the store could not record it; nothing changed")
             self._refresh_state(structure)
