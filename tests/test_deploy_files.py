@@ -64,11 +64,47 @@ def test_compose_file_is_valid():
     cmd = _compose()
     if cmd is None:
         pytest.skip("neither docker compose nor docker-compose is installed")
-    for profile in ([], ["--profile", "smoke"]):
+    for profile in ([], ["--profile", "smoke"], ["--profile", "mesh"]):
         out = subprocess.run([*cmd, "-f", str(DEPLOY / "compose.yaml"), *profile, "config"],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 0, out.stderr
     assert all(s in out.stdout for s in ("router:", "service:", "simulator:", "watch:"))
+
+
+def test_the_mesh_profile_is_two_routers_meshed_and_a_member_behind_each():
+    """The compose file's site of two machines: router-b runs deploy/zenohd-b.json5, which
+    connects to the name router a answers to (in its certificate too); each member sits in its
+    router's network namespace, and both share PostgreSQL through a config without a
+    password."""
+    import yaml
+
+    from shm.monitor.config import load_config
+
+    services = yaml.safe_load((DEPLOY / "compose.yaml").read_text())["services"]
+    mesh = {n for n, s in services.items() if "mesh" in s.get("profiles", [])}
+    assert mesh == {"db", "router-b", "member-a", "member-b"}
+    assert "./zenohd-b.json5:/etc/shm/zenohd.json5:ro" in services["router-b"]["volumes"]
+    peer = json5_endpoints(DEPLOY / "zenohd-b.json5")
+    assert peer == ["tls/router-a.site:7447"]
+    assert "router-a.site" in services["router"]["networks"]["default"]["aliases"]
+    assert "--host router-a.site" in services["certs"]["command"][0]
+    assert "--host router-b.site" in services["certs"]["command"][0]
+    for member, router in (("a", "router"), ("b", "router-b")):
+        service = services[f"member-{member}"]
+        assert service["network_mode"] == f"service:{router}"
+        assert service["command"] == ["run", "--config", "/etc/shm/monitor-fleet.yaml",
+                                      "--member", member]
+    cfg = load_config(DEPLOY / "monitor-fleet.yaml", check_files=False)
+    assert cfg.store.startswith("postgresql://shm@db:5432/")  # a user, no password
+
+
+def json5_endpoints(path) -> list[str]:
+    """The ``connect`` endpoints of a generated zenohd config (JSON with // comments)."""
+    import json
+
+    text = "\n".join(ln for ln in path.read_text().splitlines()
+                     if not ln.lstrip().startswith("//"))
+    return json.loads(text).get("connect", {}).get("endpoints", [])
 
 
 def test_containerfile_copies_what_exists():
