@@ -20,7 +20,7 @@ from shm.engine.cmcm import Measurement, Parameters, constraint_rows, prepare, s
 from shm.engine.modal import complex_modes, model_modes
 from shm.engine.model import model_from_dict
 from shm.engine.paper import beam, beam_baseline
-from shm.engine.update import update
+from shm.engine.update import cmcm_statistics, measured_with_noise, update
 
 
 def median_time(fn, repeat: int) -> tuple[float, object]:
@@ -57,14 +57,19 @@ def beam_updates(repeat: int) -> None:
         method = "complete" if dofs is None else "dynamic"
         t_bare, _ = median_time(lambda m=meas, k=method: solve_cmcm(
             base, m, params, A, b, k, "none"), repeat)
+        sol = solve_cmcm(base, meas, params, A, b, method, "none")
+        _, noise = measured_with_noise(model, meas, None)
+        t_std, _ = median_time(lambda s=sol, m=meas, z=noise: cmcm_statistics(
+            s, m, z, params, A), repeat)  # its std and fit test alone
         t_cmcm, r = median_time(lambda m=meas: update(base, m, weighting="none",
                                                       estimator="cmcm"), repeat)
         t_ml, rm = median_time(lambda m=meas: update(base, m, weighting="none"), repeat)
         warm = dict(zip(rm.labels, rm.x, strict=True))
         t_warm, _ = median_time(lambda m=meas, w=warm: update(base, m, initial=w,
                                                             weighting="none"), repeat)
-        print(f"  {label:<28} CMCM alone {t_bare * 1e3:7.3f} ms; with its std and fit test "
-              f"{t_cmcm * 1e3:7.3f} ms ({t_cmcm / t_bare:.1f}×); maximum likelihood "
+        print(f"  {label:<28} CMCM alone {t_bare * 1e3:7.3f} ms, its std and fit test "
+              f"{t_std * 1e3:6.3f} ms (together {(t_bare + t_std) / t_bare:.2f}×); update() "
+              f"with them {t_cmcm * 1e3:7.3f} ms; maximum likelihood "
               f"{t_ml * 1e3:7.3f} ms ({rm.evaluations} model evaluations), warm-started "
               f"{t_warm * 1e3:6.3f} ms; max |error| {max_error(r, true):.1e} / "
               f"{max_error(rm, true):.1e}")

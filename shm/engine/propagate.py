@@ -202,7 +202,7 @@ def fixed_shape_noise_covariance(products: tuple[np.ndarray, np.ndarray, np.ndar
     dq = w * ((pc @ shapes).T + 2 * lam[:, None] * (pm @ shapes).T)  # W Φᵀ(C + 2λM)φ
     if transform is not None:
         pk, pc, pm = pk @ transform, pc @ transform, pm @ transform
-    else:
+    elif not np.array_equal(measured.dof_index, np.arange(pk.shape[1])):  # (in order: as is)
         pk, pc, pm = (a[:, measured.dof_index] for a in (pk, pc, pm))
     A = pk + lam[:, None, None] * pc + (lam**2)[:, None, None] * pm
     A *= w[:, :, None] * (noise.std_shape.T / np.sqrt(2))[:, None, :]  # (Nⱼ, Nᵢ, m)

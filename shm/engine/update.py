@@ -365,7 +365,7 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         x, cov, chi2, dof = ref.x, ref.covariance, ref.chi2, float(ref.dof)
         p = _tail(chi2, dof, noise.dof)
     else:
-        x, cov, chi2, dof, p = _cmcm_statistics(sol, meas, noise, params, A)
+        x, cov, chi2, dof, p = cmcm_statistics(sol, meas, noise, params, A)
     # assumed noise levels are a guess: the fit scales them, and only an absurd misfit fails;
     # without degrees of freedom there is nothing to test
     assumed = any(v == "assumed" for v in noise.source.values())
@@ -414,7 +414,7 @@ def _fits(chi2: float, dof: float, p: float, noise: Noise) -> str:
             f"degrees of freedom, p = {p:.2g})")
 
 
-def _cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,
+def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,
                      A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
     """The CMCM answer with its first-order covariance J⁺NNᵀJ⁺ᵀ and the cross-equation
     misfit against what the noise explains (:mod:`shm.engine.propagate`). With fixed expanded
