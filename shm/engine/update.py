@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sl
-from scipy import stats
+from scipy import special
 
 from shm.engine.cmcm import (
     Baseline,
@@ -393,8 +393,8 @@ def _tail(chi2: float, dof: float, noise_dof: float) -> float:
     if dof <= 0:
         return 1.0
     if np.isfinite(noise_dof):
-        return float(stats.f.sf(chi2 / dof, dof, noise_dof))
-    return float(stats.chi2.sf(chi2, dof))
+        return float(special.fdtrc(dof, noise_dof, chi2 / dof))
+    return float(special.chdtrc(dof, chi2))  # (scipy.stats' sf: ~0.2 ms a call, 2 per update)
 
 
 def _noise_words(noise: Noise) -> str:
