@@ -153,23 +153,33 @@ FLEET = {"paper-beam": ({"model": "paper-beam"}, Scenario(count=1, seed=7)),
          "tower": ({"model": "paper-beam"}, Scenario(structure="tower", count=1, seed=9))}
 
 
+def fleet_site(certs: Path, members: tuple[str, ...], url: str | None, prefix: str,
+               fleet: dict[str, Any] | None, **top: Any):
+    """A router with access rules for the structures of :data:`FLEET`, and ``members``
+    (``fleet``: their fleet settings; None: one process without a fleet) on an SQLite file or
+    the PostgreSQL database at ``url``: (store location, router, {member: process})."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
+    config = tmp / "zenohd.json5"
+    config.write_text(render(router_config("shm", list(FLEET), certs=str(certs)), "bench"))
+    router = Router(tmp, certs, config=config).start()
+    extra: dict[str, Any] = dict(top, **({"fleet": fleet} if fleet else {}))
+    if url:
+        extra["store"] = {"url": url}
+    structures = {s: cfg for s, (cfg, _) in FLEET.items()}
+    procs = {m: service(tmp, router, m, structures=structures, **extra) for m in members}
+    return url or tmp / "store.sqlite", router, procs
+
+
 def fleet_rate(certs: Path, n: int, members: tuple[str, ...], url: str | None = None
                ) -> tuple[float, dict[str, int]]:
     """Estimates per second stored by ``members`` (one process without a fleet when a single
     name is given) watching the three structures of :data:`FLEET`, their publishers as fast as
     zenoh takes them; in an SQLite file, or the PostgreSQL database at ``url``. The router's
     access rules are generated for the three (``shm router-config``'s code)."""
-    tmp = Path(tempfile.mkdtemp(prefix="shm-fleet-"))
-    loc = url or tmp / "store.sqlite"
-    config = tmp / "zenohd.json5"
-    config.write_text(render(router_config("shm", list(FLEET), certs=str(certs)), "bench"))
-    router = Router(tmp, certs, config=config).start()
-    structures = {s: cfg for s, (cfg, _) in FLEET.items()}
-    extra: dict[str, Any] = {"fleet": {"settle": 1.0}} if len(members) > 1 else {}
-    if url:
-        extra["store"] = {"url": url}
-    procs = [service(tmp, router, m, structures=structures,
-                     queue={"size": 16384, "policy": "block"}, **extra) for m in members]
+    loc, router, running = fleet_site(certs, members, url, "shm-fleet-",
+                                      {"settle": 1.0} if len(members) > 1 else None,
+                                      queue={"size": 16384, "policy": "block"})
+    procs = list(running.values())
     scenarios = [sc.with_(count=n) for _, sc in FLEET.values()]
     sessions = [client(router, f"publisher-{sc.structure}") for sc in scenarios]
     threads: list[threading.Thread] = []
@@ -189,7 +199,7 @@ def fleet_rate(certs: Path, n: int, members: tuple[str, ...], url: str | None = 
             t.start()
         wait_until(lambda: stored(loc) >= len(FLEET) * n, 900, 0.02)
         seconds = time.monotonic() - t0
-        per = {s: stored(loc, s) for s in structures}
+        per = {s: stored(loc, s) for s in FLEET}
     finally:
         for p in procs:
             stop(p)
@@ -205,16 +215,8 @@ def takeover(certs: Path, url: str | None, lease: float = 10.0) -> tuple[float, 
     """Two members share the three structures, estimates at 20/s each; the owner of
     paper-beam is killed (-9): seconds until the other holds its lease, seconds until it stores
     paper-beam's next estimate, and estimates of paper-beam lost (published, never stored)."""
-    tmp = Path(tempfile.mkdtemp(prefix="shm-takeover-"))
-    loc = url or tmp / "store.sqlite"
-    config = tmp / "zenohd.json5"
-    config.write_text(render(router_config("shm", list(FLEET), certs=str(certs)), "bench"))
-    router = Router(tmp, certs, config=config).start()
-    structures = {s: cfg for s, (cfg, _) in FLEET.items()}
-    extra: dict[str, Any] = {"fleet": {"settle": 1.0, "lease_s": lease}}
-    if url:
-        extra["store"] = {"url": url}
-    procs = {m: service(tmp, router, m, structures=structures, **extra) for m in ("a", "b")}
+    loc, router, procs = fleet_site(certs, ("a", "b"), url, "shm-takeover-",
+                                    {"settle": 1.0, "lease_s": lease})
     n = 2000
     scenarios = [sc.with_(count=n) for _, sc in FLEET.values()]
     sessions = [client(router, f"publisher-{sc.structure}") for sc in scenarios]
