@@ -11,6 +11,9 @@ zenoh:
   #                              # certificates: deploy/make-certs.sh; a site: deploy/monitor.yaml
   wait_for_router: true          # client mode: start before the router, connect once it is up
   retry: {initial_ms: 200, max_ms: 2000}   # reconnection back-off after the router went away
+  # lease_ms: 3000               # the session lease this end announces: its router drops it
+  #                              # (and its tokens) after this long without a word. Default:
+  #                              # zenoh's 10 s; a fleet member's fleet.lease_s when shorter
 key_prefix: shm                  # subscribes shm/*/modal; publishes shm/<s>/alerts|advisories|
                                  # rejected|updates
 

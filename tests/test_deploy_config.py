@@ -70,3 +70,26 @@ def test_zenoh_settings_reach_the_session_config():
     # estimates of a publisher flat out in benchmarks/bench_soak.py; 60 s: none)
     block = json.loads(z.get_json("transport/link/tx/queue/congestion_control/block"))
     assert block["wait_before_close"] == 60_000_000
+    assert "lease" not in json.loads(z.get_json("transport/link/tx")) or \
+        json.loads(z.get_json("transport/link/tx/lease")) == 10_000  # zenoh's own default
+
+
+def test_a_fleet_member_announces_a_zenoh_lease_no_longer_than_its_store_lease():
+    """Cut off, a member is dropped by its router (its owner tokens with it) once its lease in
+    the store has run out, not zenoh's 10 s later; ``zenoh.lease_ms`` overrides."""
+    import json
+
+    from shm.site.service import member_zenoh
+    from shm.site.transport import zenoh_config
+
+    def lease(**top) -> int:
+        return json.loads(zenoh_config(member_zenoh(_cfg(**top))).get_json(
+            "transport/link/tx/lease"))
+
+    assert lease(fleet={"member": "a", "lease_s": 3.0}) == 3000
+    assert lease(fleet={"member": "a"}) == 10_000  # lease_s 10: zenoh's default stays
+    assert lease(fleet={"lease_s": 3.0}) == 10_000  # not a member
+    assert lease(fleet={"member": "a", "lease_s": 3.0}, zenoh={"lease_ms": 5000}) == 5000
+    with pytest.raises(ShmError, match="lease_ms"):
+        _cfg(zenoh={"lease_ms": 10})
+

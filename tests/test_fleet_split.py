@@ -249,7 +249,7 @@ def test_a_member_cut_off_is_taken_over_after_its_lease_and_fenced_when_it_retur
     assert _stored(tmp_path, loc) == {s: list(range(N)) for s in STRUCTURES}
     first, last = trail.index("a"), len(trail) - 1 - trail[::-1].index("a")
     assert "b" not in trail[first:last + 1], trail  # no write of b during a's lease
-    assert trail[0] == "b" and taken < 2.0 + 15, taken  # b's lease + zenoh's session lease
+    assert trail[0] == "b" and taken < 2.0 + 5, taken  # b's lease (its zenoh session's no longer)
     assert a.misses.count == 0
     print(f"take-over {taken:.1f} s after the cut; b stored {trail.count('b')}, "
           f"a {trail.count('a')}")

@@ -1,7 +1,8 @@
 """A site on five hosts — network namespaces made by the test, on a private bridge: two zenoh
 routers meshed (r1, r2), PostgreSQL on r1, fleet member a behind r1 and b behind r2, the
 publishers behind r1. Member b's cable is pulled (``ip link set down``; b keeps running): a
-takes b's structure over once b's zenoh session and its lease in the store have run out, gets
+takes b's structure over once b's lease in the store has run out (b's zenoh session announces
+no longer a lease, so its router drops it by then), gets
 what b missed from the publishers' caches, and when b's cable is back b's late work is refused
 by the lease's fencing token. Every estimate stored once, none lost, none of b's rows inside
 a's tenure."""
@@ -146,7 +147,9 @@ def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
     last = len(trail) - 1 - trail[::-1].index("a")
     assert "b" not in trail[first:last + 1]  # nothing of b's inside a's tenure
     assert set(final["trail"][next(s for s in STRUCTURES if s != cut_structure)]) == {"a"}
-    assert taken < 3.0 + 30, taken
+    # b's lease in the store (3 s) bounds it: its zenoh session announces no longer a lease
+    # (zenoh's own 10 s made it 8.8–10.2 s)
+    assert taken < 3.0 + 5, taken
     # the counters continued from the store through every hand-over (cable pulled: once b's
     # unfenced advisory writes overwrote a's state with b's stale one — 232 accepted for 300)
     assert final["counters"][cut_structure]["accepted"] == N, final["counters"]

@@ -46,6 +46,8 @@ class ZenohConfig:
     wait_for_router: bool = True  # client mode: keep trying to open until the router is up
     retry_initial_ms: int = 200  # reconnection back-off after the router went away ...
     retry_max_ms: int = 2000  # ... doubling up to this
+    lease_ms: int | None = None  # the session lease this end announces (zenoh's default 10 s):
+    # a peer that hears nothing from it for this long drops it, and its liveliness tokens
 
 
 @dataclass(frozen=True)
@@ -374,7 +376,7 @@ def _spool_beside(location: str, queue: _Fields) -> None:
 
 def _zenoh(obj: Any, source: str, base: Path, check_files: bool = True) -> ZenohConfig:
     z = _Fields(obj, "zenoh", source, {"mode", "listen", "connect", "multicast_scouting",
-                                       "tls", "wait_for_router", "retry"})
+                                       "tls", "wait_for_router", "retry", "lease_ms"})
     endpoints = {k: z.strings(k) for k in ("listen", "connect")}
     for k, eps in endpoints.items():
         for e in eps:
@@ -406,7 +408,8 @@ def _zenoh(obj: Any, source: str, base: Path, check_files: bool = True) -> Zenoh
                        wait_for_router=z.flag("wait_for_router", True),
                        retry_initial_ms=initial,
                        retry_max_ms=r.number("max_ms", max(2000, initial), lo=initial,
-                                             integer=True))
+                                             integer=True),
+                       lease_ms=z.number("lease_ms", None, lo=500, integer=True, optional=True))
 
 
 def _recovery(obj: Any, source: str) -> RecoveryConfig:

@@ -26,13 +26,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from shm.errors import ShmError
 from shm.monitor.checks import start_workers
-from shm.monitor.config import MonitorConfig
+from shm.monitor.config import MonitorConfig, ZenohConfig
 from shm.monitor.deliver import deliver, public
 from shm.monitor.detect import Detector
 from shm.monitor.drawer import Drawer
@@ -54,6 +55,17 @@ DRAW_YIELD = 0.05  # s: the drawer waits at most this long for the worker to be 
 
 def run_name(now: datetime | None = None) -> str:
     return (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%SZ")
+
+
+def member_zenoh(cfg: MonitorConfig) -> ZenohConfig:
+    """The zenoh settings of ``cfg``'s session: a fleet member announces a session lease no
+    longer than its store lease (``fleet.lease_s``) unless ``zenoh.lease_ms`` says otherwise,
+    so a member cut off is dropped by its router — its owner tokens gone — as soon as its
+    lease in the store runs out (else zenoh's 10 s decided: 8.8–10.2 s with lease_s 3)."""
+    z, fleet = cfg.zenoh, cfg.fleet
+    if fleet.member and z.lease_ms is None and fleet.lease < 10.0:
+        return replace(z, lease_ms=max(500, round(fleet.lease * 1000)))
+    return z
 
 
 class Service:
@@ -110,7 +122,7 @@ class Service:
             self.drawer = Drawer(self.viz)
             for s in self.structures:
                 self._refresh_state(s)
-            self.session = open_session(self.cfg.zenoh, stop=self._stopping)
+            self.session = open_session(member_zenoh(self.cfg), stop=self._stopping)
             self._declare()
             self._worker = threading.Thread(target=self._work, name="shm-worker", daemon=True)
             self._worker.start()

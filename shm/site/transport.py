@@ -63,6 +63,8 @@ def zenoh_config(z: ZenohConfig):
     # (zenoh's default: 5 s); a consumer that is slow for a while must slow us, not cut us off
     entries.append(("transport/link/tx/queue/congestion_control/block/wait_before_close",
                     BLOCK_BEFORE_CLOSE_US))
+    if z.lease_ms is not None:
+        entries.append(("transport/link/tx/lease", z.lease_ms))
     if z.connect:
         entries.append(("connect/retry", {"period_init_ms": z.retry_initial_ms,
                                           "period_max_ms": z.retry_max_ms,
