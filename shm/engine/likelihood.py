@@ -43,6 +43,7 @@ STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not st
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
 MAX_STEP = 0.5  # no step changes a coefficient x by more than this × max(1, |x|)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
+CHUNK = 1 << 16  # complex entries of the Jacobian's temporaries, at most
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
 
 
@@ -104,10 +105,12 @@ class ParameterizedModel:
                     keep: np.ndarray | None = None) -> np.ndarray:
         """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p); ``keep``: only these entries (in order)."""
         if self.stack is not None:
-            p, n, _ = self.stack.shape
-            xphi = (self.stack.reshape(p * n, n) @ phi).reshape(p, n, -1).transpose(2, 1, 0)
-            out = xphi * lam[:, None, None] ** self.power[None, None, :]
-            return out if keep is None else out[:, :, keep]
+            stack, power = (self.stack, self.power) if keep is None else \
+                (self.stack[keep], self.power[keep])
+            p, n, _ = stack.shape
+            flat = stack.reshape(p * n, n)  # real: its products with Re φ and Im φ, no upcast
+            xphi = (flat @ phi.real + 1j * (flat @ phi.imag)).reshape(p, n, -1)
+            return xphi.transpose(2, 1, 0) * (lam[:, None] ** power[None, :])[:, None, :]
         wanted = set(range(len(self.entries)) if keep is None else np.asarray(keep).tolist())
         out = np.empty((phi.shape[1], phi.shape[0], len(wanted)), complex)
         start = k = 0  # per family one sparse product for every mode at once, its columns picked
@@ -432,6 +435,7 @@ class Likelihood:
         j_z = (-dlam.real / a[:, None] + (lam.real / a**2)[:, None] * da) / self.sz[:, None]
         dphi = md.dphi if self.pm.rows is not None else md.dphi[:, :, m]  # at the measured DOFs
         nm, nj = v.shape
+        rows = max(1, CHUNK // nm)
         # Jᵀ, its columns f, ζ of each mode, then each mode's shape entries, Re and Im of each
         # side by side: a mode's block is a complex (p, m) view, filled without a real copy
         jt = np.empty((len(x), 2 * nj * (1 + nm)))
@@ -440,10 +444,11 @@ class Likelihood:
             top = 2 * nj + 2 * j * nm
             block = jt[:, top:top + 2 * nm].view(complex)
             np.multiply(dphi[j], (c[j] * self.w[:, j])[None, :], out=block)
-            # Kaufman's projection: minus v·(vᴴ W ∂φ)/‖v‖², row by row (no (p, m) temporary)
+            # Kaufman's projection: minus v·(vᴴ W ∂φ)/‖v‖², in chunks of rows (no (p, m)
+            # temporary on a large model; one chunk on a small one)
             along = (dphi[j] @ (self.w[:, j] * v[:, j].conj())) * (c[j] / vv[j])
-            for k in range(len(x)):
-                block[k] -= along[k] * v[:, j]
+            for k in range(0, len(x), rows):
+                block[k:k + rows] -= along[k:k + rows, None] * v[None, :, j]
         return residual, jt.T
 
 
