@@ -227,6 +227,9 @@ def takeover(certs: Path, url: str | None, lease: float = 10.0) -> tuple[float, 
         def owner() -> str | None:
             return _query(loc, lambda st: st.leases().get("paper-beam", (None,))[0], None)
 
+        def newest() -> int:  # paper-beam's highest stored sequence
+            return _query(loc, lambda st: max(q for q, _ in st.keys("paper-beam")), -1)
+
         def split() -> bool:
             leases = _query(loc, lambda st: st.leases(), {})
             return len(leases) == len(FLEET) and {v[0] for v in leases.values()} == {"a", "b"}
@@ -238,11 +241,10 @@ def takeover(certs: Path, url: str | None, lease: float = 10.0) -> tuple[float, 
         victim = owner()
         procs[victim].kill()
         killed = time.monotonic()
-        last = _query(loc, lambda st: max(q for q, _ in st.keys("paper-beam")), -1)
+        last = newest()
         wait_until(lambda: owner() not in (None, victim), 120, 0.05)
         leased = time.monotonic() - killed
-        wait_until(lambda: _query(loc, lambda st: max(q for q, _ in st.keys("paper-beam")),
-                                  -1) > last + 1, 120, 0.05)
+        wait_until(lambda: newest() > last + 1, 120, 0.05)
         stores = time.monotonic() - killed
         wait_until(lambda: stored(loc, "paper-beam") >= n, 300, 0.2)
         lost = n - stored(loc, "paper-beam")

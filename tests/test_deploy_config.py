@@ -70,8 +70,7 @@ def test_zenoh_settings_reach_the_session_config():
     # estimates of a publisher flat out in benchmarks/bench_soak.py; 60 s: none)
     block = json.loads(z.get_json("transport/link/tx/queue/congestion_control/block"))
     assert block["wait_before_close"] == 60_000_000
-    assert "lease" not in json.loads(z.get_json("transport/link/tx")) or \
-        json.loads(z.get_json("transport/link/tx/lease")) == 10_000  # zenoh's own default
+    assert json.loads(z.get_json("transport/link/tx/lease")) == 10_000  # zenoh's own default
 
 
 def test_a_fleet_member_announces_a_zenoh_lease_no_longer_than_its_store_lease():

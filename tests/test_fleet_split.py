@@ -165,16 +165,11 @@ def postgres():
     server.stop()
 
 
-@pytest.mark.parametrize("database", ["sqlite"])  # PostgreSQL: tests/test_multihost.py
-def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs, database,
-                                                                request):
+def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
     """The take-over reads the killed member's detector state from the shared store: an SQLite
     file on one machine (a PostgreSQL database across hosts: tests/test_multihost.py)."""
     loc = str(tmp_path / "store.sqlite")
-    store: dict = {"path": loc, "synchronous": "normal"}
-    if database == "postgresql":
-        loc = request.getfixturevalue("postgres").database("fleet")
-        store = {"url": loc}
+    store = {"path": loc, "synchronous": "normal"}
     router = Router(tmp_path, certs).start()
     path = tmp_path / "monitor.yaml"
     path.write_text(yaml.safe_dump(site_dict(tmp_path, router, STRUCTURES,

@@ -30,6 +30,7 @@ import scipy.linalg as sl
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
+from shm.engine.basis import real_times
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT, complex_modes, mac, pair_modes
 from shm.engine.model import Model
@@ -108,8 +109,7 @@ class ParameterizedModel:
             stack, power = (self.stack, self.power) if keep is None else \
                 (self.stack[keep], self.power[keep])
             p, n, _ = stack.shape
-            flat = stack.reshape(p * n, n)  # real: its products with Re φ and Im φ, no upcast
-            xphi = (flat @ phi.real + 1j * (flat @ phi.imag)).reshape(p, n, -1)
+            xphi = real_times(stack.reshape(p * n, n), phi).reshape(p, n, -1)  # no upcast
             return xphi.transpose(2, 1, 0) * (lam[:, None] ** power[None, :])[:, None, :]
         wanted = set(range(len(self.entries)) if keep is None else np.asarray(keep).tolist())
         out = np.empty((phi.shape[1], phi.shape[0], len(wanted)), complex)
@@ -488,7 +488,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     normal, stale = _Normal(J, r), False
     while evaluations < max_evaluations:
         limit = MAX_STEP * np.maximum(1.0, np.abs(xc + null @ z))
-        damping, step, predicted = _bounded_step(normal, damping, lambda s: null @ s, limit)
+        damping, step, predicted = _bounded_step(normal, damping, null, limit)
         if predicted <= tol:
             converged, message = True, f"the next step lowers T by {predicted:.2g} ≤ {tol:g}"
             break
@@ -527,28 +527,32 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                       jacobians, converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
 
 
-def _bounded_step(normal: _Normal, damping: float, lift, limit: np.ndarray
+def _bounded_step(normal: _Normal, damping: float, null: np.ndarray, limit: np.ndarray
                   ) -> tuple[float, np.ndarray, float]:
-    """The damped step at ``damping`` or, when it moves a coefficient (``lift``: the step in
-    the coefficients) by more than ``limit``, the least damping at which none moves farther
-    (a trust region; geometric bisection, the steps are cheap once ``normal`` is diagonalized).
-    Growing the damping by doubling factors instead overshot the boundary by up to 2×, and a
-    long path from a poor start then took 40+ evaluations of gain ≈ 1."""
+    """The damped step at ``damping`` or, when it moves a coefficient (``null`` maps the step
+    to them) by more than ``limit``, the least damping at which none moves farther (a trust
+    region; geometric bisection, the steps are cheap once ``normal`` is diagonalized).
+    Growing the damping by doubling factors instead overshot the edge by up to 2×, and a long
+    path from a poor start then took 40+ evaluations of gain ≈ 1. A non-finite step is
+    returned as it is (its trial fails and raises the damping)."""
+    def fits(step: np.ndarray) -> bool:
+        return not np.any(np.abs(null @ step) > limit)
+
     step, predicted = normal.step(damping)
-    if np.all(np.abs(lift(step)) <= limit):
+    if fits(step):
         return damping, step, predicted
-    lo, hi = damping, max(damping, 1e-9)
-    while True:  # bracket: hi far enough that the step fits
+    lo = hi = max(damping, 1e-9)
+    for _ in range(40):  # bracket: 10× per try, until the step fits
         hi *= 10.0
         step, predicted = normal.step(hi)
-        if np.all(np.abs(lift(step)) <= limit):
+        if fits(step):
             break
     for _ in range(12):  # a factor √(hi/lo) per halving, in log space: within 3 % of the edge
         if hi <= 1.03 * lo:
             break
-        mid = np.sqrt(hi * max(lo, 1e-12 * hi))
+        mid = np.sqrt(hi * lo)
         trial, pred = normal.step(mid)
-        if np.all(np.abs(lift(trial)) <= limit):
+        if fits(trial):
             hi, step, predicted = mid, trial, pred
         else:
             lo = mid

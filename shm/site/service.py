@@ -57,13 +57,16 @@ def run_name(now: datetime | None = None) -> str:
     return (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%SZ")
 
 
+ZENOH_LEASE_S = 10.0  # zenoh's own session lease
+
+
 def member_zenoh(cfg: MonitorConfig) -> ZenohConfig:
     """The zenoh settings of ``cfg``'s session: a fleet member announces a session lease no
     longer than its store lease (``fleet.lease_s``) unless ``zenoh.lease_ms`` says otherwise,
     so a member cut off is dropped by its router — its owner tokens gone — as soon as its
     lease in the store runs out (else zenoh's 10 s decided: 8.8–10.2 s with lease_s 3)."""
     z, fleet = cfg.zenoh, cfg.fleet
-    if fleet.member and z.lease_ms is None and fleet.lease < 10.0:
+    if fleet.member and z.lease_ms is None and fleet.lease < ZENOH_LEASE_S:
         return replace(z, lease_ms=max(500, round(fleet.lease * 1000)))
     return z
 
@@ -236,6 +239,12 @@ class Service:
         self.leases.pop(structure, None)
         self._unlink(structure)
 
+    def _fenced(self, structure: str, what: str) -> None:
+        """A write of ``what`` for ``structure`` was refused by its lease: it is lost."""
+        self.fenced += 1
+        self._lose(structure, f"its {what} write was refused (fenced: another member holds "
+                              "the lease)")
+
     def _unlink(self, structure: str) -> None:
         """Close the structure's intake and keys and drop its owner token (given up or lost)."""
         link = self.links.pop(structure, None)
@@ -397,12 +406,11 @@ class Service:
                 for s, advice in self.pipeline.advise(final):
                     if self.fleet is not None and s not in self.leases:
                         continue  # given up or lost: its owner continues from the store
-                    try:
+                    try:  # fenced: else a lost structure's stale state overwrites its owner's
                         deliver(s, advice, self.store, self._put, self.viz,
                                 self.pipeline.snapshot(s), self._fence())
-                    except Fenced as exc:  # unfenced, a lost structure's stale state and
-                        self.fenced += 1  # counters overwrote its new owner's
-                        self._lose(exc.structure, "its advisory's write was refused (fenced)")
+                    except Fenced as exc:
+                        self._fenced(exc.structure, "advisory's")
                         continue
                     self._refresh_state(s)
             except Exception:
@@ -445,8 +453,7 @@ class Service:
                 done = deliver(structure, advice, self.store, self._put, self.viz,
                                self.pipeline.snapshot(structure), self._fence())
             except Fenced:
-                self.fenced += 1
-                self._lose(structure, "its rebaseline's write was refused (fenced)")
+                self._fenced(structure, "rebaseline's")
                 return fail(f"{key}: this member no longer owns {structure}; nothing changed")
             if not done:
                 self.pipeline = self._restore()  # back to what the store holds
@@ -482,9 +489,7 @@ class Service:
                     self.store.write(batch, self._fence())
                     break
                 except Fenced as exc:  # cut off, it came back: the new owner has it
-                    self.fenced += 1
-                    self._lose(exc.structure, "its write was refused (fenced: another member "
-                                              "holds the lease)")
+                    self._fenced(exc.structure, "estimates'")
                     accepted = [a for a in accepted if a.structure != exc.structure]
                     refused = [r for r in refused if r.structure != exc.structure]
                     touched.discard(exc.structure)
