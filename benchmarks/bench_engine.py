@@ -21,6 +21,9 @@ from shm.engine.modal import complex_modes, model_modes
 from shm.engine.model import model_from_dict
 from shm.engine.paper import beam, beam_baseline
 from shm.engine.update import cmcm_statistics, measured_with_noise, update
+from shm.simulate.estimates import NoiseLevels, add_noise, stated_estimate
+
+NOISE = NoiseLevels(frequency=5e-4, damping=0.02, shape=5e-3)  # the frame's noisy estimate
 
 
 def median_time(fn, repeat: int) -> tuple[float, object]:
@@ -161,6 +164,45 @@ def large_frame(repeat: int, quick: bool) -> None:
           f"max |error| {max_error(r, truth):.2e}")
     print(f"  maximum likelihood (the default): median {t_ml:.2f} s, {rm.evaluations} model "
           f"evaluations (sparse LU per mode and step)   max |error| {max_error(rm, truth):.2e}")
+    # the realistic path: translations at three column lines, stated noise
+    xs = sorted({v[0] for v in model.nodes.values()})
+    lines = {xs[0], xs[len(xs) // 2], xs[-1]}
+    dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
+            for d in ("ux", "uy")]
+    f, z, phi = add_noise(measured.frequency_hz, measured.damping_ratio,
+                          measured.shapes[model.dof_indices(dofs)], NOISE, rng)
+    t0 = time.perf_counter()
+    rn = update(base, stated_estimate(model.name, dofs, f, z, phi, NOISE))
+    t_n = time.perf_counter() - t0
+    worst = max(abs(rn.alpha[g] - truth["alpha"][g]) / rn.std["alpha"][g] for g in groups)
+    print(f"  maximum likelihood at {len(dofs)} translations of 3 column lines, one noisy "
+          f"estimate (f {NOISE.frequency:.2%}, ζ {NOISE.damping:.0%}, shapes "
+          f"{NOISE.shape:.1%}): {t_n:.1f} s, {rn.evaluations} evaluations, success "
+          f"{rn.success}, worst |α − truth| / std {worst:.1f}; {rn.message[:110]}")
+
+
+def service_path(n: int) -> None:
+    """Warm updates as the service makes them: a stream of simulated estimates of the paper
+    beam at its 20 translations (``shm simulate``'s noise), each update started from the
+    previous answer."""
+    from shm.simulate.estimates import Scenario, Simulator
+
+    base = prepare(beam()[0], n_modes=10, family="bending")
+    dofs = tuple(f"n{k}.{d}" for k in range(1, 11) for d in ("ux", "uy"))
+    sim = Simulator(Scenario(count=n + 20, seed=4, dofs=dofs))
+    prev, times, evaluations = None, [], []
+    for k in range(n + 20):
+        est = sim.estimate(k)
+        t0 = time.perf_counter()
+        r = update(base, est, initial=prev)
+        if k >= 20:  # past the cold start
+            times.append(time.perf_counter() - t0)
+            evaluations.append(r.evaluations)
+        prev = dict(zip(r.labels, r.x, strict=True))
+    q = np.percentile(times, [25, 50, 75]) * 1e3
+    print(f"== the service's path: {n} warm updates of the beam at 20 translations, 4 noisy "
+          f"modes\n  median {q[1]:.2f} ms (quartiles {q[0]:.2f}–{q[2]:.2f}), "
+          f"{np.mean(evaluations):.2f} model evaluations on average")
 
 
 def main() -> None:
@@ -169,6 +211,7 @@ def main() -> None:
     args = parser.parse_args()
     repeat = 5 if args.quick else 50
     beam_updates(repeat)
+    service_path(40 if args.quick else 200)
     sensitivity_comparison(repeat)
     large_frame(max(3, repeat // 5), args.quick)
 
