@@ -177,3 +177,35 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     sd = np.sqrt(np.diag(dense.covariance()))
     assert np.all(np.abs(sparse.covariance() - dense.covariance()) <= 1e-5 * np.outer(sd, sd))
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
+
+
+def test_a_frame_on_translations_converges_cold_from_its_baseline():
+    """A 3,792-DOF plane frame, 34 groups × (α, γ), one estimate at the translations of three
+    column lines with stated noise: CMCM's one-shot start is far off there (|x| up to 20), so the
+    refinement starts from the baseline. The trust region that widens while the model follows
+    its steps converges in 7 evaluations (Nielsen's damping update took 27; on the 14,220-DOF
+    frame of bench_engine 10 against none in 40), the answer within its std of the truth."""
+    doc = generate.plane_frame(10, 8, divisions=8,
+                               damping={"type": "element-proportional", "factor": 2e-4})
+    members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
+    chunk = -(-len(members) // 40)
+    groups = {f"g{k + 1}": [e for e in doc["elements"]
+                            if e.rsplit("_", 1)[0] in members[k * chunk:(k + 1) * chunk]]
+              for k in range(40)}
+    groups = {g: v for g, v in groups.items() if v}
+    doc["parameters"] = {"stiffness": groups, "damping": groups, "mass": "none"}
+    model = model_from_dict(doc)
+    rng = np.random.default_rng(3)
+    alpha = {g: float(rng.normal(0, 0.02)) for g in groups} | {"g7": -0.3}
+    gamma = {g: float(abs(rng.normal(0, 0.5))) for g in groups}
+    modes = model_modes(model, 4, alpha=alpha, gamma=gamma)
+    xs = sorted({v[0] for v in model.nodes.values()})
+    lines = {xs[0], xs[len(xs) // 2], xs[-1]}
+    dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
+            for d in ("ux", "uy")]
+    (est,) = draws(model, modes, dofs, LEVELS, 1, seed=3)
+    result = update(prepare(model, n_modes=40), est)
+    assert result.success, result.message
+    assert result.evaluations <= 12, result.evaluations
+    z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in groups]
+    assert np.max(np.abs(z)) < 4, z

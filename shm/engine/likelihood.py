@@ -42,7 +42,8 @@ CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
 STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
-MAX_STEP = 0.5  # no step changes a coefficient x by more than this × max(1, |x|)
+MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
+MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
 CHUNK = 1 << 16  # complex entries of the Jacobian's temporaries, at most
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
@@ -460,7 +461,12 @@ def refine(model: Model, measured: Measurement, noise: Noise,
 
     ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
     eigen-solve). Levenberg–Marquardt in the null space of the constraints, its steps scaled by
-    the Jacobian's columns, stopped when the next Gauss–Newton step would lower T by less than
+    the Jacobian's columns and its damping set by a trust region — a box of radius·max(1, |x|)
+    on every coefficient, from ``MAX_STEP``, doubled (to ``MAX_RADIUS``) while the model follows
+    its steps, cut to a fraction of the step when it does not (Moré's rule; Nielsen's damping
+    update, which lowers the damping at most 3× a step, took 27 evaluations from the baseline
+    on the 3,792-DOF frame where this takes 7). Stopped when the next Gauss–Newton step would
+    lower T by less than
     ``tol`` (in χ² units: within √(2·tol) σ of the minimum; that step is then taken without a
     model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
     longer definite) is rejected like one that raises T. MINPACK's relative tests would cost
@@ -478,20 +484,24 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                             else measured.dof_index)
     z = null.T @ (np.asarray(x0, float) - xc)
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
+    if np.any(xc + null @ z <= floor):  # no element's stiffness or mass: no model to start at
+        raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
     reduce = (lambda J: J @ null) if len(A) else (lambda J: J)  # into the constraints' null space
     x_j = xc + null @ z  # where J was derived; near it, J is carried along the steps
     r, J = lik.evaluate(x_j)
     J = reduce(J)
     evaluations, jacobians, converged, message = 1, 1, False, "stopped at the evaluation limit"
-    damping, grow = 1e-6, 2.0  # Marquardt's λ relative to the largest eigenvalue of JᵀJ
+    radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
     normal, stale = _Normal(J, r), False
     while evaluations < max_evaluations:
-        limit = MAX_STEP * np.maximum(1.0, np.abs(xc + null @ z))
-        damping, step, predicted = _bounded_step(normal, damping, null, limit)
-        if predicted <= tol:
-            converged, message = True, f"the next step lowers T by {predicted:.2g} ≤ {tol:g}"
+        full = normal.step(0.0)[1]  # the Gauss–Newton step's decrease (a damped one's: no test)
+        if full <= tol:
+            converged, message = True, f"the next step lowers T by {full:.2g} ≤ {tol:g}"
             break
+        size = np.maximum(1.0, np.abs(xc + null @ z))
+        damping, step, predicted = _bounded_step(normal, null, radius * size)
+        moved = float(np.max(np.abs(null @ step) / size, initial=0.0))  # the step, in radii
         saved = lik.modes.copy()
         evaluations += 1
         trial = xc + null @ (z + step)
@@ -503,7 +513,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
             gain = (r @ r - r_new @ r_new) / predicted  # actual over predicted decrease
         except np.linalg.LinAlgError:
             gain = -1.0
-        if gain > 0:  # Nielsen's update of the damping
+        if gain > 0:
             gram = None
             if carry:
                 J_new, gram = _broyden(normal, step, r_new - r)
@@ -511,11 +521,13 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                 J_new, x_j, jacobians = reduce(J_new), trial, jacobians + 1
             z, r, J = z + step, r_new, J_new
             normal, stale = _Normal(J, r, gram), False
-            damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
-            grow = 2.0
+            if gain > 0.75 and damping > 0:  # the box held a step the model follows: widen it
+                radius = min(2 * radius, MAX_RADIUS)
+            elif gain < 0.25:
+                radius = max(moved / 2, 1e-9)
         else:
             lik.modes = saved
-            damping, grow = damping * grow, 2 * grow
+            radius = max(moved / 4, 1e-9)
             stale = carry  # a carried J that mispredicts: derive at the next trial
     delta = normal.step(0.0)[0]
     if converged and np.max(np.abs(null @ delta), initial=0.0) <= POLISH_LIMIT:
@@ -527,21 +539,20 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                       jacobians, converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
 
 
-def _bounded_step(normal: _Normal, damping: float, null: np.ndarray, limit: np.ndarray
+def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray
                   ) -> tuple[float, np.ndarray, float]:
-    """The damped step at ``damping`` or, when it moves a coefficient (``null`` maps the step
-    to them) by more than ``limit``, the least damping at which none moves farther (a trust
-    region; geometric bisection, the steps are cheap once ``normal`` is diagonalized).
-    Growing the damping by doubling factors instead overshot the edge by up to 2×, and a long
-    path from a poor start then took 40+ evaluations of gain ≈ 1. A non-finite step is
-    returned as it is (its trial fails and raises the damping)."""
+    """The Gauss–Newton step (damping 0) or, when it moves a coefficient (``null`` maps the step
+    to them) by more than ``limit``, the least damping at which none moves farther (the trust
+    region's edge, by geometric bisection: the steps are cheap once ``normal`` is
+    diagonalized). A non-finite step is returned as it is (its trial fails and shrinks the
+    region)."""
     def fits(step: np.ndarray) -> bool:
         return not np.any(np.abs(null @ step) > limit)
 
-    step, predicted = normal.step(damping)
+    step, predicted = normal.step(0.0)
     if fits(step):
-        return damping, step, predicted
-    lo = hi = max(damping, 1e-9)
+        return 0.0, step, predicted
+    lo = hi = 1e-9
     for _ in range(40):  # bracket: 10× per try, until the step fits
         hi *= 10.0
         step, predicted = normal.step(hi)
