@@ -1,7 +1,7 @@
 """Property tests: corrections recovered on random structures, invariances, rank deficiency."""
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from shm.engine import generate
@@ -43,8 +43,16 @@ def measured(model, n, **truth):
     return Measurement.of(modes.eigenvalues, modes.shapes, np.arange(model.ndof))
 
 
+def uniform_chain(n: int = 7):
+    """A uniform chain, every coefficient 0: its shapes have exact zeros (nodal points)."""
+    model = model_from_dict(generate.chain([1.0] * n, [1.0] * n, [0.015625] * n))
+    zero = {e: 0.0 for e in model.stiffness.names}
+    return model, zero, {m: 0.0 for m in model.mass.names}, zero
+
+
 @SETTINGS
 @given(chains())
+@example(uniform_chain())  # with purely relative assumed shape noise: "19 of 20 determined"
 def test_random_chain_all_of_mass_damping_stiffness_recovered(case):
     model, alpha, beta, gamma = case
     sizes = dict(zip(model.mass.names, model.mass.sizes(), strict=True))

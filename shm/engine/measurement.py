@@ -87,6 +87,10 @@ class Measurement:
 DEFAULT_SHAPE_NOISE = 2e-3  # relative std of a shape entry when nothing says otherwise
 DEFAULT_FREQUENCY_NOISE = 1e-3  # relative std of a frequency, likewise
 DEFAULT_DAMPING_NOISE = 0.05  # relative std of a damping ratio, likewise
+# An assumed shape std never falls below this fraction of the mode's largest entry's: a
+# sensor's noise does not vanish at a node. (Purely relative, a shape's exact zeros carried
+# no data, and a uniform chain's two modes then determined 19 of its 20 coefficients.)
+ASSUMED_SHAPE_FLOOR = 0.01
 
 
 @dataclass(frozen=True)
@@ -157,9 +161,18 @@ def stated_noise(estimate: ModalEstimate, measurement: Measurement,
     source = {"eigenvalues": "stated" if have else "assumed",
               "shapes": "given" if shape_noise is not None else
               "stated" if stated is not None else "assumed"}
-    rel = stated if shape_noise is None and stated is not None else \
-        DEFAULT_SHAPE_NOISE if shape_noise is None else shape_noise
+    if shape_noise is None and stated is None:
+        return Noise(sf, sz, _assumed_shape_std(measurement.shapes), source)
+    rel = stated if shape_noise is None else shape_noise
     return Noise(sf, sz, rel * np.abs(measurement.shapes), source)
+
+
+def _assumed_shape_std(shapes: np.ndarray) -> np.ndarray:
+    """The default shape std: relative, floored at :data:`ASSUMED_SHAPE_FLOOR` of each mode's
+    largest entry."""
+    size = np.abs(shapes)
+    floor = ASSUMED_SHAPE_FLOOR * size.max(axis=0, keepdims=True, initial=0.0)
+    return DEFAULT_SHAPE_NOISE * np.sqrt(size**2 + floor**2)
 
 
 def assumed_noise(measurement: Measurement) -> Noise:
@@ -167,5 +180,5 @@ def assumed_noise(measurement: Measurement) -> Noise:
     lam = measurement.eigenvalues
     f, zeta = np.abs(lam) / 2 / np.pi, -lam.real / np.abs(lam)
     return Noise(DEFAULT_FREQUENCY_NOISE * f, DEFAULT_DAMPING_NOISE * zeta,
-                 DEFAULT_SHAPE_NOISE * np.abs(measurement.shapes),
+                 _assumed_shape_std(measurement.shapes),
                  {"eigenvalues": "assumed", "shapes": "assumed"})
