@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -520,9 +521,15 @@ def test_stated_shape_std_matches_the_true_shape_error():
     ratio = np.sqrt(np.mean(np.array(errors) ** 2, axis=0)) / np.mean(stated, axis=0)
     assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
     est = parse_estimate(result.to_estimate("chain").to_json())
-    np.testing.assert_allclose(est.std_shape[:, 0] * np.maximum(np.abs(result.modes[0].shape),
-                                                                1e-3),
+    np.testing.assert_allclose(est.std_shape[:, 0] * np.abs(result.modes[0].shape),
                                result.modes[0].std_shape, rtol=1e-9)
+    # a near-nodal entry keeps its std too (a floor on |φ| stated it 100× too precise here)
+    first = result.modes[0]
+    shape = first.shape.copy()
+    shape[0] = 1e-5 * np.abs(shape).max()
+    nodal = replace(result, modes=(replace(first, shape=shape), *result.modes[1:]))
+    est = parse_estimate(nodal.to_estimate("chain").to_json())
+    assert est.std_shape[0, 0] * np.abs(shape[0]) == pytest.approx(first.std_shape[0], rel=1e-9)
 
 
 @pytest.mark.parametrize("shape", [(120, 60), (60, 120)])

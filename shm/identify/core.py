@@ -108,8 +108,10 @@ class IdentificationResult:
         if self.health:
             doc["channels"] = [c.as_dict() for c in self.health]
         if all(m.std_shape is not None for m in self.modes):  # relative, per mode and channel
-            doc["std_shape"] = [(m.std_shape / np.maximum(np.abs(m.shape), 1e-3)).tolist()
-                                for m in self.modes]
+            # exactly relative: the engine's std (relative × |φ|) is the bootstrap's, a near-
+            # nodal entry's too (a floor of 1e-3 stated those 1000× too precise)
+            doc["std_shape"] = [(m.std_shape / np.maximum(np.abs(m.shape), 1e-12 * np.abs(
+                m.shape).max(initial=0.0) + 1e-300)).tolist() for m in self.modes]
         return estimate_from_dict(doc, "identified estimate")
 
     def settings_dict(self) -> dict[str, Any]:
