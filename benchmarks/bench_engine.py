@@ -125,7 +125,7 @@ def sensitivity_comparison(repeat: int) -> None:
           f"{max_error(rm, truth):.2e}")
 
 
-def large_frame(repeat: int, quick: bool) -> None:
+def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
     storeys = 8 if quick else 30
     doc = generate.plane_frame(10, storeys, divisions=8,
                                damping={"type": "element-proportional", "factor": 2e-4})
@@ -169,16 +169,36 @@ def large_frame(repeat: int, quick: bool) -> None:
     lines = {xs[0], xs[len(xs) // 2], xs[-1]}
     dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
             for d in ("ux", "uy")]
-    f, z, phi = add_noise(measured.frequency_hz, measured.damping_ratio,
-                          measured.shapes[model.dof_indices(dofs)], NOISE, rng)
-    t0 = time.perf_counter()
-    rn = update(base, stated_estimate(model.name, dofs, f, z, phi, NOISE))
-    t_n = time.perf_counter() - t0
-    worst = max(abs(rn.alpha[g] - truth["alpha"][g]) / rn.std["alpha"][g] for g in groups)
-    print(f"  maximum likelihood at {len(dofs)} translations of 3 column lines, one noisy "
-          f"estimate (f {NOISE.frequency:.2%}, ζ {NOISE.damping:.0%}, shapes "
-          f"{NOISE.shape:.1%}): {t_n:.1f} s, {rn.evaluations} evaluations, success "
-          f"{rn.success}, worst |α − truth| / std {worst:.1f}; {rn.message[:110]}")
+    shapes = measured.shapes[model.dof_indices(dofs)]
+
+    def noisy():
+        f, z, phi = add_noise(measured.frequency_hz, measured.damping_ratio, shapes, NOISE, rng)
+        return stated_estimate(model.name, dofs, f, z, phi, NOISE)
+
+    def line(r, seconds: float) -> str:
+        worst = max(abs(r.alpha[g] - truth["alpha"][g]) / r.std["alpha"][g] for g in groups)
+        return (f"{seconds:.1f} s, {r.evaluations} evaluations, success {r.success}, worst "
+                f"|α − truth| / std {worst:.1f}")
+
+    print(f"  maximum likelihood at {len(dofs)} translations of 3 column lines, {draws} noisy "
+          f"estimates (f {NOISE.frequency:.2%}, ζ {NOISE.damping:.0%}, shapes "
+          f"{NOISE.shape:.1%}), each from cold:")
+    answers = []
+    for k in range(draws):
+        t0 = time.perf_counter()
+        r = update(base, noisy())
+        t = time.perf_counter() - t0
+        undetermined = sum(r.std["gamma"][g] > 0.5 for g in groups)
+        print(f"    {k + 1}: {line(r, t)}, {undetermined} of {len(groups)} γ with std > 0.5; "
+              f"{r.message[:80]}")
+        answers.append(r)
+    print(f"  {sum(r.success for r in answers)} of {draws} succeeded")
+    first = next((r for r in answers if r.success), None)
+    if first is not None:  # as the service would: the next estimate from that answer
+        t0 = time.perf_counter()
+        rw = update(base, noisy(), initial=dict(zip(first.labels, first.x, strict=True)))
+        print(f"  the next noisy estimate, warm-started from the first success: "
+              f"{line(rw, time.perf_counter() - t0)}")
 
 
 def service_path(n: int) -> None:
@@ -213,7 +233,7 @@ def main() -> None:
     beam_updates(repeat)
     service_path(40 if args.quick else 200)
     sensitivity_comparison(repeat)
-    large_frame(max(3, repeat // 5), args.quick)
+    large_frame(max(3, repeat // 5), args.quick, 2 if args.quick else 5)
 
 
 if __name__ == "__main__":
