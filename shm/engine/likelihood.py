@@ -495,12 +495,13 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
     normal, stale = _Normal(J, r), False
     while evaluations < max_evaluations:
-        full = normal.step(0.0)[1]  # the Gauss–Newton step's decrease (a damped one's: no test)
+        gauss_newton = normal.step(0.0)  # its decrease is the test (a damped step's is not)
+        full = gauss_newton[1]
         if full <= tol:
             converged, message = True, f"the next step lowers T by {full:.2g} ≤ {tol:g}"
             break
         size = np.maximum(1.0, np.abs(xc + null @ z))
-        damping, step, predicted = _bounded_step(normal, null, radius * size)
+        boxed, step, predicted = _bounded_step(normal, null, radius * size, gauss_newton)
         moved = float(np.max(np.abs(null @ step) / size, initial=0.0))  # the step, in radii
         saved = lik.modes.copy()
         evaluations += 1
@@ -521,7 +522,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                 J_new, x_j, jacobians = reduce(J_new), trial, jacobians + 1
             z, r, J = z + step, r_new, J_new
             normal, stale = _Normal(J, r, gram), False
-            if gain > 0.75 and damping > 0:  # the box held a step the model follows: widen it
+            if gain > 0.75 and boxed:  # the box held a step the model follows: widen it
                 radius = min(2 * radius, MAX_RADIUS)
             elif gain < 0.25:
                 radius = max(moved / 2, 1e-9)
@@ -529,9 +530,9 @@ def refine(model: Model, measured: Measurement, noise: Noise,
             lik.modes = saved
             radius = max(moved / 4, 1e-9)
             stale = carry  # a carried J that mispredicts: derive at the next trial
-    delta = normal.step(0.0)[0]
-    if converged and np.max(np.abs(null @ delta), initial=0.0) <= POLISH_LIMIT:
-        z, r = z + delta, r + J @ delta  # the last Gauss–Newton step, to first order
+    if converged and np.max(np.abs(null @ gauss_newton[0]), initial=0.0) <= POLISH_LIMIT:
+        delta = gauss_newton[0]  # the last Gauss–Newton step, to first order
+        z, r = z + delta, r + J @ delta
     covariance = null @ normal.inverse() @ null.T
     rank = int(np.count_nonzero(normal.keep))
     dof = 2 * int(np.count_nonzero(lik.informative)) - rank
@@ -539,19 +540,19 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                       jacobians, converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
 
 
-def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray
-                  ) -> tuple[float, np.ndarray, float]:
-    """The Gauss–Newton step (damping 0) or, when it moves a coefficient (``null`` maps the step
-    to them) by more than ``limit``, the least damping at which none moves farther (the trust
-    region's edge, by geometric bisection: the steps are cheap once ``normal`` is
-    diagonalized). A non-finite step is returned as it is (its trial fails and shrinks the
-    region)."""
+def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray,
+                  gauss_newton: tuple[np.ndarray, float]) -> tuple[bool, np.ndarray, float]:
+    """(boxed, step, its predicted decrease): the Gauss–Newton step (``normal.step(0)``, given)
+    or, when it moves a coefficient (``null`` maps the step to them) by more than ``limit``, the
+    step at the least damping at which none moves farther (the trust region's edge, by
+    geometric bisection: the steps are cheap once ``normal`` is diagonalized). A non-finite
+    step is returned as it is (its trial fails and shrinks the region)."""
     def fits(step: np.ndarray) -> bool:
         return not np.any(np.abs(null @ step) > limit)
 
-    step, predicted = normal.step(0.0)
+    step, predicted = gauss_newton
     if fits(step):
-        return 0.0, step, predicted
+        return False, step, predicted
     lo = hi = 1e-9
     for _ in range(40):  # bracket: 10× per try, until the step fits
         hi *= 10.0
@@ -567,7 +568,7 @@ def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray
             hi, step, predicted = mid, trial, pred
         else:
             lo = mid
-    return hi, step, predicted
+    return True, step, predicted
 
 
 def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
