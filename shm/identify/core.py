@@ -109,9 +109,8 @@ class IdentificationResult:
             doc["channels"] = [c.as_dict() for c in self.health]
         if all(m.std_shape is not None for m in self.modes):  # relative, per mode and channel
             # exactly relative: the engine's std (relative × |φ|) is the bootstrap's, a near-
-            # nodal entry's too (a floor of 1e-3 stated those 1000× too precise)
-            doc["std_shape"] = [(m.std_shape / np.maximum(np.abs(m.shape), 1e-12 * np.abs(
-                m.shape).max(initial=0.0) + 1e-300)).tolist() for m in self.modes]
+            # nodal entry's too (a floor of 1e-3 on |φ| stated an entry at 1e-5 100× too precise)
+            doc["std_shape"] = [_relative(m.std_shape, m.shape).tolist() for m in self.modes]
         return estimate_from_dict(doc, "identified estimate")
 
     def settings_dict(self) -> dict[str, Any]:
@@ -411,6 +410,12 @@ def with_bootstrap_std(result: IdentificationResult, segments: np.ndarray, n_boo
                                              / (len(phis) - 1)))
         modes.append(mode)
     return replace(result, modes=tuple(modes))
+
+
+def _relative(std: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """Each entry's std over its |φ| (an exact zero: over 1e-12 of the largest)."""
+    size = np.abs(shape)
+    return std / np.maximum(size, 1e-12 * size.max(initial=0.0) + 1e-300)
 
 
 def _spread(orders: Sequence[int], count: int) -> tuple[int, ...]:
