@@ -73,7 +73,8 @@ def beam_updates(repeat: int) -> None:
         print(f"  {label:<28} CMCM alone {t_bare * 1e3:7.3f} ms, its std and fit test "
               f"{t_std * 1e3:6.3f} ms (together {(t_bare + t_std) / t_bare:.2f}×); update() "
               f"with them {t_cmcm * 1e3:7.3f} ms; maximum likelihood "
-              f"{t_ml * 1e3:7.3f} ms ({rm.evaluations} model evaluations), warm-started "
+              f"{t_ml * 1e3:7.3f} ms ({rm.evaluations} model evaluations, {rm.expansion} "
+              f"expansion ×{rm.iterations}), warm-started "
               f"{t_warm * 1e3:6.3f} ms; max |error| {max_error(r, true):.1e} / "
               f"{max_error(rm, true):.1e}")
     t, _ = median_time(lambda: prepare(model, n_modes=10, family="bending"), repeat)
@@ -180,6 +181,17 @@ def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
         return (f"{seconds:.1f} s, {r.evaluations} evaluations, success {r.success}, worst "
                 f"|α − truth| / std {worst:.1f}")
 
+    exact = stated_estimate(model.name, dofs, measured.frequency_hz, measured.damping_ratio,
+                            shapes, NOISE)
+    start = update(base, exact, estimator="cmcm")  # what the refinement could start from
+    print(f"  at {len(dofs)} translations of 3 column lines, CMCM's one-shot answer (SEREP) "
+          f"from exact modes: max |α − truth| "
+          f"{max(abs(start.alpha[g] - truth['alpha'][g]) for g in groups):.3g} — the refinement "
+          "starts from the baseline instead")
+    t0 = time.perf_counter()
+    r = update(base, exact)
+    print(f"  maximum likelihood there from exact modes (noise stated): "
+          f"{line(r, time.perf_counter() - t0)}, max |error| {max_error(r, truth):.1e}")
     print(f"  maximum likelihood at {len(dofs)} translations of 3 column lines, {draws} noisy "
           f"estimates (f {NOISE.frequency:.2%}, ζ {NOISE.damping:.0%}, shapes "
           f"{NOISE.shape:.1%}), each from cold:")
