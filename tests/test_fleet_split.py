@@ -113,6 +113,14 @@ def _missing(tmp, *services: Service) -> str:
     return f"missing {missing}; missed {[x.misses.count for x in services]}"
 
 
+def _settled_state(service: Service, structure: str) -> dict:
+    """The service's state of ``structure`` once it counts every estimate as processed: the
+    state is prepared just after each batch's commit, so right after the store holds all, it
+    may still lack the last batch (CI, 2026-12-20: accepted 256 of 300, the store's 300)."""
+    wait_until(lambda: service.state(structure)["counters"].get("accepted", 0) >= N, 10)
+    return service.state(structure)
+
+
 def _accepted(tmp, location: str | None = None) -> int:
     store = open_store(location or tmp / "store.sqlite", readonly=True)
     try:
@@ -139,7 +147,7 @@ def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stop
         assert wait_until(lambda: owners_view(dash, "shm", 0.5) ==
                           {"lab": ["a"], "paper-beam": ["a"]}, 20)
         assert wait_until(lambda: _accepted(tmp_path) >= 2 * N, 60), _missing(tmp_path, a)
-        state = a.state("paper-beam")
+        state = _settled_state(a, "paper-beam")
     finally:
         if pubs is not None:
             pubs.close()
@@ -154,6 +162,46 @@ def test_two_members_split_the_structures_and_one_takes_over_when_the_other_stop
     fleet = state["fleet"]
     assert (fleet["member"], fleet["owned"], fleet["fenced"]) == ("a", ["lab", "paper-beam"], 0)
     assert fleet["leases"]["paper-beam"] == 2  # b held it first: a's lease is the next token
+
+
+def test_a_member_the_store_shows_gone_is_taken_over_though_zenoh_still_shows_it(
+        tmp_path, certs):
+    """zenoh may keep a member's tokens after the member is gone (CI, 2026-12-20: a cut-off
+    member's tokens outlived its pulled cable by 90 s and more). A ghost: its member and owner
+    tokens held by an open session, its lease of paper-beam in the store run out. a takes
+    paper-beam over once that lease has been out for one lease more — the old code never did."""
+    import time
+
+    from shm.site.fleet import member_key, owner_key
+
+    db = open_store(tmp_path / "store.sqlite")
+    db.acquire("paper-beam", "ghost", 0.2)
+    db.close()
+    router = Router(tmp_path, certs).start()
+    ghost = client(router, "shm-service")
+    tokens = [ghost.liveliness().declare_token(member_key("shm", "ghost")),
+              ghost.liveliness().declare_token(owner_key("shm", "paper-beam", "ghost"))]
+    a = Service(site_config(tmp_path, router, STRUCTURES,
+                            fleet={"member": "a", "settle": 0.5, "lease_s": 1.0}))
+    dash = None
+    try:
+        t0 = time.monotonic()
+        a.start()
+        dash = client(router, "dashboard")
+        assert wait_until(lambda: "paper-beam" in a.leases, 20), (a.leases, a._gone)
+        taken = time.monotonic() - t0
+        view = owners_view(dash, "shm", 0.5)
+    finally:
+        if dash is not None:
+            dash.close()
+        a.stop()
+        for t in tokens:
+            t.undeclare()
+        ghost.close()
+        router.stop()
+    assert view["paper-beam"] == ["a", "ghost"]  # zenoh still showed the ghost as its owner
+    assert a._gone == {"ghost"}
+    print(f"ghost's structure taken over {taken:.1f} s after a started (lease 1 s)")
 
 
 @pytest.fixture(scope="module")
@@ -185,7 +233,7 @@ def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
         b.wait(10)
         assert wait_until(lambda: _accepted(tmp_path, loc) >= 2 * N, 60), \
             _stored(tmp_path, loc)
-        state = a.state("paper-beam")
+        state = _settled_state(a, "paper-beam")
     finally:
         _close(opened)
         a.stop()
@@ -195,7 +243,7 @@ def test_a_member_killed_mid_stream_is_taken_over_without_loss(tmp_path, certs):
         router.stop()
     assert _stored(tmp_path, loc) == {s: list(range(N)) for s in STRUCTURES}
     assert a.misses.count == 0
-    assert state["counters"]["accepted"] == N  # a continued b's counters from the store
+    assert state["counters"]["accepted"] == N, state["counters"]  # b's, from the store
 
 
 def test_a_member_cut_off_is_taken_over_after_its_lease_and_fenced_when_it_returns(

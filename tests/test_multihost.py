@@ -2,7 +2,8 @@
 routers meshed (r1, r2), PostgreSQL on r1, fleet member a behind r1 and b behind r2, the
 publishers behind r1. Member b's cable is pulled (``ip link set down``; b keeps running): a
 takes b's structure over once b's lease in the store has run out (b's zenoh session announces
-no longer a lease, so its router drops it by then), gets
+no longer a lease, so its router drops it by then; should b's tokens outlive it, a presumes b
+gone one lease later from the store alone), gets
 what b missed from the publishers' caches, and when b's cable is back b's late work is refused
 by the lease's fencing token. Every estimate stored once, none lost, none of b's rows inside
 a's tenure."""
@@ -59,6 +60,15 @@ except Exception as exc:
     out = {"error": str(exc)}
 print(json.dumps(out))
 """
+
+
+def _warnings(tmp_path, *logs: str, last: int = 15) -> dict[str, list[str]]:
+    """The last warnings and errors of each process's log (a failure's message)."""
+    out = {}
+    for name in logs:
+        lines = (tmp_path / f"{name}.log").read_text(errors="replace").splitlines()
+        out[name] = [ln[:200] for ln in lines if " WARN" in ln or " ERROR" in ln][-last:]
+    return out
 
 
 def wait_for(check, timeout: float, every: float = 0.5):
@@ -125,7 +135,8 @@ def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
         else:
             site.cut("mb")
         cut = time.monotonic()
-        assert wait_for(lambda: observe()["leases"][cut_structure][0] == "a", 90), observe()
+        assert wait_for(lambda: observe()["leases"][cut_structure][0] == "a", 90), \
+            (observe()["leases"], _warnings(tmp_path, "a", "b", "r1", "r2"))
         taken = time.monotonic() - cut
         done = wait_for(lambda: (o := observe())["stored"] == {s: list(range(N))
                                                                for s in STRUCTURES} and o, 120)
@@ -151,9 +162,11 @@ def test_a_member_cut_off_or_killed_is_taken_over_without_loss(tmp_path, fault):
     assert "b" not in trail[first:last + 1]  # nothing of b's inside a's tenure
     assert set(final["trail"][next(s for s in STRUCTURES if s != cut_structure)]) == {"a"}
     # b's lease in the store (3 s) bounds it: its zenoh session announces no longer a lease
-    # (zenoh's own 10 s made it 8.8–10.2 s). 2.9–4.0 s in 8 of 9 runs on 2026-12-20; one cable
-    # pulled took 10.4 s (zenoh's default lease decided once: cause not found), so the bound
-    # is that lease + 3 s, and the time is printed
+    # (zenoh's own 10 s made it 8.8–10.2 s). 2.9–4.3 s in 20 of 21 runs on 2026-12-20; one
+    # cable pulled took 10.4 s — likely b cut inside a write holding the lease row's lock,
+    # which PostgreSQL frees after idle_in_transaction_session_timeout (10 s) — and in one CI
+    # run b's tokens outlived the cut by > 90 s, now bounded by the store's presumption (two
+    # leases); so the bound is 13 s, and the time is printed
     assert taken < ZENOH_LEASE_S + 3, taken
     # the counters continued from the store through every hand-over (cable pulled: once b's
     # unfenced advisory writes overwrote a's state with b's stale one — 232 accepted for 300)

@@ -14,6 +14,12 @@ plan's point of view. A new owner restores the structure's detector and counters
 shared store and, through the advanced subscriber's history, gets whatever was published while
 nobody owned it (duplicates of stored estimates are dropped). The members must share the store
 (one SQLite file on one host; see deploy/OPERATIONS.md).
+
+Liveliness is the fast path, the store's leases the ground truth: a member whose every lease of
+these structures ran out more than one lease ago is presumed gone (:func:`presumed_gone`) even
+while zenoh still shows its tokens — a router that never drops a member cut off must not keep
+its structures unwatched (CI, 2026-12-20: b's tokens outlived its pulled cable by 90 s and
+more, its lease long expired).
 """
 
 from __future__ import annotations
@@ -56,6 +62,16 @@ def assign(members: Iterable[str], structures: Iterable[str]) -> dict[str, set[s
                 plan[m].add(s)
                 break
     return plan
+
+
+def presumed_gone(leases: dict[str, tuple[str, int, float]], structures: Iterable[str],
+                  lease: float, member: str) -> set[str]:
+    """Members other than ``member`` holding leases of ``structures`` in the store
+    (``{structure: (owner, token, seconds left)}``), all of them run out more than ``lease``
+    seconds ago: neither renewed nor taken over since — gone, whatever zenoh says."""
+    rows = [leases[s] for s in structures if s in leases]
+    live = {owner for owner, _, left in rows if left > -lease}
+    return {owner for owner, _, _ in rows} - live - {member}
 
 
 class FleetView:
@@ -113,18 +129,21 @@ class Fleet:
         self.view = FleetView(session, prefix)
         self._ready_at = time.monotonic() + settle
 
-    def plan(self) -> set[str]:
+    def plan(self, gone: Iterable[str] = ()) -> set[str]:
         members, _ = self.view.snapshot()
-        return assign(members | {self.member}, self.structures).get(self.member, set())
+        members = (members - set(gone)) | {self.member}
+        return assign(members, self.structures).get(self.member, set())
 
-    def decide(self, owned: set[str]) -> tuple[set[str], set[str]]:
-        """(structures to give up, structures to claim now) given those ``owned``."""
+    def decide(self, owned: set[str], gone: Iterable[str] = ()) -> tuple[set[str], set[str]]:
+        """(structures to give up, structures to claim now) given those ``owned``; ``gone``:
+        members presumed gone (:func:`presumed_gone`), their tokens ignored."""
         if time.monotonic() < self._ready_at:
             return set(), set()
         self.view.changed.clear()
-        want = self.plan()
+        gone = set(gone) - {self.member}
+        want = self.plan(gone)
         _, owners = self.view.snapshot()
-        claim = {s for s in want - owned if not owners.get(s, set()) - {self.member}}
+        claim = {s for s in want - owned if not owners.get(s, set()) - gone - {self.member}}
         return owned - want, claim
 
     def claim(self, structure: str) -> None:

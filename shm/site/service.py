@@ -42,7 +42,7 @@ from shm.monitor.stages import Monitored
 from shm.monitor.store import Batch, Fenced, open_store
 from shm.monitor.viz import RerunSink
 from shm.site.control import REBASELINE, parse_rebaseline
-from shm.site.fleet import Fleet
+from shm.site.fleet import Fleet, presumed_gone
 from shm.site.intake import Intake, Misses
 from shm.site.links import Link
 from shm.site.spool import Spool
@@ -91,6 +91,8 @@ class Service:
         self.leases: dict[str, int] = {}  # fleet: the fencing token of each owned structure
         self._renewed = 0.0  # monotonic time of the last successful lease renewal
         self._tried: dict[str, float] = {}  # when a lease held by another was last asked for
+        self._gone: set[str] = set()  # members the store's leases show gone (fleet.presumed_gone)
+        self._gone_read = -math.inf  # monotonic time the store's leases were last read for it
         self.processed = 0
         self.store_errors = 0
         self.fenced = 0  # writes refused because another member holds the lease now
@@ -187,11 +189,30 @@ class Service:
     # -- fleet: claim and give up structures (on the worker thread) -------------------------
 
     def _rebalance(self) -> None:
-        give_up, claim = self.fleet.decide(set(self.links))
+        give_up, claim = self.fleet.decide(set(self.links), self._presumed_gone())
         for s in sorted(give_up):
             self._give_up(s)
         for s in sorted(claim):
             self._claim(s)
+
+    def _presumed_gone(self) -> set[str]:
+        """The members whose leases in the store all ran out a lease ago (read every lease/3
+        s; on a store error the last answer stands), each named in the log once."""
+        lease, now = self.cfg.fleet.lease, time.monotonic()
+        if now - self._gone_read < lease / 3:
+            return self._gone
+        self._gone_read = now
+        try:
+            gone = presumed_gone(self.store.leases(), self.structures, lease,
+                                 self.cfg.fleet.member)
+        except Exception:
+            log.exception("reading the store's leases failed")
+            return self._gone
+        for m in sorted(gone - self._gone):
+            log.warning("fleet member %s: its leases ran out over %g s ago, unrenewed: presumed "
+                        "gone (its zenoh tokens, if still shown, are ignored)", m, lease)
+        self._gone = gone
+        return gone
 
     def _claim(self, structure: str) -> None:
         """Lease ``structure`` in the store, continue it from there, then subscribe (history
