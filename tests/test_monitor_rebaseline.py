@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from monitor_support import Collector, column, rrd_entities, running
 
 from shm.cli import main
@@ -113,25 +112,31 @@ def state_time(cfg) -> str:
         store.db.close()
 
 
-@pytest.mark.parametrize("payload, message", [
+BAD_REQUESTS = [
     (None, "needs a JSON payload"),
     (b"not json", "payload is not JSON"),
     (b'["reason"]', "must be a JSON object"),
     (b'{"reason": ""}', "reason: must be a non-empty string"),
     (b'{"reason": "x", "force": true}', "unknown field 'force'"),
     (b'{"reason": "x", "by": 3}', "by: must be a string"),
-])
-def test_a_bad_request_gets_one_error_and_changes_nothing(tmp_path, payload, message):
+]
+
+
+def test_a_bad_request_gets_one_error_and_changes_nothing(tmp_path):
+    """Each bad request in turn, on one service (one per request cost 5 s each in CI): each
+    gets one error naming what is wrong, and after all of them nothing has changed."""
     with running(tmp_path) as (service, client, cfg):
         publish(client, Scenario(count=20, seed=2), cfg.key_prefix, rate=0)
         assert service.wait_idle(30)
         key = cfg.key("paper-beam", REBASELINE)
-        replies = list(client.get(key, payload=payload, timeout=5))
-        assert len(replies) == 1 and replies[0].ok is None
-        error = json.loads(replies[0].err.payload.to_bytes())["error"]
-        assert error.startswith(f"{key}: ") and message in error
-        state = service.state("paper-beam")
-        assert state["estimates_charted"] == 20 and "rebaselines" not in state["counters"]
+        for payload, message in BAD_REQUESTS:
+            replies = list(client.get(key, payload=payload, timeout=5))
+            assert len(replies) == 1 and replies[0].ok is None, payload
+            error = json.loads(replies[0].err.payload.to_bytes())["error"]
+            assert error.startswith(f"{key}: ") and message in error, (payload, error)
+            state = service.state("paper-beam")
+            assert state["estimates_charted"] == 20, payload
+            assert "rebaselines" not in state["counters"], payload
 
 
 def test_the_cli_names_what_failed(tmp_path, capsys):
