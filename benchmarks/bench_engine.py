@@ -20,7 +20,12 @@ from shm.engine.cmcm import Measurement, Parameters, constraint_rows, prepare, s
 from shm.engine.modal import complex_modes, model_modes
 from shm.engine.model import model_from_dict
 from shm.engine.paper import beam, beam_baseline
-from shm.engine.update import cmcm_statistics, measured_with_noise, update
+from shm.engine.update import (
+    WARM_EVALUATIONS,
+    cmcm_statistics,
+    measured_with_noise,
+    update,
+)
 from shm.simulate.estimates import NoiseLevels, add_noise, stated_estimate
 
 NOISE = NoiseLevels(frequency=5e-4, damping=0.02, shape=5e-3)  # the frame's noisy estimate
@@ -205,12 +210,15 @@ def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
               f"{r.message[:80]}")
         answers.append(r)
     print(f"  {sum(r.success for r in answers)} of {draws} succeeded")
-    first = next((r for r in answers if r.success), None)
-    if first is not None:  # as the service would: the next estimate from that answer
-        t0 = time.perf_counter()
-        rw = update(base, noisy(), initial=dict(zip(first.labels, first.x, strict=True)))
-        print(f"  the next noisy estimate, warm-started from the first success: "
-              f"{line(rw, time.perf_counter() - t0)}")
+    last = next((r for r in answers if r.success), None)
+    if last is not None:  # as the service would: each next estimate from the last success
+        print(f"  the next {draws} noisy estimates, each warm-started from the last success "
+              f"(given up after {WARM_EVALUATIONS} evaluations for a cold start):")
+        for k in range(draws):
+            t0 = time.perf_counter()
+            rw = update(base, noisy(), initial=dict(zip(last.labels, last.x, strict=True)))
+            print(f"    {k + 1}: {line(rw, time.perf_counter() - t0)}")
+            last = rw if rw.success else last
 
 
 def service_path(n: int) -> None:

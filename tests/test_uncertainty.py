@@ -179,6 +179,38 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
 
 
+def test_a_warm_start_that_does_not_converge_soon_gives_way_to_the_cold_one(beam, monkeypatch):
+    """A warm start lost in a flat valley used every evaluation before the cold start was tried
+    (the 14,220-DOF frame: 40, 80–97 s, where a cold start takes 9–10). It is given up after
+    WARM_EVALUATIONS: here 2, from a start 0.1 off on every coefficient; the cold start then
+    gives the answer an update without a start gives."""
+    from shm.engine import likelihood
+    from shm.engine import update as updating
+
+    model, base, modes, _ = beam
+    (est,) = draws(model, modes, UY, LEVELS, 1, seed=5)
+    cold = update(base, est)
+    far = {lab: x + 0.1 for lab, x in zip(cold.labels, cold.x, strict=True)}
+    spent = []
+
+    def counted(*args, **kwargs):
+        try:
+            found = likelihood.refine(*args, **kwargs)
+        except Exception as exc:
+            spent.append(repr(exc))
+            raise
+        spent.append((found.evaluations, found.converged))
+        return found
+
+    monkeypatch.setattr(updating, "WARM_EVALUATIONS", 2)
+    monkeypatch.setattr(updating, "refine", counted)
+    warm = update(base, est, initial=far)
+    assert spent[0] == (2, False), spent  # the warm start, given up
+    assert len(spent) > 1 and warm.success, (spent, warm.message)
+    # both stop within √(2·tol) ≈ 0.45σ of the minimum (from other starts: 0.19σ apart here)
+    assert np.max(np.abs(warm.x - cold.x) / np.sqrt(np.diag(cold.cov))) < 0.45
+
+
 def test_a_frame_on_translations_converges_cold_from_its_baseline():
     """A 3,792-DOF plane frame, 34 groups × (α, γ), one estimate at the translations of three
     column lines with stated noise: CMCM's one-shot start is far off there (|x| up to 20), so the

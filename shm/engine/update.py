@@ -52,6 +52,10 @@ UNDETERMINED_STD = 0.5  # a coefficient with a larger std is not determined by t
 # χ² test at ``significance`` applies when the estimate states all of its noise.
 ASSUMED_NOISE_LIMIT = 100.0
 START_TOL = 1e-6  # tolerance of the CMCM start's dynamic expansion under the 'ml' estimator
+# A warm start not converged in this many model evaluations is lost in a flat valley of weakly
+# determined directions (the 14,220-DOF frame: 27–40 where a cold start takes 9–10); the cold
+# start is tried then. The beam's warm updates take 3.
+WARM_EVALUATIONS = 12
 
 
 @dataclass(frozen=True)
@@ -344,7 +348,8 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         for k, x0 in enumerate(starts):
             try:
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
-                               sol.shapes if k == 0 else None)
+                               sol.shapes if k == 0 else None,
+                               **({"max_evaluations": WARM_EVALUATIONS} if from_start else {}))
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue
