@@ -45,6 +45,9 @@ POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most 
 MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
+# model evaluations a refinement may take: the 14,220-DOF frame's slow draws on its translations
+# converge in 52–75 (a limit of 40 stopped 2 of 5 draws short, their α up to 4.4σ off)
+MAX_EVALUATIONS = 100
 CHUNK = 1 << 16  # complex entries of the Jacobian's temporaries, at most
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
 
@@ -455,7 +458,7 @@ class Likelihood:
 
 def refine(model: Model, measured: Measurement, noise: Noise,
            entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
-           shapes: np.ndarray | None = None, max_evaluations: int = 40,
+           shapes: np.ndarray | None = None, max_evaluations: int = MAX_EVALUATIONS,
            tol: float = 0.1) -> Refinement:
     """Maximum-likelihood coefficients from ``x0`` (the CMCM answer) with ``A x = b`` exact.
 
