@@ -29,7 +29,7 @@ from shm.engine.cmcm import (
     solve_cmcm,
 )
 from shm.engine.joint import JointProblem
-from shm.engine.likelihood import Refinement, refine
+from shm.engine.likelihood import MAX_EVALUATIONS, Refinement, refine
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
@@ -349,7 +349,7 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
             try:
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
                                sol.shapes if k == 0 else None,
-                               **({"max_evaluations": WARM_EVALUATIONS} if from_start else {}))
+                               max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue
