@@ -17,7 +17,7 @@ from site_support import LAB, ROOT, Router, client, make_certs, site_config, sit
 
 from shm.monitor.store import open_store
 from shm.simulate.estimates import Scenario, publish
-from shm.site.fleet import assign, owners_view
+from shm.site.fleet import assign, owners_view, presumed_gone
 from shm.site.service import Service
 
 STRUCTURES = {"paper-beam": {"model": "paper-beam"}, "lab": LAB}
@@ -38,6 +38,17 @@ def test_assign_is_balanced_and_moves_only_what_it_must():
     assert len(moved) <= 1
     assert assign(["b", "a"], names) == assign(["a", "b"], names)  # order-free
     assert assign(["a", "b"], ["paper-beam", "lab"]) == {"a": {"lab"}, "b": {"paper-beam"}}
+
+
+def test_a_member_is_presumed_gone_only_when_every_lease_it_holds_ran_out_a_lease_ago():
+    leases = {"s1": ("b", 3, -12.0), "s2": ("b", 1, -4.0), "s3": ("c", 2, -12.0),
+              "s4": ("d", 5, 2.0), "other": ("e", 1, -99.0), "s5": ("a", 4, -50.0)}
+    structures = ["s1", "s2", "s3", "s4", "s5"]
+    # b: s2 ran out only 4 s ago (within one lease: a hand-over, a slow renewal); c: long gone;
+    # d: its lease runs; e: holds only a structure not configured here; a: this member
+    assert presumed_gone(leases, structures, 10.0, "a") == {"c"}
+    assert presumed_gone(leases, structures, 3.0, "a") == {"b", "c"}
+    assert presumed_gone({}, structures, 10.0, "a") == set()
 
 
 @pytest.fixture(scope="module")

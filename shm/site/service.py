@@ -197,7 +197,8 @@ class Service:
 
     def _presumed_gone(self) -> set[str]:
         """The members whose leases in the store all ran out a lease ago (read every lease/3
-        s; on a store error the last answer stands), each named in the log once."""
+        s; on a store error the last answer stands — the renewal or the claim that meets the
+        same store reports it, with its traceback), each named in the log once."""
         lease, now = self.cfg.fleet.lease, time.monotonic()
         if now - self._gone_read < lease / 3:
             return self._gone
@@ -206,7 +207,7 @@ class Service:
             gone = presumed_gone(self.store.leases(), self.structures, lease,
                                  self.cfg.fleet.member)
         except Exception:
-            log.exception("reading the store's leases failed")
+            log.debug("reading the store's leases failed", exc_info=True)
             return self._gone
         for m in sorted(gone - self._gone):
             log.warning("fleet member %s: its leases ran out over %g s ago, unrenewed: presumed "
