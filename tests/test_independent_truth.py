@@ -12,7 +12,8 @@ import numpy as np
 import timoshenko_beam
 
 from shm.engine.cmcm import Parameters, prepare
-from shm.engine.likelihood import Likelihood, ParameterizedModel, start_modes
+from shm.engine.following import ParameterizedModel, start_modes
+from shm.engine.likelihood import Likelihood
 from shm.engine.measurement import Measurement
 from shm.engine.modal import model_modes
 from shm.engine.model import load_model, model_from_dict

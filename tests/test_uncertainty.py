@@ -161,14 +161,16 @@ def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
 def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monkeypatch):
     """Above DENSE_LIMIT DOFs the modes are followed by sparse LU, mode by mode, and only the
     measured rows of ∂φ/∂x are kept: the same answer, std and χ² as the dense path."""
+    import shm.engine.following as following
     import shm.engine.likelihood as likelihood
 
     model, base, modes, _ = beam
     (est,) = draws(model, modes, UY, LEVELS, 1, seed=21)
     dense = update(base, est)
-    monkeypatch.setattr(likelihood, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
+    for module in (following, likelihood):
+        monkeypatch.setattr(module, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
     entries = tuple((f, n) for f in ("stiffness", "damping") for n in model.family(f).names)
-    twins = likelihood.ParameterizedModel(model, entries).twins  # Cₙ = 1e-3·Kₙ: γ rides on α
+    twins = following.ParameterizedModel(model, entries).twins  # Cₙ = 1e-3·Kₙ: γ rides on α
     assert sorted(twins) == list(range(10, 20))
     assert all(t == k - 10 and c == pytest.approx(1e-3) for k, (t, c) in twins.items())
     sparse = update(base, est)

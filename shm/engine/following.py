@@ -1,0 +1,338 @@
+"""The model side of the maximum-likelihood refinement: a model's modes followed as its
+coefficients x change, and their exact derivatives.
+
+Modes are followed by Newton steps on the bordered quadratic eigenproblem, and their exact
+derivatives come from the same matrix:
+
+    [Q(λ)   Q'(λ)φ] [∂φ/∂xₖ]   [−(∂Q/∂xₖ)φ]
+    [  vᵀ      0  ] [∂λ/∂xₖ] = [     0    ],   Q = K' + λC' + λ²M',  Q' = C' + 2λM'.
+
+Small models solve it dense, every mode at once; large ones by sparse LU, mode by mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spl
+
+from shm.engine.basis import real_times
+from shm.engine.measurement import Measurement
+from shm.engine.modal import DENSE_LIMIT, complex_modes, mac, pair_modes
+from shm.engine.model import Model
+
+POWER = {"stiffness": 0, "damping": 1, "mass": 2}
+NEWTON_STEPS = 8
+NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
+CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
+
+
+class ParameterizedModel:
+    """K', C', M' for coefficients x over ``entries``, and the derivative terms (∂Q/∂xₖ)φ."""
+
+    def __init__(self, model: Model, entries: tuple[tuple[str, str], ...],
+                 rows: np.ndarray | None = None):
+        self.model, self.entries = model, entries
+        self.rows = rows  # large models keep ∂φ/∂x at these DOFs only (the measured ones)
+        self.power = np.array([POWER[f] for f, _ in entries], int)
+        self.index = [(f, model.family(f).names.index(n)) for f, n in entries]
+        families = list(dict.fromkeys(f for f, _ in self.index))  # entries come family by family
+        self.columns = [(f, [k for g, k in self.index if g == f]) for f in families]
+        self.dense = model.ndof <= DENSE_LIMIT
+        self.stack = None
+        if self.dense:
+            stacks = {f: model.family(f).dense_stack() for f, _ in self.index}
+            self.stack = (np.stack([stacks[f][k] for f, k in self.index]) if entries
+                          else np.zeros((0, model.ndof, model.ndof)))
+        self.twins = {} if self.dense else proportional_twins(model, entries)
+        self.order = None if self.dense else fill_order(model)
+
+    def independent(self) -> np.ndarray:
+        """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
+        return np.array([k for k in range(len(self.entries)) if k not in self.twins], int)
+
+    def matrices(self, x: np.ndarray):
+        values: dict[str, dict[str, float]] = {f: {} for f in POWER}
+        for (f, n), v in zip(self.entries, x, strict=True):
+            values[f][n] = float(v)
+        get = self.model.dense_matrices if self.dense else self.model.matrices
+        return get(values["stiffness"], values["mass"], values["damping"])
+
+    def derivatives(self, phi: np.ndarray, lam: np.ndarray,
+                    keep: np.ndarray | None = None) -> np.ndarray:
+        """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p); ``keep``: only these entries (in order)."""
+        if self.stack is not None:
+            stack, power = (self.stack, self.power) if keep is None else \
+                (self.stack[keep], self.power[keep])
+            p, n, _ = stack.shape
+            xphi = real_times(stack.reshape(p * n, n), phi).reshape(p, n, -1)  # no upcast
+            return xphi.transpose(2, 1, 0) * (lam[:, None] ** power[None, :])[:, None, :]
+        wanted = set(range(len(self.entries)) if keep is None else np.asarray(keep).tolist())
+        out = np.empty((phi.shape[1], phi.shape[0], len(wanted)), complex)
+        start = k = 0  # per family one sparse product for every mode at once, its columns picked
+        for f, ks in self.columns:
+            picked = [i for i, _ in enumerate(ks) if k + i in wanted]
+            k += len(ks)
+            if not picked:
+                continue
+            t = self.model.family(f).times(phi)  # (ndof·n_f, Nⱼ) → (ndof, n_f, Nⱼ)
+            t = t.reshape(phi.shape[0], -1, phi.shape[1])
+            cols = [ks[i] for i in picked]
+            pick = slice(None) if cols == list(range(t.shape[1])) else cols
+            for j, lj in enumerate(lam):
+                out[j, :, start:start + len(cols)] = t[:, pick, j] * lj ** POWER[f]
+            start += len(cols)
+        return out
+
+
+def proportional_twins(model: Model, entries: tuple[tuple[str, str], ...]
+                       ) -> dict[int, tuple[int, float]]:
+    """{k: (t, c)} for entries whose submatrix is c times entry t's (a damping group Cₙ = c·Kₙ
+    of element-proportional damping, the stiffness group of the same name): then
+    (∂Q/∂xₖ)φ = c·λ^(pₖ−pₜ)·(∂Q/∂xₜ)φ, and so are their derivatives — one solve for both.
+    Found from one product with a random vector (exact proportionality, to round-off)."""
+    v = np.random.default_rng(0).standard_normal((model.ndof, 1))
+    times = {f: model.family(f).times(v).reshape(model.ndof, -1)
+             for f in dict.fromkeys(f for f, _ in entries)}
+    at = {e: k for k, e in enumerate(entries)}
+    out = {}
+    for k, (f, n) in enumerate(entries):
+        t = at.get(("stiffness", n))
+        if f == "stiffness" or t is None:
+            continue
+        a = times[f][:, model.family(f).names.index(n)]
+        b = times["stiffness"][:, model.stiffness.names.index(n)]
+        c = float(a @ b) / float(b @ b) if b.any() else 0.0
+        if c and np.linalg.norm(a - c * b) <= 1e-12 * np.linalg.norm(a):
+            out[k] = (t, c)
+    return out
+
+
+@dataclass
+class Modes:
+    """The model modes followed through the iterations, with their derivatives at ``x``."""
+
+    lam: np.ndarray  # (Nⱼ,)
+    phi: np.ndarray  # (ndof, Nⱼ)
+    v: np.ndarray  # normalization vectors, vᵀφ = 1
+    x: np.ndarray | None = None  # where lam, phi were followed to
+    derived: np.ndarray | None = None  # where dlam, dphi were derived
+    dlam: np.ndarray | None = None  # (Nⱼ, p)
+    dphi: np.ndarray | None = None  # (Nⱼ, p, ndof or the measured DOFs)
+    lus: tuple | None = field(default=None, repr=False)  # large models: each mode's last LU
+
+    @classmethod
+    def starting(cls, lam: np.ndarray, phi: np.ndarray) -> Modes:
+        phi = np.asarray(phi, complex)
+        return cls(np.asarray(lam, complex).copy(), phi.copy(),
+                   phi.conj() / np.sum(np.abs(phi) ** 2, axis=0))
+
+    def copy(self) -> Modes:
+        return replace(self, lam=self.lam.copy(), phi=self.phi.copy())
+
+    def predict(self, x: np.ndarray) -> None:
+        """First-order prediction at ``x`` from the last derivatives (Newton then has little
+        left to do; of a large model's shapes only the measured entries are derived)."""
+        if self.x is not None and self.dlam is not None:
+            dx = x - self.x
+            self.lam = self.lam + self.dlam @ dx
+            if self.dphi.shape[2] == self.phi.shape[0]:
+                self.phi = self.phi + (dx @ self.dphi).T
+
+
+def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
+    """Newton steps taking ``modes`` to the modes of the model at ``x`` (in place), and, with
+    ``derivatives``, ∂λ/∂x and ∂φ/∂x from the bordered matrix at the converged point."""
+    K, C, M = pm.matrices(x)
+    if pm.dense:
+        _follow_dense(pm, K, C, M, x, modes, derivatives)
+    else:
+        _follow_sparse(pm, K, C, M, x, modes, derivatives)
+    modes.x = x.copy()
+    if derivatives:
+        modes.derived = modes.x
+
+
+def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
+    """All modes at once: one batched solve per step, the derivatives' right-hand sides riding
+    along (when the step is at round-off, they are the derivatives at the converged point)."""
+    n, nj = modes.phi.shape
+    p = len(x)
+    for _ in range(NEWTON_STEPS):
+        lam, phi = modes.lam, modes.phi
+        Q = K[None] + lam[:, None, None] * C[None] + (lam**2)[:, None, None] * M[None]
+        B = np.zeros((nj, n + 1, n + 1), complex)
+        B[:, :n, :n] = Q
+        B[:, :n, n] = (C @ phi).T + 2 * lam[:, None] * (M @ phi).T
+        B[:, n, :n] = modes.v.T
+        rhs = np.zeros((nj, n + 1, 1 + (p if derivatives else 0)), complex)
+        kp, cp, mp = (K @ phi).T, (C @ phi).T, (M @ phi).T
+        rhs[:, :n, 0] = -(kp + lam[:, None] * cp + (lam**2)[:, None] * mp)
+        rhs[:, n, 0] = 1.0 - np.sum(modes.v * phi, axis=0)
+        if derivatives:
+            rhs[:, :n, 1:] = -pm.derivatives(phi, lam)
+        sol = np.linalg.solve(B, rhs)
+        step = sol[:, :, 0]
+        modes.phi, modes.lam = phi + step[:, :n].T, lam + step[:, n]
+        size = max(np.max(np.linalg.norm(step[:, :n], axis=1) / np.linalg.norm(phi, axis=0)),
+                   np.max(np.abs(step[:, n]) / np.abs(lam)))
+        if size**2 <= NEWTON_TOL:
+            break
+    else:
+        raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+    if derivatives:
+        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(0, 2, 1)
+
+
+def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
+    """Mode by mode, one sparse LU of the bordered matrix per Newton step — or none, where the
+    last point's LU still contracts (2 threads were no faster: SuperLU holds the GIL)."""
+    n, nj = modes.phi.shape
+    rows = np.arange(n) if pm.rows is None else pm.rows
+    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), len(rows)), complex)
+    lus = list(modes.lus or [None] * nj)
+
+    def one(j: int) -> None:
+        if not derivatives and lus[j] is not None and _chord_newton(K, C, M, modes, j, lus[j]):
+            return
+        lus[j] = _newton(K, C, M, modes, j, pm.order)
+        if derivatives:
+            _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
+
+    for j in range(nj):
+        one(j)
+    modes.lus = tuple(lus)
+    if derivatives:
+        modes.dlam, modes.dphi = dlam, dphi
+
+
+def _newton(K, C, M, modes: Modes, j: int, order: np.ndarray):
+    """Newton steps on mode j's bordered matrix, in place; its last LU (in ``order``)."""
+    n = len(modes.phi)
+    for _ in range(NEWTON_STEPS):
+        lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
+        Q = (K + lam * C + lam**2 * M).tocsc()
+        dq = (C + 2 * lam * M) @ phi
+        top = sp.hstack([Q, sp.csc_array(dq[:, None])])
+        lu = OrderedLU(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]), order)
+        step = lu.solve(np.append(-(Q @ phi), 1.0 - v @ phi))
+        modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
+        if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
+               abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
+            return lu
+    raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
+
+
+def fill_order(model: Model) -> np.ndarray:
+    """A fill-reducing symmetric ordering for the bordered matrices of ``model``: minimum
+    degree on the pattern of K + C + M (SuperLU's MMD on A + Aᵀ, from a diagonally dominant
+    matrix of that pattern), the border's row and column last. On the 14,220-DOF frame the
+    factors hold 0.2 M entries where column AMD on the bordered matrix (its dense row and
+    column) leaves 0.5 M: the factorization 3× and each solve 1.2× faster."""
+    K, C, M = model.K, model.C, model.M
+    pattern = (abs(K) + abs(C) + abs(M)).tocsc()
+    pattern.data[:] = 1.0
+    pattern = pattern + (model.ndof + 1.0) * sp.identity(model.ndof, format="csc")
+    lu = spl.splu(pattern, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options=dict(SymmetricMode=True))
+    return np.append(np.argsort(lu.perm_c), model.ndof)
+
+
+class OrderedLU:
+    """Sparse LU of P A Pᵀ, P the symmetric ``order``, solving A x = b. Threshold pivoting
+    (0.1) keeps it stable where Q(λ) is singular at the eigenvalue (its last pivot ≈ 0: the
+    border's row takes over)."""
+
+    def __init__(self, A, order: np.ndarray):
+        self.order, self.inverse = order, np.argsort(order)
+        self.lu = spl.splu(sp.csc_array(A)[order][:, order].tocsc(), permc_spec="NATURAL",
+                           diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self.lu.solve(b[self.order])[self.inverse]
+
+
+def _mode_derivatives(pm, modes: Modes, j: int, lu, dlam: np.ndarray, dphi: np.ndarray) -> None:
+    """∂λⱼ/∂x and ∂φⱼ/∂x (at ``pm.rows``) into ``dlam`` (p,), ``dphi`` (p, rows): one solve
+    per independent entry, its proportional twins scaled from it."""
+    n = len(modes.phi)
+    solved = pm.independent()  # entries solved for; their twins are multiples of them
+    rhs = np.zeros((n + 1, len(solved)), complex)
+    rhs[:n] = pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1], solved)[0]
+    part = lu.solve(-rhs)  # (n + 1, solved entries)
+    kept = (part[:n] if pm.rows is None else part[pm.rows]).T
+    at = _as_slice(solved)
+    dlam[at], dphi[at] = part[n], kept
+    twins = np.array(list(pm.twins), int)
+    if len(twins):
+        of = _as_slice(np.searchsorted(solved, [pm.twins[k][0] for k in twins]))
+        ratio = np.array([pm.twins[k][1] for k in twins])
+        dp = np.array([pm.power[k] - pm.power[pm.twins[k][0]] for k in twins], int)
+        factor = ratio * modes.lam[j] ** dp
+        twins = _as_slice(twins)
+        dlam[twins] = part[n, of] * factor
+        dphi[twins] = kept[of] * factor[:, None]
+
+
+def _chord_newton(K, C, M, modes: Modes, j: int, lu) -> bool:
+    """Mode j followed by Newton steps with an earlier point's bordered LU (the modified Newton
+    method: a solve per step, no factorization); False, the mode untouched, when the steps do
+    not contract fast enough. Stopped at a step of CHORD_NEWTON_TOL: linear convergence leaves
+    an error of about (contraction × step), not step²."""
+    n = len(modes.phi)
+    lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
+    last = np.inf
+    for _ in range(NEWTON_STEPS):
+        step = lu.solve(np.append(-(K @ phi + lam * (C @ phi) + lam**2 * (M @ phi)),
+                                  1.0 - v @ phi))
+        phi, lam = phi + step[:n], lam + step[n]
+        size = max(np.linalg.norm(step[:n]) / np.linalg.norm(phi), abs(step[n]) / abs(lam))
+        if size**2 <= CHORD_NEWTON_TOL:
+            modes.phi[:, j], modes.lam[j] = phi, lam
+            return True
+        if size > 0.25 * last:
+            return False
+        last = size
+    return False
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A run of consecutive indices as a slice (a fast, contiguous copy), else the indices."""
+    index = np.asarray(index, int)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
+def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
+                shapes: np.ndarray | None = None) -> Modes:
+    """The model's modes at ``x`` nearest the measured ones, with their derivatives there.
+
+    From ``shapes`` (the measured shapes expanded to every DOF, e.g. by the CMCM update) and the
+    measured eigenvalues when Newton takes each to a mode that still resembles it; otherwise
+    from an eigen-solve, paired by MAC and frequency.
+    """
+    if shapes is not None:
+        modes = Modes.starting(measured.eigenvalues, shapes)
+        try:
+            follow(pm, x, modes)
+            near = np.abs(modes.lam - measured.eigenvalues) <= 0.05 * np.abs(measured.eigenvalues)
+            if near.all() and np.all(mac(modes.phi, shapes).diagonal() >= 0.95):
+                return modes
+        except np.linalg.LinAlgError:
+            pass
+    model = pm.model
+    K, C, M = pm.matrices(x)
+    n = min(model.ndof, max(2 * measured.n + 10, 20))
+    found = complex_modes(K, C, M, model.dofs, n, refine=False)
+    dofs = [model.dofs[i] for i in measured.dof_index]
+    pairing = pair_modes(measured.eigenvalues, measured.shapes, found, dofs, mac_min=0.0,
+                         max_frequency_error=np.inf)
+    if len(pairing.measured) < measured.n:
+        raise np.linalg.LinAlgError("not every measured mode pairs with a mode of the model")
+    pick = np.asarray(pairing.analytical)[np.argsort(pairing.measured)]
+    modes = Modes.starting(found.eigenvalues[pick], found.shapes[:, pick])
+    follow(pm, x, modes)
+    return modes
