@@ -213,12 +213,9 @@ def test_a_warm_start_that_does_not_converge_soon_gives_way_to_the_cold_one(beam
     assert np.max(np.abs(warm.x - cold.x) / np.sqrt(np.diag(cold.cov))) < 0.45
 
 
-def test_a_frame_on_translations_converges_cold_from_its_baseline():
-    """A 3,792-DOF plane frame, 34 groups × (α, γ), one estimate at the translations of three
-    column lines with stated noise: CMCM's one-shot start is far off there (|x| up to 20), so the
-    refinement starts from the baseline. The trust region that widens while the model follows
-    its steps converges in 7 evaluations (Nielsen's damping update took 27; on the 14,220-DOF
-    frame of bench_engine 10 against none in 40), the answer within its std of the truth."""
+def small_frame():
+    """A 3,792-DOF plane frame, 34 groups × (α, γ), its truth (g7 down 30 %), its baseline and
+    the translations of three column lines."""
     doc = generate.plane_frame(10, 8, divisions=8,
                                damping={"type": "element-proportional", "factor": 2e-4})
     members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
@@ -232,14 +229,48 @@ def test_a_frame_on_translations_converges_cold_from_its_baseline():
     rng = np.random.default_rng(3)
     alpha = {g: float(rng.normal(0, 0.02)) for g in groups} | {"g7": -0.3}
     gamma = {g: float(abs(rng.normal(0, 0.5))) for g in groups}
-    modes = model_modes(model, 4, alpha=alpha, gamma=gamma)
     xs = sorted({v[0] for v in model.nodes.values()})
     lines = {xs[0], xs[len(xs) // 2], xs[-1]}
     dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
             for d in ("ux", "uy")]
+    return model, alpha, gamma, prepare(model, n_modes=40), dofs
+
+
+def test_a_frame_on_translations_converges_cold_from_its_baseline():
+    """A 3,792-DOF plane frame, 34 groups × (α, γ), one estimate at the translations of three
+    column lines with stated noise: CMCM's one-shot start is far off there (|x| up to 20), so the
+    refinement starts from the baseline. The trust region that widens while the model follows
+    its steps converges in 7 evaluations (Nielsen's damping update took 27; on the 14,220-DOF
+    frame of bench_engine 10 against none in 40), the answer within its std of the truth."""
+    model, alpha, gamma, base, dofs = small_frame()
+    modes = model_modes(model, 4, alpha=alpha, gamma=gamma)
     (est,) = draws(model, modes, dofs, LEVELS, 1, seed=3)
-    result = update(prepare(model, n_modes=40), est)
+    result = update(base, est)
     assert result.success, result.message
     assert result.evaluations <= 12, result.evaluations
-    z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in groups]
+    z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
     assert np.max(np.abs(z)) < 4, z
+
+
+def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges(monkeypatch):
+    """The same frame with only 2 modes: some γ are barely determined (std up to 6 from the data
+    alone), and the pure likelihood crawls along their flat valley (87 and 47 evaluations for
+    these two draws). The weak prior (τ: α 1, γ 3) holds them near the baseline: ≤ 12
+    evaluations, each held one's posterior std below τ, the α within their std of the truth."""
+    from shm.engine import update as updating
+    from shm.engine.likelihood import PRIOR_STD
+
+    model, alpha, gamma, base, dofs = small_frame()
+    modes = model_modes(model, 2, alpha=alpha, gamma=gamma)
+    estimates = [draws(model, modes, dofs, LEVELS, 1, seed=seed)[0] for seed in (3, 4)]
+    for est in estimates:
+        result = update(base, est)
+        assert result.success, result.message
+        assert result.evaluations <= 12, result.evaluations
+        assert "held near the baseline by the prior" in result.message
+        held = [g for g in gamma if result.std["gamma"][g] > 0.5 * PRIOR_STD["damping"]]
+        assert held and all(result.std["gamma"][g] < PRIOR_STD["damping"] for g in held)
+        z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
+        assert np.max(np.abs(z)) < 4, z
+    monkeypatch.setattr(updating, "PRIOR_STD", {})  # the pure likelihood: the crawl
+    assert update(base, estimates[0]).evaluations > 20

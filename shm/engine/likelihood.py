@@ -13,17 +13,20 @@ projection: a measured shape's scale is arbitrary), Wⱼ the inverse std of each
 part; the model's modes and their exact derivatives come from :mod:`shm.engine.following`.
 At the minimum T is χ² with ν = 2·(measured entries) − (free coefficients) degrees of freedom
 when the stated noise is right, and (JᵀJ)⁻¹ is the coefficients' covariance: the Cramér–Rao
-bound at the estimate.
+bound at the estimate. A weak prior x ~ N(0, τ²) (``PRIOR_STD``) holds the coefficients the
+data leave almost free: T gains Σ(x/τ)², the covariance is the posterior (JᵀJ + P)⁻¹ and ν
+counts the coefficients the data determine, tr((JᵀJ + P)⁻¹JᵀJ), not the prior.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sl
 
-from shm.engine.following import Modes, ParameterizedModel, follow, start_modes
+from shm.engine.following import Modes, ParameterizedModel, start_modes
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT
 from shm.engine.model import Model
@@ -39,6 +42,12 @@ CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried 
 MAX_EVALUATIONS = 100
 CHUNK = 1 << 16  # complex entries of the Jacobian's temporaries, at most
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
+# the prior's std τ per family: a coefficient the data leave undetermined is held within about
+# τ of the baseline instead of wandering a flat valley (the 14,220-DOF frame on its translations:
+# γ with std up to 16 from the data alone; one draw in three took 75 evaluations, with the prior
+# 9 like the others). One the data determine to σ moves by (σ/τ)²·x: on the beam (σ ≤ 0.04)
+# under 0.2 % of x, 0.01σ
+PRIOR_STD = {"stiffness": 1.0, "damping": 3.0, "mass": 1.0}
 
 
 @dataclass(frozen=True)
@@ -52,14 +61,15 @@ class Refinement:
     x: np.ndarray
     covariance: np.ndarray
     chi2: float
-    dof: int
-    rank: int
+    dof: float  # measured entries less the coefficients' effective number
+    rank: int  # directions the data determine (of the free coefficients)
     evaluations: int
     jacobians: int  # evaluations with the derivative solves; the others carry J (Broyden)
     converged: bool
     message: str
     eigenvalues: np.ndarray  # the model's eigenvalue paired with each measured mode
     shapes: np.ndarray = field(repr=False)  # its shape on every DOF (ndof, Nⱼ)
+    held: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # the data's std > τ
 
 
 # ----------------------------------------------------------------------------- the data side
@@ -84,6 +94,10 @@ class Likelihood:
         index = measured.dof_index  # every DOF in model order: a view, not a copy
         self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
 
+    def save(self) -> Modes:
+        """The followed modes, to restore (``self.modes = saved``) after a rejected step."""
+        return self.modes.copy()
+
     def evaluate(self, x: np.ndarray, jacobian: bool = True
                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """The whitened residual at ``x`` and, with ``jacobian``, its Jacobian (else None:
@@ -94,7 +108,7 @@ class Likelihood:
         derived = md.derived is not None and np.array_equal(md.derived, x)
         if not followed or (jacobian and not derived):
             md.predict(x)
-            follow(self.pm, x, md, derivatives=jacobian)
+            self.pm.follow(x, md, derivatives=jacobian)
         if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
                 np.sum(np.abs(before) ** 2, axis=0) * np.sum(np.abs(md.phi) ** 2, axis=0))) \
                 < SAME_MODE_MAC:
@@ -137,8 +151,11 @@ class Likelihood:
 def refine(model: Model, measured: Measurement, noise: Noise,
            entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
            shapes: np.ndarray | None = None, max_evaluations: int = MAX_EVALUATIONS,
-           tol: float = 0.1) -> Refinement:
-    """Maximum-likelihood coefficients from ``x0`` (the CMCM answer) with ``A x = b`` exact.
+           tol: float = 0.1, prior_std: Mapping[str, float] = PRIOR_STD) -> Refinement:
+    """The coefficients that best explain the measured modes, from ``x0`` (the CMCM answer),
+    with ``A x = b`` exact: the likelihood's maximum under the weak prior x ~ N(0, τ²) of
+    ``prior_std`` (τ per family; ∞ for none), which only the directions the data leave
+    undetermined feel.
 
     ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
     eigen-solve). Levenberg–Marquardt in the null space of the constraints, its steps scaled by
@@ -167,14 +184,54 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
     if np.any(xc + null @ z <= floor):  # no element's stiffness or mass: no model to start at
         raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
-    lik = Likelihood(pm, measured, noise, start_modes(pm, measured, xc + null @ z, shapes))
-    reduce = (lambda J: J @ null) if len(A) else (lambda J: J)  # into the constraints' null space
-    x_j = xc + null @ z  # where J was derived; near it, J is carried along the steps
+    inverse_std = np.array([1.0 / prior_std.get(f, np.inf) for f, _ in entries])
+    space = _Space(xc, null, floor, tol, inverse_std)
+    lik = Likelihood(pm, measured, noise, start_modes(pm, measured, space.x(z), shapes))
+    return _result(_minimize(lik, z, space, max_evaluations), lik, space)
+
+
+@dataclass(frozen=True)
+class _Space:
+    """The refinement's coefficients x = xc + null·z (the constraints' null space), their
+    smallest physical values, the stopping tolerance and the prior's 1/τ."""
+
+    xc: np.ndarray
+    null: np.ndarray
+    floor: np.ndarray
+    tol: float
+    inverse_std: np.ndarray
+
+    def x(self, z: np.ndarray) -> np.ndarray:
+        return self.xc + self.null @ z
+
+    def prior(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The prior's whitened residual x/τ at z and its (constant) Jacobian in z."""
+        return self.inverse_std * self.x(z), self.inverse_std[:, None] * self.null
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """Where a Levenberg–Marquardt run stopped: z, the data's residual, the normal equations."""
+
+    z: np.ndarray
+    r: np.ndarray
+    normal: _Normal
+    evaluations: int
+    jacobians: int
+    converged: bool
+    message: str
+
+
+def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: int) -> _Fit:
+    """The Levenberg–Marquardt loop of :func:`refine` from ``z``."""
+    null, xc, floor, tol = space.null, space.xc, space.floor, space.tol
+    reduce = (lambda J: J @ null) if null.shape[1] < null.shape[0] else (lambda J: J)
+    x_j = space.x(z)  # where J was derived; near it, J is carried along the steps
     r, J = lik.evaluate(x_j)
     J = reduce(J)
     evaluations, jacobians, converged, message = 1, 1, False, "stopped at the evaluation limit"
     radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
-    normal, stale = _Normal(J, r), False
+    normal, stale = _Normal(J, r, space.prior(z)), False
     while evaluations < max_evaluations:
         gauss_newton = normal.step(0.0)  # its decrease is the test (a damped step's is not)
         full = gauss_newton[1]
@@ -184,15 +241,16 @@ def refine(model: Model, measured: Measurement, noise: Noise,
         size = np.maximum(1.0, np.abs(xc + null @ z))
         boxed, step, predicted = _bounded_step(normal, null, radius * size, gauss_newton)
         moved = float(np.max(np.abs(null @ step) / size, initial=0.0))  # the step, in radii
-        saved = lik.modes.copy()
+        saved = lik.save()
         evaluations += 1
         trial = xc + null @ (z + step)
         carry = not stale and np.all(np.abs(trial - x_j) <= CHORD * np.maximum(1.0, np.abs(x_j)))
+        prior = space.prior(z + step)
         try:
             if np.any(trial <= floor):  # an element without stiffness or mass: not a model
                 raise np.linalg.LinAlgError("a coefficient left its physical range")
             r_new, J_new = lik.evaluate(trial, jacobian=not carry)
-            gain = (r @ r - r_new @ r_new) / predicted  # actual over predicted decrease
+            gain = (normal.objective - r_new @ r_new - prior[0] @ prior[0]) / predicted
         except np.linalg.LinAlgError:
             gain = -1.0
         if gain > 0:
@@ -202,7 +260,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
             else:
                 J_new, x_j, jacobians = reduce(J_new), trial, jacobians + 1
             z, r, J = z + step, r_new, J_new
-            normal, stale = _Normal(J, r, gram), False
+            normal, stale = _Normal(J, r, prior, gram), False
             if gain > 0.75 and boxed:  # the box held a step the model follows: widen it
                 radius = min(2 * radius, MAX_RADIUS)
             elif gain < 0.25:
@@ -211,14 +269,34 @@ def refine(model: Model, measured: Measurement, noise: Noise,
             lik.modes = saved
             radius = max(moved / 4, 1e-9)
             stale = carry  # a carried J that mispredicts: derive at the next trial
-    if converged and np.max(np.abs(null @ gauss_newton[0]), initial=0.0) <= POLISH_LIMIT:
-        delta = gauss_newton[0]  # the last Gauss–Newton step, to first order
-        z, r = z + delta, r + J @ delta
-    covariance = null @ normal.inverse() @ null.T
-    rank = int(np.count_nonzero(normal.keep))
-    dof = 2 * int(np.count_nonzero(lik.informative)) - rank
-    return Refinement(xc + null @ z, covariance, float(r @ r), dof, rank, evaluations,
-                      jacobians, converged, message, lik.modes.lam.copy(), lik.modes.phi.copy())
+    return _Fit(z, r, normal, evaluations, jacobians, converged, message)
+
+
+def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
+    """The answer where ``fit`` stopped — its last Gauss–Newton step taken to first order
+    when small — with the posterior covariance and the data's degrees of freedom: the measured
+    entries less the coefficients' effective number tr(C·JᵀJ) (1 for each the data determine,
+    0 for each only the prior does)."""
+    z, r, normal, null = fit.z, fit.r, fit.normal, space.null
+    delta, _ = normal.step(0.0)
+    if fit.converged and np.max(np.abs(null @ delta), initial=0.0) <= POLISH_LIMIT:
+        z, r = z + delta, r + normal.J @ delta  # the last Gauss–Newton step, to first order
+    inverse = normal.inverse()
+    data = normal.gram - normal.prior_gram  # the data's JᵀJ
+    effective = float(np.sum(inverse * data))
+    scale = np.sqrt(np.maximum(np.diag(data), 0.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    s2, v = np.linalg.eigh(data / np.outer(scale, scale))
+    known = s2 > 1e-20 * s2.max(initial=0.0)
+    rank = int(np.count_nonzero(known))
+    # each coefficient's variance from the data alone; over τ² the prior holds it
+    alone = (null @ (v / scale[:, None])) ** 2 @ np.where(known, 1.0 / np.where(known, s2, 1.0),
+                                                          1e300)
+    dof = 2 * int(np.count_nonzero(lik.informative)) - effective
+    return Refinement(space.x(z), null @ inverse @ null.T, float(r @ r), dof, rank,
+                      fit.evaluations, fit.jacobians, fit.converged, fit.message,
+                      lik.modes.lam.copy(), lik.modes.phi.copy(),
+                      alone * space.inverse_std**2 > 1.0)
 
 
 def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray,
@@ -273,25 +351,30 @@ def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
 
 
 class _Normal:
-    """The normal equations JᵀJ δ = −Jᵀr of one point, column-scaled and diagonalized once for
-    every damped step tried there and for the covariance (JᵀJ)⁻¹ (rank-revealing)."""
+    """The normal equations (JᵀJ + JₚᵀJₚ) δ = −(Jᵀr + Jₚᵀrₚ) of one point, the prior's rows
+    (rₚ, Jₚ) beside the data's, column-scaled and diagonalized once for every damped step tried
+    there and for the covariance (rank-revealing)."""
 
-    def __init__(self, J: np.ndarray, r: np.ndarray, gram: np.ndarray | None = None):
+    def __init__(self, J: np.ndarray, r: np.ndarray, prior: tuple[np.ndarray, np.ndarray],
+                 gram: np.ndarray | None = None):
         self.J, self.r = J, r
+        r_p, J_p = prior
+        self.prior_gram = J_p.T @ J_p
         if gram is None:
-            gram = J.T @ J  # one symmetric product, no scaled copy of a large model's J
+            gram = J.T @ J + self.prior_gram  # one symmetric product, no copy of a large J
         self.gram = gram
+        self.objective = float(r @ r + r_p @ r_p)
         scale = np.sqrt(np.diag(gram))
         self.scale = np.where(scale > 0, scale, 1.0)
         self.s2, self.v = np.linalg.eigh(gram / np.outer(self.scale, self.scale))
         top = self.s2.max() if len(self.s2) else 0.0
         self.keep = self.s2 > 1e-20 * top  # for the covariance: huge where barely determined
         self.moves = self.s2 > STEP_RCOND**2 * top  # directions a step may move along
-        self.g = self.v.T @ ((J.T @ r) / self.scale)
+        self.g = self.v.T @ ((J.T @ r + J_p.T @ r_p) / self.scale)
 
     def step(self, damping: float) -> tuple[np.ndarray, float]:
-        """argmin ‖r + Jδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and the
-        decrease of ‖r + Jδ‖² it predicts."""
+        """argmin ‖r + Jδ‖² + ‖rₚ + Jₚδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and
+        the decrease it predicts."""
         s2 = np.where(self.moves, self.s2, np.inf)
         top = self.s2.max() if len(self.s2) else 0.0
         y = -self.g / (s2 + damping * top)
@@ -300,6 +383,6 @@ class _Normal:
         return step, predicted
 
     def inverse(self) -> np.ndarray:
-        """(JᵀJ)⁺, the covariance of a whitened least-squares fit."""
+        """(JᵀJ + JₚᵀJₚ)⁺, the covariance of a whitened least-squares fit."""
         inv = np.where(self.keep, 1.0 / np.where(self.keep, self.s2, 1.0), 0.0)
         return ((self.v * inv) @ self.v.T) / np.outer(self.scale, self.scale)

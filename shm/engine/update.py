@@ -29,7 +29,12 @@ from shm.engine.cmcm import (
     solve_cmcm,
 )
 from shm.engine.joint import JointProblem
-from shm.engine.likelihood import MAX_EVALUATIONS, Refinement, refine
+from shm.engine.likelihood import (
+    MAX_EVALUATIONS,
+    PRIOR_STD,
+    Refinement,
+    refine,
+)
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
@@ -289,6 +294,10 @@ def update(model: Model | Baseline,
     undetermined = vague(labels, sd)
     if undetermined:
         notes.append("not determined by these modes: " + ", ".join(undetermined))
+    if ref is not None and ref.held.any():
+        notes.append(f"{int(ref.held.sum())} held near the baseline by the prior (the data alone "
+                     f"leave them a std over its α {PRIOR_STD['stiffness']:g}, γ "
+                     f"{PRIOR_STD['damping']:g}, β {PRIOR_STD['mass']:g})")
     if step.dof <= 0:
         notes.append("no degrees of freedom are left to test the fit")
     return UpdateResult(
@@ -344,12 +353,16 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         # minimum of a biased start (a tip element at 3 % shape noise) is no reason to refuse
         # an estimate
         starts = [start] if from_start else [sol.x, np.zeros_like(sol.x)]
+        # a prior is weighed against the data's noise: with assumed levels (a guess) there is
+        # none to weigh it against, so none (noise-free data then give the truth exactly)
+        prior = {} if any(v == "assumed" for v in noise.source.values()) else PRIOR_STD
         failure = None
         for k, x0 in enumerate(starts):
             try:
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
                                sol.shapes if k == 0 else None,
-                               max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS)
+                               max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS,
+                               prior_std=prior)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue
