@@ -236,6 +236,33 @@ def small_frame():
     return model, alpha, gamma, prepare(model, n_modes=40), dofs
 
 
+def test_a_warm_start_whose_first_step_leaves_the_trust_region_is_given_up_at_once(beam,
+                                                                                    monkeypatch):
+    """A warm start a trust region (0.5) away from the answer is given up after its first
+    evaluation (the 14,220-DOF frame's warm starts, weak γ a σ ≈ 1–3 off, never converged in
+    12 evaluations where a cold start takes 9); the cold start then gives the answer."""
+    from shm.engine import likelihood
+    from shm.engine import update as updating
+
+    model, base, modes, _ = beam
+    (est,) = draws(model, modes, UY, LEVELS, 1, seed=5)
+    cold = update(base, est)
+    spent = []
+
+    def counted(*args, **kwargs):
+        found = likelihood.refine(*args, **kwargs)
+        spent.append((found.evaluations, found.converged, found.message))
+        return found
+
+    monkeypatch.setattr(updating, "refine", counted)
+    far = {lab: x + (0.8 if lab.endswith("alpha") else 0.0)  # 0.9 away: the region is 0.5
+           for lab, x in zip(cold.labels, cold.x, strict=True)}
+    warm = update(base, est, initial=far)
+    assert spent[0] == (1, False, "the warm start's first step leaves the trust region"), spent
+    assert warm.success, warm.message
+    assert np.max(np.abs(warm.x - cold.x) / np.sqrt(np.diag(cold.cov))) < 0.45
+
+
 def test_a_frame_on_translations_converges_cold_from_its_baseline():
     """A 3,792-DOF plane frame, 34 groups × (α, γ), one estimate at the translations of three
     column lines with stated noise: CMCM's one-shot start is far off there (|x| up to 20), so the
@@ -255,7 +282,7 @@ def test_a_frame_on_translations_converges_cold_from_its_baseline():
 def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges(monkeypatch):
     """The same frame with only 2 modes: some γ are barely determined (std up to 6 from the data
     alone), and the pure likelihood crawls along their flat valley (87 and 47 evaluations for
-    these two draws). The weak prior (τ: α 1, γ 3) holds them near the baseline: ≤ 12
+    these two draws). The weak prior (τ: α 1, γ 5) holds them near the baseline: ≤ 12
     evaluations, each held one's posterior std below τ, the α within their std of the truth."""
     from shm.engine import update as updating
     from shm.engine.likelihood import PRIOR_STD

@@ -44,10 +44,12 @@ CHUNK = 1 << 16  # complex entries of the Jacobian's temporaries, at most
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
 # the prior's std τ per family: a coefficient the data leave undetermined is held within about
 # τ of the baseline instead of wandering a flat valley (the 14,220-DOF frame on its translations:
-# γ with std up to 16 from the data alone; one draw in three took 75 evaluations, with the prior
-# 9 like the others). One the data determine to σ moves by (σ/τ)²·x: on the beam (σ ≤ 0.04)
-# under 0.2 % of x, 0.01σ
-PRIOR_STD = {"stiffness": 1.0, "damping": 3.0, "mass": 1.0}
+# γ with std up to 16 from the data alone; one draw in five took 75 evaluations, with the prior
+# 9 like the others). τ_γ = 5 by that frame's study: with 3, its exact modes (stated noise)
+# crawled for 100 evaluations against the prior's pull; with 10, a noisy draw took 51; with 5
+# both took 9. One the data determine to σ moves by (σ/τ)²·x: on the beam (σ ≤ 0.04) under
+# 0.2 % of x, 0.01σ
+PRIOR_STD = {"stiffness": 1.0, "damping": 5.0, "mass": 1.0}
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,8 @@ class Likelihood:
 def refine(model: Model, measured: Measurement, noise: Noise,
            entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
            shapes: np.ndarray | None = None, max_evaluations: int = MAX_EVALUATIONS,
-           tol: float = 0.1, prior_std: Mapping[str, float] = PRIOR_STD) -> Refinement:
+           tol: float = 0.1, prior_std: Mapping[str, float] = PRIOR_STD,
+           warm: bool = False) -> Refinement:
     """The coefficients that best explain the measured modes, from ``x0`` (the CMCM answer),
     with ``A x = b`` exact: the likelihood's maximum under the weak prior x ~ N(0, τ²) of
     ``prior_std`` (τ per family; ∞ for none), which only the directions the data leave
@@ -174,6 +177,11 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     and wherever a step lands farther than ``CHORD``·max(1, |x|) from where it last was; nearer,
     it is carried by Broyden's update, exact along the step and off by O(CHORD) elsewhere —
     the residual, and so the minimum, stay exact; the covariance is then within about 2·CHORD.
+
+    ``warm``: ``x0`` is a warm start (the previous estimate's answer), given up at once when its
+    first Gauss–Newton step leaves the trust region: the answer is then a curved valley away
+    (the 14,220-DOF frame's warm starts, the weakly determined γ a σ ≈ 1–3 off, never converged
+    in 12 evaluations; cold from the baseline they converge in 9).
     """
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
@@ -187,7 +195,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     inverse_std = np.array([1.0 / prior_std.get(f, np.inf) for f, _ in entries])
     space = _Space(xc, null, floor, tol, inverse_std)
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, space.x(z), shapes))
-    return _result(_minimize(lik, z, space, max_evaluations), lik, space)
+    return _result(_minimize(lik, z, space, max_evaluations, warm), lik, space)
 
 
 @dataclass(frozen=True)
@@ -222,7 +230,8 @@ class _Fit:
     message: str
 
 
-def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: int) -> _Fit:
+def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: int,
+              warm: bool = False) -> _Fit:
     """The Levenberg–Marquardt loop of :func:`refine` from ``z``."""
     null, xc, floor, tol = space.null, space.xc, space.floor, space.tol
     reduce = (lambda J: J @ null) if null.shape[1] < null.shape[0] else (lambda J: J)
@@ -240,6 +249,9 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
             break
         size = np.maximum(1.0, np.abs(xc + null @ z))
         boxed, step, predicted = _bounded_step(normal, null, radius * size, gauss_newton)
+        if warm and boxed and evaluations == 1:
+            message = "the warm start's first step leaves the trust region"
+            break
         moved = float(np.max(np.abs(null @ step) / size, initial=0.0))  # the step, in radii
         saved = lik.save()
         evaluations += 1

@@ -362,7 +362,7 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
                                sol.shapes if k == 0 else None,
                                max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS,
-                               prior_std=prior)
+                               prior_std=prior, warm=from_start)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue
