@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 from monitor_support import Collector, running, service_config
+from site_support import wait_until
 
 from shm.cli import main
 from shm.engine.cmcm import Measurement, prepare
@@ -52,6 +53,9 @@ def test_shm_simulate_from_recordings_feeds_the_service(tmp_path, capsys):
         assert json.loads(capsys.readouterr().out.splitlines()[-1]) == {
             "published": {"estimate": 3}}
         assert updates.wait(3, 30)
+        # the state is prepared after each batch: it may lag the last update published
+        assert wait_until(lambda: service.state("paper-beam")["counters"].get("updated") == 3,
+                          10)
         state = service.state("paper-beam")
     assert state["counters"]["updated"] == 3 and state["counters"].get("rejected", 0) == 0
     assert all(u["status"] == "updated" and u["charted"] for u in updates.items)

@@ -34,7 +34,7 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
     port = free_port()
     cfg = shipped_config(tmp_path, port)
     assert cfg.queue_policy == "block"  # the shipped default
-    count, rate = 2400, 200.0
+    count, rate = 2000, 200.0  # 100 before the outage, 1,600 during it, 300 after
     backlog = OUTAGE * rate
     assert backlog > cfg.queue_size  # what drop-oldest lost
     first = Service(cfg)
@@ -104,7 +104,7 @@ def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
                                      str(cfg_path)], stdout=out, stderr=subprocess.STDOUT,
                                     env=env)
 
-    count = 2400
+    count = 2000
     first, second = start(), None
     session = open_session(loopback(port, listen=False))
     stop = threading.Event()

@@ -279,13 +279,14 @@ def test_a_frame_on_translations_converges_cold_from_its_baseline():
     assert np.max(np.abs(z)) < 4, z
 
 
-def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges(monkeypatch):
+def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges():
     """The same frame with only 2 modes: some γ are barely determined (std up to 6 from the data
     alone), and the pure likelihood crawls along their flat valley (87 and 47 evaluations for
-    these two draws). The weak prior (τ: α 1, γ 5) holds them near the baseline: ≤ 12
+    these two draws). The weak prior (τ: α 3, γ 5) holds them near the baseline: ≤ 12
     evaluations, each held one's posterior std below τ, the α within their std of the truth."""
-    from shm.engine import update as updating
-    from shm.engine.likelihood import PRIOR_STD
+    from shm.engine.cmcm import Parameters
+    from shm.engine.likelihood import PRIOR_STD, refine
+    from shm.engine.update import measured_with_noise
 
     model, alpha, gamma, base, dofs = small_frame()
     modes = model_modes(model, 2, alpha=alpha, gamma=gamma)
@@ -299,5 +300,10 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges(m
         assert held and all(result.std["gamma"][g] < PRIOR_STD["damping"] for g in held)
         z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
         assert np.max(np.abs(z)) < 4, z
-    monkeypatch.setattr(updating, "PRIOR_STD", {})  # the pure likelihood: the crawl
-    assert update(base, estimates[0]).evaluations > 20
+    # the pure likelihood from the same start: still crawling after 20 evaluations
+    meas, noise = measured_with_noise(model, estimates[0], None)
+    entries = Parameters.of(model, ("stiffness", "damping")).entries
+    p = len(entries)
+    crawl = refine(model, meas, noise, entries, np.zeros(p), np.zeros((0, p)), np.zeros(0),
+                   max_evaluations=20, prior_std={})
+    assert not crawl.converged, crawl.message

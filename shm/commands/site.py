@@ -106,6 +106,8 @@ def cmd_watch(args: argparse.Namespace) -> int:
     def on_sample(sample) -> None:
         text = sample.payload.to_bytes().decode("utf-8", "replace")
         with lock:
+            if args.count and seen[0] >= args.count:  # one in flight past the count: not ours
+                return
             print(json.dumps({"key": str(sample.key_expr), "body": json.loads(text)}),
                   flush=True)
             seen[0] += 1
