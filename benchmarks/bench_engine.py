@@ -213,7 +213,8 @@ def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
     last = next((r for r in answers if r.success), None)
     if last is not None:  # as the service would: each next estimate from the last success
         print(f"  the next {draws} noisy estimates, each warm-started from the last success "
-              f"(given up after {WARM_EVALUATIONS} evaluations for a cold start):")
+              f"(given up for a cold start at a first step beyond the trust region, or after "
+              f"{WARM_EVALUATIONS} evaluations):")
         for k in range(draws):
             t0 = time.perf_counter()
             rw = update(base, noisy(), initial=dict(zip(last.labels, last.x, strict=True)))
