@@ -244,7 +244,8 @@ def update(model: Model | Baseline,
     ({label: value}, labels like 'e4.alpha') warm-starts it, e.g. from the previous estimate's
     answer: a monitored state changes slowly, so the refinement starts there (on a DOF subset
     after a one-shot SEREP solve for the diagnostics) and the CMCM start is taken only if that
-    does not fit. ``weighting`` of the
+    does not fit or converge — at once when its first step leaves the trust region, after
+    :data:`WARM_EVALUATIONS` otherwise. ``weighting`` of the
     cross equations: 'sensitivity' (each divided by its noise sensitivity) or 'none'.
     ``significance``: the χ² test's level (0 turns it off); it applies when the noise is stated
     (see :data:`ASSUMED_NOISE_LIMIT` otherwise).
