@@ -49,10 +49,6 @@ class ParameterizedModel:
         self.twins = {} if self.dense else proportional_twins(model, entries)
         self.order = None if self.dense else fill_order(model)
 
-    def follow(self, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
-        """:func:`follow` on this model."""
-        follow(self, x, modes, derivatives)
-
     def independent(self) -> np.ndarray:
         """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
         return np.array([k for k in range(len(self.entries)) if k not in self.twins], int)

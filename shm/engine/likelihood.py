@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sl
 
-from shm.engine.following import Modes, ParameterizedModel, start_modes
+from shm.engine.following import Modes, ParameterizedModel, follow, start_modes
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT
 from shm.engine.model import Model
@@ -96,10 +96,6 @@ class Likelihood:
         index = measured.dof_index  # every DOF in model order: a view, not a copy
         self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
 
-    def save(self) -> Modes:
-        """The followed modes, to restore (``self.modes = saved``) after a rejected step."""
-        return self.modes.copy()
-
     def evaluate(self, x: np.ndarray, jacobian: bool = True
                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """The whitened residual at ``x`` and, with ``jacobian``, its Jacobian (else None:
@@ -110,7 +106,7 @@ class Likelihood:
         derived = md.derived is not None and np.array_equal(md.derived, x)
         if not followed or (jacobian and not derived):
             md.predict(x)
-            self.pm.follow(x, md, derivatives=jacobian)
+            follow(self.pm, x, md, derivatives=jacobian)
         if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
                 np.sum(np.abs(before) ** 2, axis=0) * np.sum(np.abs(md.phi) ** 2, axis=0))) \
                 < SAME_MODE_MAC:
@@ -190,10 +186,10 @@ def refine(model: Model, measured: Measurement, noise: Noise,
                             else measured.dof_index)
     z = null.T @ (np.asarray(x0, float) - xc)
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
-    if np.any(xc + null @ z <= floor):  # no element's stiffness or mass: no model to start at
-        raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
     inverse_std = np.array([1.0 / prior_std.get(f, np.inf) for f, _ in entries])
     space = _Space(xc, null, floor, tol, inverse_std)
+    if np.any(space.x(z) <= floor):  # no element's stiffness or mass: no model to start at
+        raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
     lik = Likelihood(pm, measured, noise, start_modes(pm, measured, space.x(z), shapes))
     return _result(_minimize(lik, z, space, max_evaluations, warm), lik, space)
 
@@ -233,7 +229,7 @@ class _Fit:
 def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: int,
               warm: bool = False) -> _Fit:
     """The Levenberg–Marquardt loop of :func:`refine` from ``z``."""
-    null, xc, floor, tol = space.null, space.xc, space.floor, space.tol
+    null, floor, tol = space.null, space.floor, space.tol
     reduce = (lambda J: J @ null) if null.shape[1] < null.shape[0] else (lambda J: J)
     x_j = space.x(z)  # where J was derived; near it, J is carried along the steps
     r, J = lik.evaluate(x_j)
@@ -247,15 +243,15 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
         if full <= tol:
             converged, message = True, f"the next step lowers T by {full:.2g} ≤ {tol:g}"
             break
-        size = np.maximum(1.0, np.abs(xc + null @ z))
+        size = np.maximum(1.0, np.abs(space.x(z)))
         boxed, step, predicted = _bounded_step(normal, null, radius * size, gauss_newton)
         if warm and boxed and evaluations == 1:
             message = "the warm start's first step leaves the trust region"
             break
         moved = float(np.max(np.abs(null @ step) / size, initial=0.0))  # the step, in radii
-        saved = lik.save()
+        saved = lik.modes.copy()
         evaluations += 1
-        trial = xc + null @ (z + step)
+        trial = space.x(z + step)
         carry = not stale and np.all(np.abs(trial - x_j) <= CHORD * np.maximum(1.0, np.abs(x_j)))
         prior = space.prior(z + step)
         try:
@@ -296,10 +292,7 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
     inverse = normal.inverse()
     data = normal.gram - normal.prior_gram  # the data's JᵀJ
     effective = float(np.sum(inverse * data))
-    scale = np.sqrt(np.maximum(np.diag(data), 0.0))
-    scale = np.where(scale > 0, scale, 1.0)
-    s2, v = np.linalg.eigh(data / np.outer(scale, scale))
-    known = s2 > 1e-20 * s2.max(initial=0.0)
+    scale, s2, v, known = _scaled_eigh(data)
     rank = int(np.count_nonzero(known))
     # each coefficient's variance from the data alone; over τ² the prior holds it
     alone = (null @ (v / scale[:, None])) ** 2 @ np.where(known, 1.0 / np.where(known, s2, 1.0),
@@ -362,6 +355,15 @@ def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
     return J, gram
 
 
+def _scaled_eigh(gram: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(scale, s², V, known): the eigenpairs of the column-scaled Gram matrix S⁻¹GS⁻¹ (S its
+    diagonal's root, 1 where zero), and the directions above 1e-20 of the largest."""
+    scale = np.sqrt(np.maximum(np.diag(gram), 0.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    s2, v = np.linalg.eigh(gram / np.outer(scale, scale))
+    return scale, s2, v, s2 > 1e-20 * s2.max(initial=0.0)
+
+
 class _Normal:
     """The normal equations (JᵀJ + JₚᵀJₚ) δ = −(Jᵀr + Jₚᵀrₚ) of one point, the prior's rows
     (rₚ, Jₚ) beside the data's, column-scaled and diagonalized once for every damped step tried
@@ -376,11 +378,9 @@ class _Normal:
             gram = J.T @ J + self.prior_gram  # one symmetric product, no copy of a large J
         self.gram = gram
         self.objective = float(r @ r + r_p @ r_p)
-        scale = np.sqrt(np.diag(gram))
-        self.scale = np.where(scale > 0, scale, 1.0)
-        self.s2, self.v = np.linalg.eigh(gram / np.outer(self.scale, self.scale))
+        # keep: the directions in the covariance (huge where barely determined)
+        self.scale, self.s2, self.v, self.keep = _scaled_eigh(gram)
         top = self.s2.max() if len(self.s2) else 0.0
-        self.keep = self.s2 > 1e-20 * top  # for the covariance: huge where barely determined
         self.moves = self.s2 > STEP_RCOND**2 * top  # directions a step may move along
         self.g = self.v.T @ ((J.T @ r + J_p.T @ r_p) / self.scale)
 

@@ -58,8 +58,9 @@ UNDETERMINED_STD = 0.5  # a coefficient with a larger std is not determined by t
 ASSUMED_NOISE_LIMIT = 100.0
 START_TOL = 1e-6  # tolerance of the CMCM start's dynamic expansion under the 'ml' estimator
 # A warm start not converged in this many model evaluations is lost in a flat valley of weakly
-# determined directions (the 14,220-DOF frame: 27–40 and more, where most cold starts take
-# 9–10); the cold start is tried then. The beam's warm updates take 3.
+# determined directions; the cold start is tried then (one whose first step leaves the trust
+# region is given up at once: the 14,220-DOF frame's, where cold starts take 9). The beam's warm
+# updates take 3.
 WARM_EVALUATIONS = 12
 
 
