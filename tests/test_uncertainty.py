@@ -283,26 +283,35 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges()
     """The same frame with only 2 modes: some γ are barely determined (std up to 6 from the data
     alone), and the pure likelihood crawls along their flat valley (87 and 47 evaluations for
     these two draws). The weak prior (τ: α 3, γ 5) holds them near the baseline: ≤ 12
-    evaluations, each held one's posterior std below τ, the α within their std of the truth."""
+    evaluations, the α within their std of the truth. Held are the coefficients whose std from
+    the data alone — from an exact Jacobian at the answer, derived here — exceeds τ: the message
+    counts them, and the prior tightens their std by more than 10 %."""
     from shm.engine.cmcm import Parameters
-    from shm.engine.likelihood import PRIOR_STD, refine
+    from shm.engine.following import ParameterizedModel, start_modes
+    from shm.engine.likelihood import PRIOR_STD, Likelihood, refine
     from shm.engine.update import measured_with_noise
 
     model, alpha, gamma, base, dofs = small_frame()
     modes = model_modes(model, 2, alpha=alpha, gamma=gamma)
     estimates = [draws(model, modes, dofs, LEVELS, 1, seed=seed)[0] for seed in (3, 4)]
+    entries = Parameters.of(model, ("stiffness", "damping")).entries
+    tau = np.array([PRIOR_STD[f] for f, _ in entries])
     for est in estimates:
         result = update(base, est)
         assert result.success, result.message
         assert result.evaluations <= 12, result.evaluations
-        assert "held near the baseline by the prior" in result.message
-        held = [g for g in gamma if result.std["gamma"][g] > 0.5 * PRIOR_STD["damping"]]
-        assert held and all(result.std["gamma"][g] < PRIOR_STD["damping"] for g in held)
+        meas, noise = measured_with_noise(model, est, None)
+        pm = ParameterizedModel(model, entries, meas.dof_index)
+        _, J = Likelihood(pm, meas, noise, start_modes(pm, meas, result.x)).evaluate(result.x)
+        alone = np.sqrt(np.diag(np.linalg.pinv(J.T @ J)))
+        held = alone > tau
+        assert held.any() and f"{held.sum()} held near the baseline" in result.message
+        sd = np.sqrt(np.diag(result.cov))
+        assert np.all(sd[held] < 0.9 * alone[held]), (sd[held], alone[held])
         z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
         assert np.max(np.abs(z)) < 4, z
     # the pure likelihood from the same start: still crawling after 20 evaluations
     meas, noise = measured_with_noise(model, estimates[0], None)
-    entries = Parameters.of(model, ("stiffness", "damping")).entries
     p = len(entries)
     crawl = refine(model, meas, noise, entries, np.zeros(p), np.zeros((0, p)), np.zeros(0),
                    max_evaluations=20, prior_std={})
