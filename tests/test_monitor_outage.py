@@ -18,7 +18,7 @@ from shm.site.service import Service
 from shm.site.transport import free_port, loopback, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
-OUTAGE = 6.0  # s down while 200 estimates/s keep coming: 1,200, above the shipped queue (1,024)
+OUTAGE = 8.0  # s down while 200 estimates/s keep coming: a backlog above the shipped queue
 
 
 def shipped_config(tmp: Path, port: int):
@@ -34,7 +34,7 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
     port = free_port()
     cfg = shipped_config(tmp_path, port)
     assert cfg.queue_policy == "block"  # the shipped default
-    count, rate = 1600, 200.0  # 100 before the outage, 1,200 during it, 300 after
+    count, rate = 2400, 200.0
     backlog = OUTAGE * rate
     assert backlog > cfg.queue_size  # what drop-oldest lost
     first = Service(cfg)
@@ -55,10 +55,10 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
         time.sleep(OUTAGE)
         second = Service(cfg)
         second.start()
-        deadline = time.monotonic() + 150
-        while time.monotonic() < deadline:
-            if second.pipeline.counters["paper-beam"]["accepted"] + \
-                    first.pipeline.counters["paper-beam"]["accepted"] >= count:
+        deadline = time.monotonic() + 150  # the store: an accepted estimate may still be
+        while time.monotonic() < deadline:  # queued for its commit (CI, 2026-12-20: 825 of 1,600)
+            if len(open_store(tmp_path / "store.sqlite", readonly=True).keys("paper-beam")) \
+                    >= count:
                 break
             time.sleep(0.2)
         state = second.state("paper-beam")
@@ -78,7 +78,7 @@ def test_an_outage_longer_than_the_queue_loses_nothing_with_the_shipped_config(t
 
 
 def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
-    """``shm run`` (the shipped config) killed with -9 mid-stream and restarted 6 s later, while
+    """``shm run`` (the shipped config) killed with -9 mid-stream and restarted 8 s later, while
     a cached publisher keeps sending 200/s: every estimate is stored once."""
     import os
     import signal
@@ -104,7 +104,7 @@ def test_kill_9_and_an_outage_lose_nothing_the_publishers_cache_holds(tmp_path):
                                      str(cfg_path)], stdout=out, stderr=subprocess.STDOUT,
                                     env=env)
 
-    count = 1600
+    count = 2400
     first, second = start(), None
     session = open_session(loopback(port, listen=False))
     stop = threading.Event()
