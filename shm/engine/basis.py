@@ -86,12 +86,16 @@ class Family:
                                     if self.n else np.zeros((0, self.ndof, self.ndof)))
         return self._cache["stack"]
 
-    def dense_combine(self, coefficients: np.ndarray) -> np.ndarray:
-        """Dense baseline + Σ cₙXₙ (fast for repeated evaluation on small models)."""
+    def dense_baseline(self) -> np.ndarray:
+        """The family's baseline matrix, dense, cached (small models only; do not modify)."""
         if "dense_baseline" not in self._cache:
             self._cache["dense_baseline"] = self.baseline().toarray()
-        return self._cache["dense_baseline"] + np.tensordot(np.asarray(coefficients, float),
-                                                            self.dense_stack(), 1)
+        return self._cache["dense_baseline"]
+
+    def dense_combine(self, coefficients: np.ndarray) -> np.ndarray:
+        """Dense baseline + Σ cₙXₙ (fast for repeated evaluation on small models)."""
+        return self.dense_baseline() + np.tensordot(np.asarray(coefficients, float),
+                                                    self.dense_stack(), 1)
 
     def times(self, vector: np.ndarray) -> np.ndarray:
         """[X₁v, …, Xₙv] as columns (ndof, n): one sparse product with every element's matrix

@@ -29,6 +29,7 @@ from shm.engine.model import COEFFICIENT, FAMILIES, Model
 from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
 
+SEREP_CACHE = 16  # DOF sets whose SEREP transform a baseline keeps
 PRODUCT_CACHE_LIMIT = 2_000_000  # entries of the cached ΦᵢᵀXₙ stacks (16 MB)
 
 # ----------------------------------------------------------------------------- baseline
@@ -71,6 +72,19 @@ class Baseline:
             return self.projectors[family].cross(right)
         out = real_times(stacks[family].reshape(-1, self.model.ndof), right)  # rows (n, i)
         return out.reshape(len(stacks[family]), self.n_test, right.shape[1])
+
+    def serep_transform(self, measured: np.ndarray) -> np.ndarray:
+        """SEREP's T (ndof × m) from the test vectors for the ``measured`` DOFs, built once per
+        DOF set (an estimate stream measures the same DOFs every time)."""
+        key = ("serep", np.asarray(measured).tobytes())
+        if key not in self._cache:
+            if sum(isinstance(k, tuple) for k in self._cache) >= SEREP_CACHE:
+                for k in [k for k in self._cache if isinstance(k, tuple)]:
+                    del self._cache[k]  # a stream of ever new DOF sets: start over
+            T = ex.serep_transform(self.test_vectors, measured)
+            T.flags.writeable = False
+            self._cache[key] = T
+        return self._cache[key]
 
     def _stacks(self) -> dict[str, np.ndarray] | None:
         """Every ΦᵢᵀXₙ per family, (n, Nᵢ·ndof), built once; None when they would exceed
@@ -274,7 +288,7 @@ def solve_cmcm(baseline: Baseline, measured: Measurement, params: Parameters, A:
     if method == "complete":
         shapes = measured.placed(mdl.ndof)
     elif method == "serep":
-        transform = ex.serep_transform(baseline.test_vectors, measured.dof_index)
+        transform = baseline.serep_transform(measured.dof_index)
         shapes = transform @ measured.shapes
     elif method == "guyan":
         transform = ex.guyan_transform(mdl.K, measured.dof_index)

@@ -46,6 +46,9 @@ class ParameterizedModel:
             stacks = {f: model.family(f).dense_stack() for f, _ in self.index}
             self.stack = (np.stack([stacks[f][k] for f, k in self.index]) if entries
                           else np.zeros((0, model.ndof, model.ndof)))
+            # K', C', M' = baseline + (x·mask) @ stack: one product per family, no dict
+            self.base = [model.family(f).dense_baseline() for f in POWER]
+            self.masks = [self.power == q for q in range(3)]
         self.twins = {} if self.dense else proportional_twins(model, entries)
         self.order = None if self.dense else fill_order(model)
 
@@ -54,6 +57,11 @@ class ParameterizedModel:
         return np.array([k for k in range(len(self.entries)) if k not in self.twins], int)
 
     def matrices(self, x: np.ndarray):
+        if self.dense:
+            n = self.model.ndof
+            flat = self.stack.reshape(len(x), n * n)
+            return tuple(b + (np.where(m, x, 0.0) @ flat).reshape(n, n)
+                         for b, m in zip(self.base, self.masks, strict=True))
         values: dict[str, dict[str, float]] = {f: {} for f in POWER}
         for (f, n), v in zip(self.entries, x, strict=True):
             values[f][n] = float(v)
@@ -111,7 +119,7 @@ def proportional_twins(model: Model, entries: tuple[tuple[str, str], ...]
 
 
 @dataclass
-class Modes:
+class FollowedModes:
     """The model modes followed through the iterations, with their derivatives at ``x``."""
 
     lam: np.ndarray  # (Nⱼ,)
@@ -124,12 +132,12 @@ class Modes:
     lus: tuple | None = field(default=None, repr=False)  # large models: each mode's last LU
 
     @classmethod
-    def starting(cls, lam: np.ndarray, phi: np.ndarray) -> Modes:
+    def starting(cls, lam: np.ndarray, phi: np.ndarray) -> FollowedModes:
         phi = np.asarray(phi, complex)
         return cls(np.asarray(lam, complex).copy(), phi.copy(),
                    phi.conj() / np.sum(np.abs(phi) ** 2, axis=0))
 
-    def copy(self) -> Modes:
+    def copy(self) -> FollowedModes:
         return replace(self, lam=self.lam.copy(), phi=self.phi.copy())
 
     def predict(self, x: np.ndarray) -> None:
@@ -142,7 +150,8 @@ class Modes:
                 self.phi = self.phi + (dx @ self.dphi).T
 
 
-def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: bool = True) -> None:
+def follow(pm: ParameterizedModel, x: np.ndarray, modes: FollowedModes,
+           derivatives: bool = True) -> None:
     """Newton steps taking ``modes`` to the modes of the model at ``x`` (in place), and, with
     ``derivatives``, ∂λ/∂x and ∂φ/∂x from the bordered matrix at the converged point."""
     K, C, M = pm.matrices(x)
@@ -155,7 +164,7 @@ def follow(pm: ParameterizedModel, x: np.ndarray, modes: Modes, derivatives: boo
         modes.derived = modes.x
 
 
-def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
+def _follow_dense(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> None:
     """All modes at once: one batched solve per step, the derivatives' right-hand sides riding
     along (when the step is at round-off, they are the derivatives at the converged point)."""
     n, nj = modes.phi.shape
@@ -186,7 +195,7 @@ def _follow_dense(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
         modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(0, 2, 1)
 
 
-def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
+def _follow_sparse(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> None:
     """Mode by mode, one sparse LU of the bordered matrix per Newton step — or none, where the
     last point's LU still contracts (2 threads were no faster: SuperLU holds the GIL)."""
     n, nj = modes.phi.shape
@@ -208,7 +217,7 @@ def _follow_sparse(pm, K, C, M, x, modes: Modes, derivatives: bool) -> None:
         modes.dlam, modes.dphi = dlam, dphi
 
 
-def _newton(K, C, M, modes: Modes, j: int, order: np.ndarray):
+def _newton(K, C, M, modes: FollowedModes, j: int, order: np.ndarray):
     """Newton steps on mode j's bordered matrix, in place; its last LU (in ``order``)."""
     n = len(modes.phi)
     for _ in range(NEWTON_STEPS):
@@ -254,7 +263,8 @@ class OrderedLU:
         return self.lu.solve(b[self.order])[self.inverse]
 
 
-def _mode_derivatives(pm, modes: Modes, j: int, lu, dlam: np.ndarray, dphi: np.ndarray) -> None:
+def _mode_derivatives(pm, modes: FollowedModes, j: int, lu, dlam: np.ndarray,
+                      dphi: np.ndarray) -> None:
     """∂λⱼ/∂x and ∂φⱼ/∂x (at ``pm.rows``) into ``dlam`` (p,), ``dphi`` (p, rows): one solve
     per independent entry, its proportional twins scaled from it."""
     n = len(modes.phi)
@@ -276,7 +286,7 @@ def _mode_derivatives(pm, modes: Modes, j: int, lu, dlam: np.ndarray, dphi: np.n
         dphi[twins] = kept[of] * factor[:, None]
 
 
-def _chord_newton(K, C, M, modes: Modes, j: int, lu) -> bool:
+def _chord_newton(K, C, M, modes: FollowedModes, j: int, lu) -> bool:
     """Mode j followed by Newton steps with an earlier point's bordered LU (the modified Newton
     method: a solve per step, no factorization); False, the mode untouched, when the steps do
     not contract fast enough. Stopped at a step of CHORD_NEWTON_TOL: linear convergence leaves
@@ -307,7 +317,7 @@ def _as_slice(index: np.ndarray) -> slice | np.ndarray:
 
 
 def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
-                shapes: np.ndarray | None = None) -> Modes:
+                shapes: np.ndarray | None = None) -> FollowedModes:
     """The model's modes at ``x`` nearest the measured ones, with their derivatives there.
 
     From ``shapes`` (the measured shapes expanded to every DOF, e.g. by the CMCM update) and the
@@ -315,7 +325,7 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
     from an eigen-solve, paired by MAC and frequency.
     """
     if shapes is not None:
-        modes = Modes.starting(measured.eigenvalues, shapes)
+        modes = FollowedModes.starting(measured.eigenvalues, shapes)
         try:
             follow(pm, x, modes)
             near = np.abs(modes.lam - measured.eigenvalues) <= 0.05 * np.abs(measured.eigenvalues)
@@ -333,6 +343,6 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
     if len(pairing.measured) < measured.n:
         raise np.linalg.LinAlgError("not every measured mode pairs with a mode of the model")
     pick = np.asarray(pairing.analytical)[np.argsort(pairing.measured)]
-    modes = Modes.starting(found.eigenvalues[pick], found.shapes[:, pick])
+    modes = FollowedModes.starting(found.eigenvalues[pick], found.shapes[:, pick])
     follow(pm, x, modes)
     return modes

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sl
 
-from shm.engine.following import Modes, ParameterizedModel, follow, start_modes
+from shm.engine.following import FollowedModes, ParameterizedModel, follow, start_modes
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT
 from shm.engine.model import Model
@@ -72,6 +72,7 @@ class Refinement:
     eigenvalues: np.ndarray  # the model's eigenvalue paired with each measured mode
     shapes: np.ndarray = field(repr=False)  # its shape on every DOF (ndof, Nⱼ)
     held: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # the data's std > τ
+    followed: FollowedModes | None = field(default=None, repr=False)  # to resume from
 
 
 # ----------------------------------------------------------------------------- the data side
@@ -80,7 +81,7 @@ class Likelihood:
     """Whitened residual of the measured quantities and its Jacobian, for coefficients x."""
 
     def __init__(self, pm: ParameterizedModel, measured: Measurement, noise: Noise,
-                 modes: Modes):
+                 modes: FollowedModes):
         self.pm, self.measured, self.modes = pm, measured, modes
         lam = measured.eigenvalues
         self.f, self.z = np.abs(lam) / 2 / np.pi, -lam.real / np.abs(lam)
@@ -96,17 +97,20 @@ class Likelihood:
         index = measured.dof_index  # every DOF in model order: a view, not a copy
         self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
 
-    def evaluate(self, x: np.ndarray, jacobian: bool = True
+    def evaluate(self, x: np.ndarray, jacobian: bool = True, near: float = 0.0
                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """The whitened residual at ``x`` and, with ``jacobian``, its Jacobian (else None:
-        the model's modes are followed without the derivative solves)."""
+        the model's modes are followed without the derivative solves) — from the modes'
+        derivatives where they were derived, when that is within ``near``·max(1, |x|) of x
+        (a carried Jacobian, see ``CHORD``), else derived at x."""
         md = self.modes
         before = md.phi
         followed = md.x is not None and np.array_equal(md.x, x)
-        derived = md.derived is not None and np.array_equal(md.derived, x)
+        derived = md.derived is not None and (np.array_equal(md.derived, x) or bool(np.all(
+            np.abs(md.derived - x) <= near * np.maximum(1.0, np.abs(x)))))
         if not followed or (jacobian and not derived):
             md.predict(x)
-            follow(self.pm, x, md, derivatives=jacobian)
+            follow(self.pm, x, md, derivatives=jacobian and not derived)
         if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
                 np.sum(np.abs(before) ** 2, axis=0) * np.sum(np.abs(md.phi) ** 2, axis=0))) \
                 < SAME_MODE_MAC:
@@ -150,7 +154,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
            entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
            shapes: np.ndarray | None = None, max_evaluations: int = MAX_EVALUATIONS,
            tol: float = 0.1, prior_std: Mapping[str, float] = PRIOR_STD,
-           warm: bool = False) -> Refinement:
+           warm: bool = False, resume: FollowedModes | None = None) -> Refinement:
     """The coefficients that best explain the measured modes, from ``x0`` (the CMCM answer),
     with ``A x = b`` exact: the likelihood's maximum under the weak prior x ~ N(0, τ²) of
     ``prior_std`` (τ per family; ∞ for none), which only the directions the data leave
@@ -178,6 +182,11 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     first Gauss–Newton step leaves the trust region: the answer is then a curved valley away
     (the 14,220-DOF frame's warm starts, the weakly determined γ a σ ≈ 1–3 off, never converged
     in 12 evaluations; cold from the baseline they converge in 9).
+
+    ``resume``: the modes a previous refinement of this model followed (``Refinement.followed``),
+    near ``x0``, to start from instead of ``shapes`` when they are still the measured ones
+    (eigenvalues within 5 %, MAC ≥ ``SAME_MODE_MAC`` at the measured DOFs): no start-up solve,
+    and their derivatives carried (Broyden's rule) when derived within ``CHORD`` of ``x0``.
     """
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
@@ -190,8 +199,27 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     space = _Space(xc, null, floor, tol, inverse_std)
     if np.any(space.x(z) <= floor):  # no element's stiffness or mass: no model to start at
         raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
-    lik = Likelihood(pm, measured, noise, start_modes(pm, measured, space.x(z), shapes))
-    return _result(_minimize(lik, z, space, max_evaluations, warm), lik, space)
+    resumed = resume is not None and _resumable(resume, pm, measured)
+    modes = resume.copy() if resumed else start_modes(pm, measured, space.x(z), shapes)
+    lik = Likelihood(pm, measured, noise, modes)
+    return _result(_minimize(lik, z, space, max_evaluations, warm, CHORD if resumed else 0.0),
+                   lik, space)
+
+
+def _resumable(modes: FollowedModes, pm: ParameterizedModel, measured: Measurement) -> bool:
+    """Whether ``modes`` (followed by an earlier refinement) are the measured modes of
+    ``pm``'s model with its coefficients, derivatives at the same DOFs: same count, eigenvalues
+    within 5 %, MAC ≥ ``SAME_MODE_MAC`` on the measured DOFs."""
+    if (modes.dphi is None or modes.phi.shape != (pm.model.ndof, measured.n)
+            or modes.dphi.shape[1] != len(pm.entries)
+            or modes.dphi.shape[2] != (pm.model.ndof if pm.rows is None else len(pm.rows))):
+        return False
+    lam = measured.eigenvalues
+    phi, seen = modes.phi[measured.dof_index], measured.shapes
+    fit = np.abs(np.sum(phi.conj() * seen, axis=0)) ** 2 / (
+        np.sum(np.abs(phi) ** 2, axis=0) * np.sum(np.abs(seen) ** 2, axis=0) + 1e-300)
+    return bool(np.all(np.abs(modes.lam - lam) <= 0.05 * np.abs(lam))
+                and np.all(fit >= SAME_MODE_MAC))
 
 
 @dataclass(frozen=True)
@@ -227,14 +255,17 @@ class _Fit:
 
 
 def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: int,
-              warm: bool = False) -> _Fit:
-    """The Levenberg–Marquardt loop of :func:`refine` from ``z``."""
+              warm: bool = False, near: float = 0.0) -> _Fit:
+    """The Levenberg–Marquardt loop of :func:`refine` from ``z`` (its first Jacobian from the
+    modes' derivatives when derived within ``near`` of z's coefficients)."""
     null, floor, tol = space.null, space.floor, space.tol
     reduce = (lambda J: J @ null) if null.shape[1] < null.shape[0] else (lambda J: J)
-    x_j = space.x(z)  # where J was derived; near it, J is carried along the steps
-    r, J = lik.evaluate(x_j)
+    x = space.x(z)
+    r, J = lik.evaluate(x, near=near)
     J = reduce(J)
-    evaluations, jacobians, converged, message = 1, 1, False, "stopped at the evaluation limit"
+    x_j = lik.modes.derived  # where J was derived; near it, J is carried along the steps
+    evaluations, jacobians = 1, int(np.array_equal(x_j, x))
+    converged, message = False, "stopped at the evaluation limit"
     radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
     normal, stale = _Normal(J, r, space.prior(z)), False
     while evaluations < max_evaluations:
@@ -301,7 +332,7 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
     return Refinement(space.x(z), null @ inverse @ null.T, float(r @ r), dof, rank,
                       fit.evaluations, fit.jacobians, fit.converged, fit.message,
                       lik.modes.lam.copy(), lik.modes.phi.copy(),
-                      alone * space.inverse_std**2 > 1.0)
+                      alone * space.inverse_std**2 > 1.0, lik.modes)
 
 
 def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray,

@@ -28,6 +28,7 @@ from shm.engine.cmcm import (
     prepare,
     solve_cmcm,
 )
+from shm.engine.following import FollowedModes
 from shm.engine.joint import JointProblem
 from shm.engine.likelihood import (
     MAX_EVALUATIONS,
@@ -118,6 +119,7 @@ class UpdateResult:
     start: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # CMCM answer
     evaluations: int = 0  # model evaluations of the maximum-likelihood refinement
     model_modes: Modes | None = field(repr=False, default=None)  # paired with the measured
+    followed: FollowedModes | None = field(repr=False, default=None)  # the refinement's modes
 
     def covariance(self) -> np.ndarray:
         """(p, p) covariance of ``x`` (order of ``labels``); zero rows for fixed coefficients."""
@@ -230,7 +232,7 @@ def update(model: Model | Baseline,
            weighting: str = "sensitivity", shape_noise: float = 1e-3,
            significance: float = 1e-3, regularization: float = 0.0, rcond: float = 1e-12,
            max_iterations: int = 200, tol: float = 1e-13,
-           initial: Mapping[str, float] | None = None) -> UpdateResult:
+           initial: Mapping[str, float] | UpdateResult | None = None) -> UpdateResult:
     """Update ``families`` of ``model`` from measured complex modes.
 
     ``estimator``: 'ml' refines the CMCM answer to the maximum-likelihood one (unbiased, at the
@@ -243,7 +245,9 @@ def update(model: Model | Baseline,
     SEREP answer, and from the iterated one only when that does not fit, converge or is not
     determined by the data alone. ``initial``
     ({label: value}, labels like 'e4.alpha') warm-starts it, e.g. from the previous estimate's
-    answer: a monitored state changes slowly, so the refinement starts there (on a DOF subset
+    answer, or that answer itself (an :class:`UpdateResult` of this model: the refinement then
+    also resumes from the modes it followed, when they are still the measured ones — no start-up
+    solve): a monitored state changes slowly, so the refinement starts there (on a DOF subset
     after a one-shot SEREP solve for the diagnostics) and the CMCM start is taken only if that
     does not fit or converge — at once when its first step leaves the trust region, after
     :data:`WARM_EVALUATIONS` otherwise. ``weighting`` of the
@@ -267,6 +271,11 @@ def update(model: Model | Baseline,
         raise ShmError("no parameter to update in the chosen families", mdl.source)
     A, b = constraint_rows(mdl, params, fix, total_mass_change)
     method = expansion_method(expansion, meas.complete(mdl.ndof), mdl.ndof, len(meas.dof_index))
+    resume = None
+    if isinstance(initial, UpdateResult):
+        if initial.labels == params.labels and initial.baseline.model is mdl:
+            resume = initial.followed
+        initial = dict(zip(initial.labels, initial.x, strict=True))
     start = None if initial is None else np.array([initial.get(lab, 0.0)
                                                    for lab in params.labels])
     ml = estimator == "ml" and regularization == 0
@@ -280,7 +289,7 @@ def update(model: Model | Baseline,
     warm = ml and start is not None
     quick = "serep" if ml and method == "dynamic" else method
     step = _solve(baseline, meas, noise, params, A, b, quick, ml, start, warm,
-                  significance, settings)
+                  significance, settings, resume)
     good = step.ref is not None and step.fit_ok and step.ref.converged
     if (warm and not good) or (quick != method and not (good and _determined(step))):
         again = _solve(baseline, meas, noise, params, A, b, method, ml, start, False,
@@ -315,7 +324,8 @@ def update(model: Model | Baseline,
         dofs=mdl.dofs, cov=step.cov, start=sol.x,
         evaluations=0 if ref is None else ref.evaluations,
         model_modes=None if ref is None else Modes(ref.eigenvalues, ref.shapes, mdl.dofs,
-                                                   np.zeros(meas.n)))
+                                                   np.zeros(meas.n)),
+        followed=None if ref is None else ref.followed)
 
 
 @dataclass
@@ -336,9 +346,11 @@ class _Step:
 
 def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
            A: np.ndarray, b: np.ndarray, method: str, ml: bool, start: np.ndarray | None,
-           from_start: bool, significance: float, settings: dict) -> _Step:
+           from_start: bool, significance: float, settings: dict,
+           resume: FollowedModes | None = None) -> _Step:
     """The CMCM solve by ``method``, refined to maximum likelihood when ``ml`` (from ``start``
-    when ``from_start``, else from the CMCM answer), and the χ² test of the fit."""
+    when ``from_start``, its followed modes ``resume`` if any, else from the CMCM answer), and
+    the χ² test of the fit."""
     sol = solve_cmcm(baseline, meas, params, A, b, method, start=start, **settings)
     problems = []
     if not sol.solve.full_rank:
@@ -364,7 +376,8 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
                                sol.shapes if k == 0 else None,
                                max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS,
-                               prior_std=prior, warm=from_start)
+                               prior_std=prior, warm=from_start,
+                               resume=resume if from_start else None)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue

@@ -18,7 +18,7 @@ import numpy as np
 from shm.engine.cmcm import Baseline, Measurement, prepare
 from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes, real_modes
 from shm.engine.model import Model, load_model
-from shm.engine.update import update
+from shm.engine.update import UpdateResult, update
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, parse_estimate
 from shm.monitor.config import StructureConfig
@@ -191,6 +191,7 @@ class UpdateOutcome:
     seconds: float = 0.0
     std: dict[str, dict[str, float]] = field(default_factory=dict)  # 1σ of alpha and gamma
     fit_test: dict[str, Any] = field(default_factory=dict)  # chi2, dof, p_value, ok, noise
+    engine: UpdateResult | None = field(default=None, repr=False, compare=False)  # to resume
 
     @property
     def usable(self) -> bool:
@@ -216,7 +217,9 @@ def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutc
                              f"than min_modes {cfg.min_modes}" + (f" ({why})" if why else ""))
     selected = measurement.select(list(pairing.measured))
     try:
-        initial = None if previous is None else {
+        # the previous update itself when at hand: its refinement resumes from the modes it
+        # followed (no start-up solve); else its coefficients (e.g. restored from the store)
+        initial = None if previous is None else previous.engine or {
             **{f"{k}.alpha": v for k, v in previous.alpha.items()},
             **{f"{k}.gamma": v for k, v in previous.gamma.items()}}
         result = update(monitored.baseline, selected, families=("stiffness", "damping"),
@@ -243,7 +246,7 @@ def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutc
                          dict(result.alpha), dict(result.gamma),
                          float(result.solve.relative_residual), result.expansion, fit,
                          time.perf_counter() - start,
-                         {p: dict(result.std[p]) for p in ("alpha", "gamma")}, test)
+                         {p: dict(result.std[p]) for p in ("alpha", "gamma")}, test, result)
 
 
 def quick_fit(monitored: Monitored, alpha: dict[str, float], gamma: dict[str, float],
