@@ -275,7 +275,10 @@ def update(model: Model | Baseline,
     if isinstance(initial, UpdateResult):
         if initial.labels == params.labels and initial.baseline.model is mdl:
             resume = initial.followed
-        initial = dict(zip(initial.labels, initial.x, strict=True))
+        # from where its modes were followed (its answer less the last Gauss–Newton step, at
+        # most POLISH_LIMIT): the refinement's first evaluation then needs no solve at all
+        initial = dict(zip(initial.labels, initial.x if resume is None else resume.x,
+                           strict=True))
     start = None if initial is None else np.array([initial.get(lab, 0.0)
                                                    for lab in params.labels])
     ml = estimator == "ml" and regularization == 0
