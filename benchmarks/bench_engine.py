@@ -224,26 +224,34 @@ def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
 
 def service_path(n: int) -> None:
     """Warm updates as the service makes them: a stream of simulated estimates of the paper
-    beam at its 20 translations (``shm simulate``'s noise), each update started from the
-    previous answer."""
+    beam at its 20 translations (``shm simulate``'s noise), each update resumed from the
+    previous one (``initial=`` its result: its answer and the modes it followed); for
+    comparison, started from the previous answer's values alone."""
     from shm.simulate.estimates import Scenario, Simulator
 
     base = prepare(beam()[0], n_modes=10, family="bending")
     dofs = tuple(f"n{k}.{d}" for k in range(1, 11) for d in ("ux", "uy"))
     sim = Simulator(Scenario(count=n + 20, seed=4, dofs=dofs))
-    prev, times, evaluations = None, [], []
-    for k in range(n + 20):
-        est = sim.estimate(k)
-        t0 = time.perf_counter()
-        r = update(base, est, initial=prev)
-        if k >= 20:  # past the cold start
-            times.append(time.perf_counter() - t0)
-            evaluations.append(r.evaluations)
-        prev = dict(zip(r.labels, r.x, strict=True))
-    q = np.percentile(times, [25, 50, 75]) * 1e3
+    estimates = [sim.estimate(k) for k in range(n + 20)]
     print(f"== the service's path: {n} warm updates of the beam at 20 translations, 4 noisy "
-          f"modes\n  median {q[1]:.2f} ms (quartiles {q[0]:.2f}–{q[2]:.2f}), "
-          f"{np.mean(evaluations):.2f} model evaluations on average")
+          "modes")
+    for resume in (True, False):
+        prev, times, evaluations, jacobians = None, [], [], []
+        for k, est in enumerate(estimates):
+            start = prev if resume or prev is None else dict(zip(prev.labels, prev.x,
+                                                                 strict=True))
+            t0 = time.perf_counter()
+            r = update(base, est, initial=start)
+            if k >= 20:  # past the cold start
+                times.append(time.perf_counter() - t0)
+                evaluations.append(r.evaluations)
+                jacobians.append(r.jacobians)
+            prev = r
+        q = np.percentile(times, [25, 50, 75]) * 1e3
+        how = "resumed from the last result" if resume else "from the last values alone"
+        print(f"  {how}: median {q[1]:.2f} ms (quartiles {q[0]:.2f}–{q[2]:.2f}), "
+              f"{np.mean(evaluations):.2f} model evaluations and {np.mean(jacobians):.2f} "
+              "Jacobians on average")
 
 
 def main() -> None:

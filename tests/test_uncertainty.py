@@ -4,6 +4,8 @@ stated noise is refused by the χ² test — never `success` on a wrong answer."
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import Phase, example, given, settings
@@ -261,6 +263,56 @@ def test_a_warm_start_whose_first_step_leaves_the_trust_region_is_given_up_at_on
     assert spent[0] == (1, False, "the warm start's first step leaves the trust region"), spent
     assert warm.success, warm.message
     assert np.max(np.abs(warm.x - cold.x) / np.sqrt(np.diag(cold.cov))) < 0.45
+
+
+def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkeypatch):
+    """Given the previous result, a warm update starts where that refinement's modes were
+    followed and carries their derivatives: fewer Jacobians than a warm start from the values
+    alone, the same answer, and its std within 6 % of the std from a Jacobian derived at that
+    answer (a carried Jacobian's, 4.7 % at worst from either start on these draws). Modes that
+    are no longer the measured ones (one mode fewer) are not resumed from: that update is the
+    one from the values."""
+    from shm.engine import likelihood
+    from shm.engine import update as updating
+    from shm.engine.likelihood import refine
+    from shm.engine.update import measured_with_noise
+
+    events = []  # each refinement, and each start-up solve of the modes
+
+    def counted(name, function):
+        def call(*args, **kwargs):
+            events.append(name)
+            return function(*args, **kwargs)
+        return call
+
+    monkeypatch.setattr(likelihood, "start_modes", counted("start", likelihood.start_modes))
+    monkeypatch.setattr(updating, "refine", counted("refine", likelihood.refine))
+    model, base, modes, _ = beam
+    estimates = draws(model, modes, UY, LEVELS, 8, seed=6)
+    by_values = by_result = update(base, estimates[0])
+    derived = {"values": 0, "result": 0}
+    entries = tuple(("stiffness" if lab.endswith("alpha") else "damping", lab.split(".")[0])
+                    for lab in by_result.labels)
+    for est in estimates[1:]:
+        a = update(base, est, initial=dict(zip(by_values.labels, by_values.x, strict=True)))
+        events.clear()
+        b = update(base, est, initial=by_result)
+        assert a.success and b.success, (a.message, b.message)
+        assert events[:2] in (["refine"], ["refine", "refine"]), events  # resumed, no start-up
+        sd = np.sqrt(np.diag(a.cov))
+        assert np.max(np.abs(b.x - a.x) / sd) < 0.05
+        at_answer = refine(model, *measured_with_noise(model, est, None), entries, b.x,
+                           np.zeros((0, len(b.x))), np.zeros(0), max_evaluations=1)
+        assert np.sqrt(np.diag(b.cov)) == pytest.approx(
+            np.sqrt(np.diag(at_answer.covariance)), rel=0.06)
+        derived["values"] += a.jacobians
+        derived["result"] += b.jacobians
+        by_values, by_result = a, b
+    assert derived["result"] < derived["values"], derived
+    fewer = dataclasses.replace(estimates[-1], modes=estimates[-1].modes[:3])
+    events.clear()
+    c = update(base, fewer, initial=by_result)
+    assert events[:2] == ["refine", "start"] and c.success, (events, c.message)
 
 
 def test_a_frame_on_translations_converges_cold_from_its_baseline():

@@ -118,6 +118,7 @@ class UpdateResult:
     cov: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
     start: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # CMCM answer
     evaluations: int = 0  # model evaluations of the maximum-likelihood refinement
+    jacobians: int = 0  # … of which derived its Jacobian (the others carried it)
     model_modes: Modes | None = field(repr=False, default=None)  # paired with the measured
     followed: FollowedModes | None = field(repr=False, default=None)  # the refinement's modes
 
@@ -164,6 +165,7 @@ class UpdateResult:
             "relative_residual": s.relative_residual, "constraint_error": s.constraint_error,
             "undetermined": self.undetermined, "expansion": self.expansion,
             "iterations": self.iterations, "evaluations": self.evaluations,
+            "jacobians": self.jacobians,
             "chi2": self.chi2, "chi2_dof": self.chi2_dof, "p_value": self.p_value,
             "noise": self.noise_source,
         }
@@ -326,6 +328,7 @@ def update(model: Model | Baseline,
         baseline=sol.baseline, measurement=meas, noise=noise, expanded_shapes=sol.shapes,
         dofs=mdl.dofs, cov=step.cov, start=sol.x,
         evaluations=0 if ref is None else ref.evaluations,
+        jacobians=0 if ref is None else ref.jacobians,
         model_modes=None if ref is None else Modes(ref.eigenvalues, ref.shapes, mdl.dofs,
                                                    np.zeros(meas.n)),
         followed=None if ref is None else ref.followed)
