@@ -212,12 +212,12 @@ def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
     print(f"  {sum(r.success for r in answers)} of {draws} succeeded")
     last = next((r for r in answers if r.success), None)
     if last is not None:  # as the service would: each next estimate from the last success
-        print(f"  the next {draws} noisy estimates, each warm-started from the last success "
+        print(f"  the next {draws} noisy estimates, each resumed from the last success "
               f"(given up for a cold start at a first step beyond the trust region, or after "
               f"{WARM_EVALUATIONS} evaluations):")
         for k in range(draws):
             t0 = time.perf_counter()
-            rw = update(base, noisy(), initial=dict(zip(last.labels, last.x, strict=True)))
+            rw = update(base, noisy(), initial=last)  # as the service does: resumed
             print(f"    {k + 1}: {line(rw, time.perf_counter() - t0)}")
             last = rw if rw.success else last
 
