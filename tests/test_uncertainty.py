@@ -270,8 +270,8 @@ def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkey
     followed and carries their derivatives: fewer Jacobians than a warm start from the values
     alone, the same answer, and its std within 6 % of the std from a Jacobian derived at that
     answer (a carried Jacobian's, 4.7 % at worst from either start on these draws). Modes that
-    are no longer the measured ones (one mode fewer) are not resumed from: that update is the
-    one from the values."""
+    are no longer the measured ones (one mode fewer), or measured at other DOFs, are not resumed
+    from: their modes are solved for."""
     from shm.engine import likelihood
     from shm.engine import update as updating
     from shm.engine.likelihood import refine
@@ -313,6 +313,10 @@ def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkey
     events.clear()
     c = update(base, fewer, initial=by_result)
     assert events[:2] == ["refine", "start"] and c.success, (events, c.message)
+    (other,) = draws(model, modes, UY[1:], LEVELS, 1, seed=7)  # other DOFs: solved afresh
+    events.clear()
+    d = update(base, other, initial=by_result)
+    assert events[:2] == ["refine", "start"] and d.success, (events, d.message)
 
 
 def test_a_frame_on_translations_converges_cold_from_its_baseline():

@@ -275,8 +275,9 @@ def update(model: Model | Baseline,
     method = expansion_method(expansion, meas.complete(mdl.ndof), mdl.ndof, len(meas.dof_index))
     resume = None
     if isinstance(initial, UpdateResult):
-        if initial.labels == params.labels and initial.baseline.model is mdl:
-            resume = initial.followed
+        if (initial.labels == params.labels and initial.baseline.model is mdl
+                and np.array_equal(initial.measurement.dof_index, meas.dof_index)):
+            resume = initial.followed  # (its derivatives are kept at the measured DOFs)
         # from where its modes were followed (its answer less the last Gauss–Newton step, at
         # most POLISH_LIMIT): the refinement's first evaluation then needs no solve at all
         initial = dict(zip(initial.labels, initial.x if resume is None else resume.x,
