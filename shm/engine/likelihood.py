@@ -138,6 +138,12 @@ class Likelihood:
         # side by side: a mode's block is a complex (p, m) view, filled without a real copy
         jt = np.empty((len(x), 2 * nj * (1 + nm)))
         jt[:, :nj], jt[:, nj:2 * nj] = j_f.T, j_z.T
+        if dphi.size <= CHUNK:  # a small model: every mode at once
+            shapes = jt[:, 2 * nj:].view(complex).reshape(len(x), nj, nm).transpose(1, 0, 2)
+            np.multiply(dphi, (c[:, None] * self.w.T)[:, None, :], out=shapes)
+            along = np.einsum("jpm,mj->jp", dphi, self.w * v.conj()) * (c / vv)[:, None]
+            shapes -= along[:, :, None] * v.T[:, None, :]
+            return residual, jt.T
         for j in range(nj):
             top = 2 * nj + 2 * j * nm
             block = jt[:, top:top + 2 * nm].view(complex)
