@@ -182,7 +182,9 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     The Jacobian (the derivative solves: most of a large model's cost) is derived at the start
     and wherever a step lands farther than ``CHORD``·max(1, |x|) from where it last was; nearer,
     it is carried by Broyden's update, exact along the step and off by O(CHORD) elsewhere —
-    the residual, and so the minimum, stay exact; the covariance is then within about 2·CHORD.
+    the residual, and so the minimum, stay exact; the std then differs from one derived at the
+    answer by up to 5 % (the beam at 10 uy, 11 chained draws: 4.5 % warm from the values, 4.7 %
+    resumed; not the 2·CHORD a linear model would give).
 
     ``warm``: ``x0`` is a warm start (the previous estimate's answer), given up at once when its
     first Gauss–Newton step leaves the trust region: the answer is then a curved valley away
