@@ -143,28 +143,51 @@ def study(model, base, layout: str, eps: float, draws: int, estimator: str,
     bound = crb(model, alpha, gamma, index, eps)
     return {"labels": labels, "bias": err.mean(0), "sd": err.std(0, ddof=1),
             "reported": sds.mean(0), "coverage": np.mean(np.abs(err) <= 2 * sds, axis=0),
-            "crb": bound, "failed": failed, "ms": 1e3 * seconds / draws}
+            "crb": bound, "failed": failed, "ms": 1e3 * seconds / draws, "draws": draws}
 
 
-def verdicts(s: dict) -> dict[str, bool]:
-    bias_ok = (np.abs(s["bias"]) <= np.maximum(0.25 * s["sd"], 0.005))
-    std_ok = np.abs(s["reported"] / s["sd"] - 1) <= 0.3
-    cov_ok = (s["coverage"] >= 0.90) & (s["coverage"] <= 0.99)
-    crb_ok = s["sd"] <= 1.5 * s["crb"]
-    return {"|bias| ≤ 0.25 sd or 0.005": bool(bias_ok.all()),
-            "reported std within 30 % of sd": bool(std_ok.all()),
-            "2σ coverage 90–99 %": bool(cov_ok.all()), "sd ≤ 1.5 CRB": bool(crb_ok.all())}
+def monte_carlo_std(s: dict) -> dict[str, np.ndarray]:
+    """The Monte-Carlo std of each figure of ``s`` (its own uncertainty over ``draws``): the
+    bias's sd/√n, the coverage's binomial √(c(1−c)/n), the sd's relative 1/√(2(n−1))."""
+    n = s["draws"]
+    c = s["coverage"]
+    return {"bias": s["sd"] / np.sqrt(n), "coverage": np.sqrt(np.maximum(c * (1 - c), 1 / n) / n),
+            "sd": s["sd"] / np.sqrt(2 * (n - 1))}
+
+
+def verdicts(s: dict) -> dict[str, str]:
+    """Each criterion over every coefficient: 'yes', 'NO', or 'NO (within 2 MC std)' when
+    every failing figure is within 2 of its Monte-Carlo std of the bound."""
+    mc = monte_carlo_std(s)
+    bias_bound = np.maximum(0.25 * s["sd"], 0.005)
+    ratio, rel = s["reported"] / s["sd"], mc["sd"] / s["sd"]
+    criteria = {  # (holds, holds within 2 MC std)
+        "|bias| ≤ 0.25 sd or 0.005": (np.abs(s["bias"]) <= bias_bound,
+                                      np.abs(s["bias"]) - 2 * mc["bias"] <= bias_bound),
+        "reported std within 30 % of sd": (np.abs(ratio - 1) <= 0.3,
+                                           np.abs(ratio - 1) - 2 * ratio * rel <= 0.3),
+        "2σ coverage 90–99 %": ((s["coverage"] >= 0.90) & (s["coverage"] <= 0.99),
+                                (s["coverage"] + 2 * mc["coverage"] >= 0.90)
+                                & (s["coverage"] - 2 * mc["coverage"] <= 0.99)),
+        "sd ≤ 1.5 CRB": (s["sd"] <= 1.5 * s["crb"], s["sd"] - 2 * mc["sd"] <= 1.5 * s["crb"]),
+    }
+    return {k: "yes" if ok.all() else "NO (within 2 MC std)" if near.all() else "NO"
+            for k, (ok, near) in criteria.items()}
 
 
 def print_study(layout: str, eps: float, s: dict, draws: int) -> None:
     print(f"\n== {layout} DOFs, shape noise {eps:.1%}: {draws} draws, "
           f"{s['ms']:.2f} ms per update, {s['failed']} reported a failed fit")
-    print(f"{'coefficient':>12} {'bias':>9} {'MC sd':>9} {'std':>9} {'2σ cov':>7} {'CRB':>9} "
-          f"{'sd/CRB':>7}")
+    mc = monte_carlo_std(s)
+    print(f"{'coefficient':>12} {'bias':>9} {'± MC':>7} {'MC sd':>9} {'std':>9} {'2σ cov':>7} "
+          f"{'± MC':>6} {'CRB':>9} {'sd/CRB':>7}")
     for k, lab in enumerate(s["labels"]):
-        print(f"{lab:>12} {s['bias'][k]:>+9.4f} {s['sd'][k]:>9.4f} {s['reported'][k]:>9.4f} "
-              f"{s['coverage'][k]:>7.1%} {s['crb'][k]:>9.4f} {s['sd'][k] / s['crb'][k]:>7.2f}")
-    print("  " + "; ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in verdicts(s).items()))
+        print(f"{lab:>12} {s['bias'][k]:>+9.4f} {mc['bias'][k]:>7.4f} {s['sd'][k]:>9.4f} "
+              f"{s['reported'][k]:>9.4f} {s['coverage'][k]:>7.1%} {mc['coverage'][k]:>6.1%} "
+              f"{s['crb'][k]:>9.4f} {s['sd'][k] / s['crb'][k]:>7.2f}")
+    print(f"  (± MC: the figure's own Monte-Carlo std over {draws} draws; the MC sd's is "
+          f"{1 / np.sqrt(2 * (draws - 1)):.1%} of it)")
+    print("  " + "; ".join(f"{k}: {v}" for k, v in verdicts(s).items()))
 
 
 def main() -> None:
