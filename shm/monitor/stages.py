@@ -191,7 +191,8 @@ class UpdateOutcome:
     seconds: float = 0.0
     std: dict[str, dict[str, float]] = field(default_factory=dict)  # 1σ of alpha and gamma
     fit_test: dict[str, Any] = field(default_factory=dict)  # chi2, dof, p_value, ok, noise
-    engine: UpdateResult | None = field(default=None, repr=False, compare=False)  # to resume
+    # the engine's result, for the next update to resume from (in memory, never stored)
+    resume: UpdateResult | None = field(default=None, repr=False, compare=False)
 
     @property
     def usable(self) -> bool:
@@ -219,7 +220,7 @@ def run_update(monitored: Monitored, measurement: Measurement, pairing: PairOutc
     try:
         # the previous update itself when at hand: its refinement resumes from the modes it
         # followed (no start-up solve); else its coefficients (e.g. restored from the store)
-        initial = None if previous is None else previous.engine or {
+        initial = None if previous is None else previous.resume or {
             **{f"{k}.alpha": v for k, v in previous.alpha.items()},
             **{f"{k}.gamma": v for k, v in previous.gamma.items()}}
         result = update(monitored.baseline, selected, families=("stiffness", "damping"),
