@@ -165,34 +165,60 @@ def follow(pm: ParameterizedModel, x: np.ndarray, modes: FollowedModes,
 
 
 def _follow_dense(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> None:
-    """All modes at once: one batched solve per step, the derivatives' right-hand sides riding
-    along (when the step is at round-off, they are the derivatives at the converged point)."""
-    n, nj = modes.phi.shape
-    p = len(x)
+    """All modes at once: one batched solve per step. The derivatives' right-hand sides ride
+    along on a step that is likely the last — one after a step of size s with s⁴ ≤
+    NEWTON_TOL (quadratic convergence: the next is about s²) — and are then the derivatives at
+    the converged point to within that step; else one more solve at the converged point gives
+    them (a follow beyond the last derivatives' chord takes 2 steps: ~4e-4, then ~2e-8)."""
+    n = len(modes.phi)
+    ride = False
     for _ in range(NEWTON_STEPS):
         lam, phi = modes.lam, modes.phi
-        Q = K[None] + lam[:, None, None] * C[None] + (lam**2)[:, None, None] * M[None]
-        B = np.zeros((nj, n + 1, n + 1), complex)
-        B[:, :n, :n] = Q
-        B[:, :n, n] = (C @ phi).T + 2 * lam[:, None] * (M @ phi).T
-        B[:, n, :n] = modes.v.T
-        rhs = np.zeros((nj, n + 1, 1 + (p if derivatives else 0)), complex)
-        kp, cp, mp = (K @ phi).T, (C @ phi).T, (M @ phi).T
-        rhs[:, :n, 0] = -(kp + lam[:, None] * cp + (lam**2)[:, None] * mp)
-        rhs[:, n, 0] = 1.0 - np.sum(modes.v * phi, axis=0)
-        if derivatives:
-            rhs[:, :n, 1:] = -pm.derivatives(phi, lam)
+        B, residual = _bordered(K, C, M, modes)
+        rhs = residual[:, :, None]
+        if ride:
+            rhs = np.concatenate([rhs, _derivative_terms(pm, modes)], axis=2)
         sol = np.linalg.solve(B, rhs)
         step = sol[:, :, 0]
         modes.phi, modes.lam = phi + step[:, :n].T, lam + step[:, n]
-        size = max(np.max(np.linalg.norm(step[:, :n], axis=1) / np.linalg.norm(phi, axis=0)),
+        size = max(np.sqrt(np.max(np.sum(np.abs(step[:, :n]) ** 2, axis=1)
+                                  / np.sum(np.abs(phi) ** 2, axis=0))),
                    np.max(np.abs(step[:, n]) / np.abs(lam)))
         if size**2 <= NEWTON_TOL:
             break
+        ride = derivatives and size**4 <= NEWTON_TOL
     else:
         raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
     if derivatives:
-        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(0, 2, 1)
+        if ride:
+            sol = sol[:, :, 1:]
+        else:  # at the converged point
+            sol = np.linalg.solve(_bordered(K, C, M, modes)[0], _derivative_terms(pm, modes))
+        modes.dlam, modes.dphi = sol[:, n], sol[:, :n].transpose(0, 2, 1)
+
+
+def _bordered(K, C, M, modes: FollowedModes) -> tuple[np.ndarray, np.ndarray]:
+    """Each mode's bordered matrix [Q(λ) Q'(λ)φ; vᵀ 0] (Nⱼ, n+1, n+1) and Newton's right-hand
+    side [−Q(λ)φ; 1 − vᵀφ] (Nⱼ, n+1)."""
+    lam, phi = modes.lam, modes.phi
+    n, nj = phi.shape
+    kp, cp, mp = (K @ phi).T, (C @ phi).T, (M @ phi).T
+    B = np.empty((nj, n + 1, n + 1), complex)
+    B[:, :n, :n] = K[None] + lam[:, None, None] * C[None] + (lam**2)[:, None, None] * M[None]
+    B[:, :n, n] = cp + 2 * lam[:, None] * mp
+    B[:, n, :n] = modes.v.T
+    B[:, n, n] = 0.0
+    residual = np.empty((nj, n + 1), complex)
+    residual[:, :n] = -(kp + lam[:, None] * cp + (lam**2)[:, None] * mp)
+    residual[:, n] = 1.0 - np.sum(modes.v * phi, axis=0)
+    return B, residual
+
+
+def _derivative_terms(pm, modes: FollowedModes) -> np.ndarray:
+    """The derivative solves' right-hand sides [−(∂Q/∂xₖ)φ; 0], (Nⱼ, n+1, p)."""
+    terms = -pm.derivatives(modes.phi, modes.lam)
+    return np.concatenate([terms, np.zeros((terms.shape[0], 1, terms.shape[2]), complex)],
+                          axis=1)
 
 
 def _follow_sparse(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> None:
