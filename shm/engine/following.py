@@ -27,6 +27,7 @@ POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 NEWTON_STEPS = 8
 NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
 CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
+PARAMETERIZED_CACHE = 8  # parameterizations kept per model (see :func:`parameterized`)
 
 
 class ParameterizedModel:
@@ -93,6 +94,20 @@ class ParameterizedModel:
                 out[j, :, start:start + len(cols)] = t[:, pick, j] * lj ** POWER[f]
             start += len(cols)
         return out
+
+
+def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
+                  rows: np.ndarray | None = None) -> ParameterizedModel:
+    """The :class:`ParameterizedModel` of ``model`` over ``entries`` (derivatives kept at
+    ``rows``), built once and kept in ``model.memo`` (read-only: its stacks, twins and fill
+    order; an estimate stream updates the same entries every time)."""
+    kept = model.memo.setdefault("parameterized", {})
+    key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes())
+    if key not in kept:
+        if len(kept) >= PARAMETERIZED_CACHE:
+            kept.clear()  # ever new entries or DOF sets: start over
+        kept[key] = ParameterizedModel(model, tuple(entries), rows)
+    return kept[key]
 
 
 def proportional_twins(model: Model, entries: tuple[tuple[str, str], ...]

@@ -26,7 +26,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sl
 
-from shm.engine.following import FollowedModes, ParameterizedModel, follow, start_modes
+from shm.engine.following import (
+    FollowedModes,
+    ParameterizedModel,
+    follow,
+    parameterized,
+    start_modes,
+)
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT
 from shm.engine.model import Model
@@ -199,8 +205,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
     xc = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
-    pm = ParameterizedModel(model, entries, None if model.ndof <= DENSE_LIMIT
-                            else measured.dof_index)
+    pm = parameterized(model, entries, None if model.ndof <= DENSE_LIMIT else measured.dof_index)
     z = null.T @ (np.asarray(x0, float) - xc)
     floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
     inverse_std = np.array([1.0 / prior_std.get(f, np.inf) for f, _ in entries])

@@ -74,6 +74,11 @@ class Model:
     def dof_position(self) -> dict[str, int]:
         return {d: k for k, d in enumerate(self.dofs)}
 
+    @cached_property
+    def memo(self) -> dict:
+        """What is derived from the model once and reused (e.g. its parameterizations)."""
+        return {}
+
     def family(self, name: str) -> Family:
         return {"stiffness": self.stiffness, "damping": self.damping, "mass": self.mass}[name]
 
