@@ -183,6 +183,32 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
 
 
+def test_a_models_parameterization_is_built_once_per_entries_and_dofs(beam):
+    """An estimate stream updates the same coefficients at the same DOFs: the parameterization
+    (dense stacks, proportional twins, fill order) is built once and kept with the model; other
+    DOFs or other entries get their own, and at most PARAMETERIZED_CACHE are kept. Updates
+    through it give the same answer as one built afresh."""
+    from shm.engine import following
+    from shm.engine.cmcm import Parameters
+
+    model = load_model("paper-beam")  # its own: the memo starts empty
+    base = prepare(model, n_modes=10, family="bending")
+    entries = Parameters.of(model, ("stiffness", "damping")).entries
+    first = following.parameterized(model, entries)
+    assert following.parameterized(model, entries) is first
+    rows = np.arange(0, model.ndof, 3)
+    other = following.parameterized(model, entries, rows)
+    assert other is not first and following.parameterized(model, entries, rows) is other
+    for k in range(following.PARAMETERIZED_CACHE + 1):
+        following.parameterized(model, entries[:k + 1])
+    assert 1 <= len(model.memo["parameterized"]) <= following.PARAMETERIZED_CACHE
+    (est,) = draws(model, beam[2], UY, LEVELS, 1, seed=5)
+    again = update(base, est)  # (its parameterization now kept)
+    model.memo.clear()
+    fresh = update(base, est)
+    assert np.array_equal(again.x, fresh.x) and np.array_equal(again.cov, fresh.cov)
+
+
 def test_a_warm_start_that_does_not_converge_soon_gives_way_to_the_cold_one(beam, monkeypatch):
     """A warm start lost in a flat valley used every evaluation before the cold start was tried
     (the 14,220-DOF frame: 40, 80–97 s, where a cold start takes 9–10). It is given up after

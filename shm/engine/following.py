@@ -102,7 +102,8 @@ def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
     ``rows``), built once and kept in ``model.memo`` (read-only: its stacks, twins and fill
     order; an estimate stream updates the same entries every time)."""
     kept = model.memo.setdefault("parameterized", {})
-    key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes())
+    key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes(),
+           model.ndof <= DENSE_LIMIT)  # (a test may lower the dense limit)
     if key not in kept:
         if len(kept) >= PARAMETERIZED_CACHE:
             kept.clear()  # ever new entries or DOF sets: start over
