@@ -183,6 +183,41 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
 
 
+def test_the_likelihoods_jacobian_is_the_derivative_of_its_residual(beam):
+    """At exact modes of the beam (scipy's eigensolver, at 10 uy DOFs, the coefficients
+    x ≠ 0) the residual vanishes, so its Jacobian — the followed modes' exact derivatives — is
+    the derivative of the residual: central differences agree to 1e-6 of each column's size,
+    both where a follow's derivatives ride on its last Newton step (arriving from the baseline)
+    and where they are solved for at the converged point (arriving from 1e-7 away)."""
+    from shm.engine.cmcm import Parameters
+    from shm.engine.following import parameterized, start_modes
+    from shm.engine.likelihood import Likelihood
+    from shm.engine.measurement import Measurement
+
+    model, _, _, alpha = beam
+    gamma = {e: 0.02 for e in model.damping.names}
+    exact = model_modes(model, 4, family="bending", alpha=alpha, gamma=gamma)
+    est = stated_estimate(model.name, UY, exact.frequency_hz, exact.damping_ratio,
+                          exact.on(UY), LEVELS)
+    meas = Measurement.from_estimate(model, est)
+    entries = Parameters.of(model, ("stiffness", "damping")).entries
+    x = np.array([alpha[n] if f == "stiffness" else gamma[n] for f, n in entries])
+    pm = parameterized(model, entries)
+    h = 1e-5
+    for start in (np.zeros_like(x), x + 1e-7):
+        lik = Likelihood(pm, meas, meas.noise, start_modes(pm, meas, start))
+        r, J = lik.evaluate(x)
+        assert np.max(np.abs(r)) < 1e-3  # exact modes: no misfit
+        fd = np.empty_like(J)
+        for k in range(len(x)):
+            e = np.zeros_like(x)
+            e[k] = h
+            fd[:, k] = (lik.evaluate(x + e, jacobian=False)[0]
+                        - lik.evaluate(x - e, jacobian=False)[0]) / (2 * h)
+        error = np.linalg.norm(J - fd, axis=0) / np.linalg.norm(fd, axis=0)
+        assert np.max(error) < 1e-6, error
+
+
 def test_a_models_parameterization_is_built_once_per_entries_and_dofs(beam):
     """An estimate stream updates the same coefficients at the same DOFs: the parameterization
     (dense stacks, proportional twins, fill order) is built once and kept with the model; other
