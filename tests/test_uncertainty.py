@@ -218,11 +218,14 @@ def test_the_likelihoods_jacobian_is_the_derivative_of_its_residual(beam):
         assert np.max(error) < 1e-6, error
 
 
-def test_a_models_parameterization_is_built_once_per_entries_and_dofs(beam):
+def test_a_models_parameterization_is_built_once_per_entries_and_dofs(beam, monkeypatch):
     """An estimate stream updates the same coefficients at the same DOFs: the parameterization
     (dense stacks, proportional twins, fill order) is built once and kept with the model; other
-    DOFs or other entries get their own, and at most PARAMETERIZED_CACHE are kept. Updates
-    through it give the same answer as one built afresh."""
+    DOFs or other entries get their own, at most PARAMETERIZED_CACHE are kept, none whose dense
+    stack exceeds PARAMETERIZED_BYTES, and a pickled model (a diagnosis job's) leaves them
+    behind. Updates through it give the same answer as one built afresh."""
+    import pickle
+
     from shm.engine import following
     from shm.engine.cmcm import Parameters
 
@@ -237,6 +240,12 @@ def test_a_models_parameterization_is_built_once_per_entries_and_dofs(beam):
     for k in range(following.PARAMETERIZED_CACHE + 1):
         following.parameterized(model, entries[:k + 1])
     assert 1 <= len(model.memo["parameterized"]) <= following.PARAMETERIZED_CACHE
+    assert "memo" not in pickle.loads(pickle.dumps(model)).__dict__
+    with monkeypatch.context() as patch:
+        patch.setattr(following, "PARAMETERIZED_BYTES", first.stack.nbytes - 1)
+        model.memo.clear()
+        assert following.parameterized(model, entries) is not following.parameterized(
+            model, entries)
     (est,) = draws(model, beam[2], UY, LEVELS, 1, seed=5)
     again = update(base, est)  # (its parameterization now kept)
     model.memo.clear()

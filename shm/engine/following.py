@@ -28,6 +28,7 @@ NEWTON_STEPS = 8
 NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
 CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
 PARAMETERIZED_CACHE = 8  # parameterizations kept per model (see :func:`parameterized`)
+PARAMETERIZED_BYTES = 64 << 20  # … each with a dense stack of at most this size
 
 
 class ParameterizedModel:
@@ -100,15 +101,19 @@ def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
                   rows: np.ndarray | None = None) -> ParameterizedModel:
     """The :class:`ParameterizedModel` of ``model`` over ``entries`` (derivatives kept at
     ``rows``), built once and kept in ``model.memo`` (read-only: its stacks, twins and fill
-    order; an estimate stream updates the same entries every time)."""
+    order; an estimate stream updates the same entries every time) — unless its dense stack,
+    a copy of the families' own, exceeds ``PARAMETERIZED_BYTES``."""
     kept = model.memo.setdefault("parameterized", {})
     key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes(),
            model.ndof <= DENSE_LIMIT)  # (a test may lower the dense limit)
-    if key not in kept:
-        if len(kept) >= PARAMETERIZED_CACHE:
+    if key in kept:
+        return kept[key]
+    pm = ParameterizedModel(model, tuple(entries), rows)
+    if pm.stack is None or pm.stack.nbytes <= PARAMETERIZED_BYTES:  # (a dense stack beyond
+        if len(kept) >= PARAMETERIZED_CACHE:  # that is rebuilt each time, not held twice)
             kept.clear()  # ever new entries or DOF sets: start over
-        kept[key] = ParameterizedModel(model, tuple(entries), rows)
-    return kept[key]
+        kept[key] = pm
+    return pm
 
 
 def proportional_twins(model: Model, entries: tuple[tuple[str, str], ...]

@@ -79,6 +79,10 @@ class Model:
         """What is derived from the model once and reused (e.g. its parameterizations)."""
         return {}
 
+    def __getstate__(self) -> dict:
+        """Pickled (e.g. into a diagnosis process) without :attr:`memo`: rebuilt there."""
+        return {k: v for k, v in self.__dict__.items() if k != "memo"}
+
     def family(self, name: str) -> Family:
         return {"stiffness": self.stiffness, "damping": self.damping, "mass": self.mass}[name]
 
