@@ -106,8 +106,9 @@ def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
     kept = model.memo.setdefault("parameterized", {})
     key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes(),
            model.ndof <= DENSE_LIMIT)  # (a test may lower the dense limit)
-    if key in kept:
-        return kept[key]
+    pm = kept.get(key)  # (one lookup: another thread may clear it in between)
+    if pm is not None:
+        return pm
     pm = ParameterizedModel(model, tuple(entries), rows)
     if pm.stack is None or pm.stack.nbytes <= PARAMETERIZED_BYTES:  # (a dense stack beyond
         if len(kept) >= PARAMETERIZED_CACHE:  # that is rebuilt each time, not held twice)
