@@ -226,7 +226,8 @@ def service_path(n: int) -> None:
     """Warm updates as the service makes them: a stream of simulated estimates of the paper
     beam at its 20 translations (``shm simulate``'s noise), each update resumed from the
     previous one (``initial=`` its result: its answer and the modes it followed); for
-    comparison, started from the previous answer's values alone."""
+    comparison, a second chain started from the previous answer's values alone. The two chains
+    take turns estimate by estimate, so that a shared host's slow minutes weigh on both."""
     from shm.simulate.estimates import Scenario, Simulator
 
     base = prepare(beam()[0], n_modes=10, family="bending")
@@ -234,10 +235,10 @@ def service_path(n: int) -> None:
     sim = Simulator(Scenario(count=n + 20, seed=4, dofs=dofs))
     estimates = [sim.estimate(k) for k in range(n + 20)]
     print(f"== the service's path: {n} warm updates of the beam at 20 translations, 4 noisy "
-          "modes")
-    for resume in (True, False):
-        prev, times, evaluations, jacobians = None, [], [], []
-        for k, est in enumerate(estimates):
+          "modes (the two chains alternate)")
+    chains = {True: [None, [], [], []], False: [None, [], [], []]}  # prev, times, evals, Js
+    for k, est in enumerate(estimates):
+        for resume, (prev, times, evaluations, jacobians) in chains.items():
             start = prev if resume or prev is None else dict(zip(prev.labels, prev.x,
                                                                  strict=True))
             t0 = time.perf_counter()
@@ -246,7 +247,8 @@ def service_path(n: int) -> None:
                 times.append(time.perf_counter() - t0)
                 evaluations.append(r.evaluations)
                 jacobians.append(r.jacobians)
-            prev = r
+            chains[resume][0] = r
+    for resume, (_, times, evaluations, jacobians) in chains.items():
         q = np.percentile(times, [25, 50, 75]) * 1e3
         how = "resumed from the last result" if resume else "from the last values alone"
         print(f"  {how}: median {q[1]:.2f} ms (quartiles {q[0]:.2f}–{q[2]:.2f}), "
