@@ -25,7 +25,7 @@ from shm.engine.basis import Projector, real_times
 from shm.engine.joint import JointProblem, solve_joint
 from shm.engine.measurement import Measurement
 from shm.engine.modal import DENSE_LIMIT, Modes, real_modes, with_families
-from shm.engine.model import COEFFICIENT, FAMILIES, Model
+from shm.engine.model import COEFFICIENT, FAMILIES, Model, remembered
 from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
 
@@ -76,15 +76,13 @@ class Baseline:
     def serep_transform(self, measured: np.ndarray) -> np.ndarray:
         """SEREP's T (ndof × m) from the test vectors for the ``measured`` DOFs, built once per
         DOF set (an estimate stream measures the same DOFs every time)."""
-        key = ("serep", np.asarray(measured).tobytes())
-        if key not in self._cache:
-            if sum(isinstance(k, tuple) for k in self._cache) >= SEREP_CACHE:
-                for k in [k for k in self._cache if isinstance(k, tuple)]:
-                    del self._cache[k]  # a stream of ever new DOF sets: start over
+        def build() -> np.ndarray:
             T = ex.serep_transform(self.test_vectors, measured)
             T.flags.writeable = False
-            self._cache[key] = T
-        return self._cache[key]
+            return T
+
+        return remembered(self._cache.setdefault("serep", {}),
+                          np.asarray(measured).tobytes(), build, SEREP_CACHE)
 
     def _stacks(self) -> dict[str, np.ndarray] | None:
         """Every ΦᵢᵀXₙ per family, (n, Nᵢ·ndof), built once; None when they would exceed

@@ -21,7 +21,7 @@ import scipy.sparse.linalg as spl
 from shm.engine.basis import real_times
 from shm.engine.measurement import Measurement
 from shm.engine.modal import DENSE_LIMIT, complex_modes, mac, pair_modes
-from shm.engine.model import Model
+from shm.engine.model import Model, remembered
 
 POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 NEWTON_STEPS = 8
@@ -103,18 +103,12 @@ def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
     ``rows``), built once and kept in ``model.memo`` (read-only: its stacks, twins and fill
     order; an estimate stream updates the same entries every time) — unless its dense stack,
     a copy of the families' own, exceeds ``PARAMETERIZED_BYTES``."""
-    kept = model.memo.setdefault("parameterized", {})
     key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes(),
            model.ndof <= DENSE_LIMIT)  # (a test may lower the dense limit)
-    pm = kept.get(key)  # (one lookup: another thread may clear it in between)
-    if pm is not None:
-        return pm
-    pm = ParameterizedModel(model, tuple(entries), rows)
-    if pm.stack is None or pm.stack.nbytes <= PARAMETERIZED_BYTES:  # (a dense stack beyond
-        if len(kept) >= PARAMETERIZED_CACHE:  # that is rebuilt each time, not held twice)
-            kept.clear()  # ever new entries or DOF sets: start over
-        kept[key] = pm
-    return pm
+    return remembered(model.memo.setdefault("parameterized", {}), key,
+                      lambda: ParameterizedModel(model, tuple(entries), rows),
+                      PARAMETERIZED_CACHE,
+                      lambda pm: pm.stack is None or pm.stack.nbytes <= PARAMETERIZED_BYTES)
 
 
 def proportional_twins(model: Model, entries: tuple[tuple[str, str], ...]

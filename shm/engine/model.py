@@ -21,7 +21,7 @@ File format (see README for the full reference)::
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
@@ -50,6 +50,21 @@ class Element:
     id: str
     type: str
     nodes: tuple[str, ...]
+
+
+def remembered(store: dict, key, build: Callable[[], Any], limit: int,
+               worth: Callable[[Any], bool] = lambda value: True) -> Any:
+    """``store[key]``, built by ``build()`` the first time and kept when ``worth`` it; at most
+    ``limit`` kept (a stream of ever new keys starts over). One lookup: another thread may
+    clear ``store`` in between."""
+    value = store.get(key)
+    if value is None:
+        value = build()
+        if worth(value):
+            if len(store) >= limit:
+                store.clear()
+            store[key] = value
+    return value
 
 
 @dataclass(frozen=True)
