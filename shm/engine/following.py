@@ -358,6 +358,14 @@ def _as_slice(index: np.ndarray) -> slice | np.ndarray:
     return index
 
 
+def resembles(lam: np.ndarray, phi: np.ndarray, lam_ref: np.ndarray, phi_ref: np.ndarray,
+              mac_min: float) -> bool:
+    """Whether each mode (λ, φ) is still its reference mode: eigenvalue within 5 %, MAC of
+    the shapes (on the same DOFs) at least ``mac_min``."""
+    return bool(np.all(np.abs(lam - lam_ref) <= 0.05 * np.abs(lam_ref))
+                and np.all(mac(phi, phi_ref).diagonal() >= mac_min))
+
+
 def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
                 shapes: np.ndarray | None = None) -> FollowedModes:
     """The model's modes at ``x`` nearest the measured ones, with their derivatives there.
@@ -370,8 +378,7 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
         modes = FollowedModes.starting(measured.eigenvalues, shapes)
         try:
             follow(pm, x, modes)
-            near = np.abs(modes.lam - measured.eigenvalues) <= 0.05 * np.abs(measured.eigenvalues)
-            if near.all() and np.all(mac(modes.phi, shapes).diagonal() >= 0.95):
+            if resembles(modes.lam, modes.phi, measured.eigenvalues, shapes, 0.95):
                 return modes
         except np.linalg.LinAlgError:
             pass

@@ -31,6 +31,7 @@ from shm.engine.following import (
     ParameterizedModel,
     follow,
     parameterized,
+    resembles,
     start_modes,
 )
 from shm.engine.measurement import Measurement, Noise
@@ -227,12 +228,8 @@ def _resumable(modes: FollowedModes, pm: ParameterizedModel, measured: Measureme
             or modes.dphi.shape[1] != len(pm.entries)
             or modes.dphi.shape[2] != (pm.model.ndof if pm.rows is None else len(pm.rows))):
         return False
-    lam = measured.eigenvalues
-    phi, seen = modes.phi[measured.dof_index], measured.shapes
-    fit = np.abs(np.sum(phi.conj() * seen, axis=0)) ** 2 / (
-        np.sum(np.abs(phi) ** 2, axis=0) * np.sum(np.abs(seen) ** 2, axis=0) + 1e-300)
-    return bool(np.all(np.abs(modes.lam - lam) <= 0.05 * np.abs(lam))
-                and np.all(fit >= SAME_MODE_MAC))
+    return resembles(modes.lam, modes.phi[measured.dof_index], measured.eigenvalues,
+                     measured.shapes, SAME_MODE_MAC)
 
 
 @dataclass(frozen=True)
