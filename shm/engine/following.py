@@ -197,8 +197,7 @@ def _follow_dense(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> No
         sol = np.linalg.solve(B, rhs)
         step = sol[:, :, 0]
         modes.phi, modes.lam = phi + step[:, :n].T, lam + step[:, n]
-        size = max(np.sqrt(np.max(np.sum(np.abs(step[:, :n]) ** 2, axis=1)
-                                  / np.sum(np.abs(phi) ** 2, axis=0))),
+        size = max(np.max(np.linalg.norm(step[:, :n], axis=1) / np.linalg.norm(phi, axis=0)),
                    np.max(np.abs(step[:, n]) / np.abs(lam)))
         if size**2 <= NEWTON_TOL:
             break

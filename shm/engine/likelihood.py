@@ -113,8 +113,8 @@ class Likelihood:
         md = self.modes
         before = md.phi
         followed = md.x is not None and np.array_equal(md.x, x)
-        derived = md.derived is not None and (np.array_equal(md.derived, x) or bool(np.all(
-            np.abs(md.derived - x) <= near * np.maximum(1.0, np.abs(x)))))
+        derived = md.derived is not None and bool(np.all(
+            np.abs(md.derived - x) <= near * np.maximum(1.0, np.abs(x))))  # near = 0: at x
         if not followed or (jacobian and not derived):
             md.predict(x)
             follow(self.pm, x, md, derivatives=jacobian and not derived)
