@@ -236,23 +236,23 @@ def service_path(n: int) -> None:
     estimates = [sim.estimate(k) for k in range(n + 20)]
     print(f"== the service's path: {n} warm updates of the beam at 20 translations, 4 noisy "
           "modes (the two chains alternate)")
-    chains = {True: [None, [], [], []], False: [None, [], [], []]}  # prev, times, evals, Js
+    last = {True: None, False: None}  # each chain's last result (True: resumed from it)
+    seen = {True: [], False: []}  # (seconds, evaluations, Jacobians) past the cold start
     for k, est in enumerate(estimates):
-        for resume, (prev, times, evaluations, jacobians) in chains.items():
+        for resume, prev in last.items():
             start = prev if resume or prev is None else dict(zip(prev.labels, prev.x,
                                                                  strict=True))
             t0 = time.perf_counter()
             r = update(base, est, initial=start)
-            if k >= 20:  # past the cold start
-                times.append(time.perf_counter() - t0)
-                evaluations.append(r.evaluations)
-                jacobians.append(r.jacobians)
-            chains[resume][0] = r
-    for resume, (_, times, evaluations, jacobians) in chains.items():
-        q = np.percentile(times, [25, 50, 75]) * 1e3
+            if k >= 20:
+                seen[resume].append((time.perf_counter() - t0, r.evaluations, r.jacobians))
+            last[resume] = r
+    for resume, rows in seen.items():
+        seconds, evaluations, jacobians = np.array(rows).T
+        q = np.percentile(seconds, [25, 50, 75]) * 1e3
         how = "resumed from the last result" if resume else "from the last values alone"
         print(f"  {how}: median {q[1]:.2f} ms (quartiles {q[0]:.2f}–{q[2]:.2f}), "
-              f"{np.mean(evaluations):.2f} model evaluations and {np.mean(jacobians):.2f} "
+              f"{evaluations.mean():.2f} model evaluations and {jacobians.mean():.2f} "
               "Jacobians on average")
 
 
