@@ -1,6 +1,6 @@
 """Throughput and publish→alarm latency of one ``shm run`` process (paper beam, zenoh, loopback).
 
-    python benchmarks/bench_service.py [--estimates 3000] [--alarm-estimates 2000]
+    python benchmarks/bench_service.py [--estimates 3000] [--alarm-estimates 2000] [--no-rerun]
 
 1. *Sustained rate*: N estimates (shapes at the translations unless ``--dofs all``) published
    as fast as zenoh takes them (BLOCK congestion control); rate = N / (time from the first
@@ -44,15 +44,15 @@ from shm.simulate.estimates import (  # noqa: E402
 from shm.site.transport import free_port, loopback, open_session  # noqa: E402
 
 
-def start_service(tmp: Path, port: int, baseline: int, advisories: bool = True
-                  ) -> subprocess.Popen:
+def start_service(tmp: Path, port: int, baseline: int, advisories: bool = True,
+                  rerun: bool = True) -> subprocess.Popen:
     cfg = {"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]},
            "structures": {"paper-beam": {"model": "paper-beam"}},
            "detection": {"baseline_estimates": baseline},
            "advisories": {"enabled": advisories},
            "store": {"path": "store.sqlite", "synchronous": "full"},
            "queue": {"size": 16384},
-           "rerun": {"file": "bench.rrd", "history": False}}
+           "rerun": {"file": "bench.rrd", "history": False} if rerun else {}}
     (tmp / "monitor.yaml").write_text(yaml.safe_dump(cfg))
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen([sys.executable, "-m", "shm.cli", "run", "--config",
@@ -144,6 +144,8 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="latency run: estimates/s")
     ap.add_argument("--no-advisories", action="store_true",
                     help="without the misfit checks (an alarm then waits for no check)")
+    ap.add_argument("--no-rerun", action="store_true",
+                    help="without the Rerun recording (what drawing costs the rate)")
     ap.add_argument("--dofs", default=TRANSLATIONS,
                     help="measured DOFs: 'ux,uy' (translations, the default) or 'all'")
     args = ap.parse_args()
@@ -151,7 +153,7 @@ def main() -> int:
     baseline = 50
     tmp = Path(tempfile.mkdtemp(prefix="shm-bench-"))
     port = free_port()
-    proc = start_service(tmp, port, baseline, not args.no_advisories)
+    proc = start_service(tmp, port, baseline, not args.no_advisories, not args.no_rerun)
     session = open_session(loopback(port, listen=False))
     try:
         wait_alive(session)
@@ -187,8 +189,9 @@ def main() -> int:
         session.close()
         proc.send_signal(signal.SIGTERM)
         proc.wait(60)
+    sink = "no Rerun sink" if args.no_rerun else "Rerun file sink"
     print(f"shm service benchmark (paper beam, 4 modes at {args.dofs} DOFs, {os.cpu_count()} cores,"
-          " one service process, SQLite synchronous=full, Rerun file sink, advisories "
+          f" one service process, SQLite synchronous=full, {sink}, advisories "
           f"{'off' if args.no_advisories else 'on'})")
     print(f"sustained: {args.estimates} estimates in {t_all:.2f} s = "
           f"{args.estimates / t_all:.0f} estimates/s through zenoh into updates "
