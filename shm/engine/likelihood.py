@@ -41,7 +41,11 @@ from shm.engine.model import Model
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
 STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
-MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
+# the first step changes no coefficient x by more than this × max(1, |x|): from a cold start
+# (the 14,220-DOF frame on its translations: 6–7 evaluations where a first box of 0.5 took
+# 8–9; 8 took the same as 4) …
+FIRST_STEP = 4.0
+WARM_STEP = 0.5  # … from a warm one, whose first Gauss–Newton step beyond it is given up
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
 # model evaluations a refinement may take: the 14,220-DOF frame's slow draws on its translations
@@ -85,7 +89,15 @@ class Refinement:
 # ----------------------------------------------------------------------------- the data side
 
 class Likelihood:
-    """Whitened residual of the measured quantities and its Jacobian, for coefficients x."""
+    """Whitened residual of the measured quantities and its Jacobian, for coefficients x.
+
+    Each measured shape y is compared with the model's v = W·φ at its best complex scale
+    c = vᴴy/‖v‖² (a nuisance: variable projection), r = c·v − y. The Jacobian is Golub and
+    Pereyra's, the scale's own derivative in full: ∂r = c·∂v − v·(c·vᴴ∂v + ∂vᴴr)/‖v‖².
+    Kaufman's cheaper form drops ∂vᴴr, exact only where r = 0: from the 14,220-DOF frame's
+    cold starts it was off by 46 % along the Gauss–Newton step, and with a first trust region
+    of 2 two draws in five crawled (84 and 100 evaluations) where the full one takes 6–7.
+    """
 
     def __init__(self, pm: ParameterizedModel, measured: Measurement, noise: Noise,
                  modes: FollowedModes):
@@ -148,16 +160,18 @@ class Likelihood:
         if dphi.size <= CHUNK:  # a small model: every mode at once
             shapes = jt[:, 2 * nj:].view(complex).reshape(len(x), nj, nm).transpose(1, 0, 2)
             np.multiply(dphi, (c[:, None] * self.w.T)[:, None, :], out=shapes)
-            along = np.einsum("jpm,mj->jp", dphi, self.w * v.conj()) * (c / vv)[:, None]
+            along = (np.einsum("jpm,mj->jp", dphi, self.w * v.conj()) * (c / vv)[:, None]
+                     + np.einsum("jpm,mj->jp", dphi, self.w * r.conj()).conj() / vv[:, None])
             shapes -= along[:, :, None] * v.T[:, None, :]
             return residual, jt.T
         for j in range(nj):
             top = 2 * nj + 2 * j * nm
             block = jt[:, top:top + 2 * nm].view(complex)
             np.multiply(dphi[j], (c[j] * self.w[:, j])[None, :], out=block)
-            # Kaufman's projection: minus v·(vᴴ W ∂φ)/‖v‖², in chunks of rows (no (p, m)
-            # temporary on a large model; one chunk on a small one)
-            along = (dphi[j] @ (self.w[:, j] * v[:, j].conj())) * (c[j] / vv[j])
+            # the scale's derivative: minus v·(c·vᴴ∂v + ∂vᴴr)/‖v‖², in chunks of rows (no
+            # (p, m) temporary on a large model; one chunk on a small one)
+            along = ((dphi[j] @ (self.w[:, j] * v[:, j].conj())) * (c[j] / vv[j])
+                     + (dphi[j] @ (self.w[:, j] * r[:, j].conj())).conj() / vv[j])
             for k in range(0, len(x), rows):
                 block[k:k + rows] -= along[k:k + rows, None] * v[None, :, j]
         return residual, jt.T
@@ -176,7 +190,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
     eigen-solve). Levenberg–Marquardt in the null space of the constraints, its steps scaled by
     the Jacobian's columns and its damping set by a trust region — a box of radius·max(1, |x|)
-    on every coefficient, from ``MAX_STEP``, doubled (to ``MAX_RADIUS``) while the model follows
+    on every coefficient, from ``FIRST_STEP`` (``WARM_STEP`` when ``warm``), doubled (to ``MAX_RADIUS``) while the model follows
     its steps, cut to a fraction of the step when it does not (Moré's rule; Nielsen's damping
     update, which lowers the damping at most 3× a step, took 27 evaluations from the baseline
     on the 3,792-DOF frame where this takes 7). Stopped when the next Gauss–Newton step would
@@ -276,7 +290,7 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
     x_j = lik.modes.derived  # where J was derived; near it, J is carried along the steps
     evaluations, jacobians = 1, int(np.array_equal(x_j, x))
     converged, message = False, "stopped at the evaluation limit"
-    radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
+    radius = WARM_STEP if warm else FIRST_STEP  # the trust region: a box of radius·max(1, |x|)
     normal, stale = _Normal(J, r, space.prior(z)), False
     while evaluations < max_evaluations:
         gauss_newton = normal.step(0.0)  # its decrease is the test (a damped step's is not)
