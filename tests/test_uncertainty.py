@@ -436,9 +436,9 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges()
     alone), and the pure likelihood leaves them where the noise puts them (max |x| 9.4 on the
     second draw; it converges, in 8 and 5 evaluations — with Kaufman's Jacobian it crawled their
     flat valley for 87 and 47). The weak prior (τ: α 3, γ 5) holds them near the baseline (max
-    |x| 3.5): ≤ 12 evaluations, the α within their std of the truth. Held are the coefficients whose std from
-    the data alone — from an exact Jacobian at the answer, derived here — exceeds τ: the message
-    counts them, and the prior tightens their std by more than 10 %."""
+    |x| 3.5): ≤ 12 evaluations, the α within their std of the truth. Held are the coefficients
+    whose std from the data alone — from an exact Jacobian at the answer, derived here —
+    exceeds τ: the message counts them, and the prior tightens their std by more than 10 %."""
     from shm.engine.cmcm import Parameters
     from shm.engine.following import ParameterizedModel, start_modes
     from shm.engine.likelihood import PRIOR_STD, Likelihood, refine

@@ -190,15 +190,15 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
     eigen-solve). Levenberg–Marquardt in the null space of the constraints, its steps scaled by
     the Jacobian's columns and its damping set by a trust region — a box of radius·max(1, |x|)
-    on every coefficient, from ``FIRST_STEP`` (``WARM_STEP`` when ``warm``), doubled (to ``MAX_RADIUS``) while the model follows
-    its steps, cut to a fraction of the step when it does not (Moré's rule; Nielsen's damping
-    update, which lowers the damping at most 3× a step, took 27 evaluations from the baseline
-    on the 3,792-DOF frame where this takes 7). Stopped when the next Gauss–Newton step would
-    lower T by less than
-    ``tol`` (in χ² units: within √(2·tol) σ of the minimum; that step is then taken without a
-    model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
-    longer definite) is rejected like one that raises T. MINPACK's relative tests would cost
-    one more model evaluation per estimate, a third of the time from a warm start.
+    on every coefficient, from ``FIRST_STEP`` (``WARM_STEP`` when ``warm``), doubled (to
+    ``MAX_RADIUS``) while the model follows its steps, cut to a fraction of the step when it
+    does not (Moré's rule; Nielsen's damping update, which lowers the damping at most 3× a step,
+    took 27 evaluations from the baseline on the 3,792-DOF frame where this takes 7). Stopped
+    when the next Gauss–Newton step would lower T by less than ``tol`` (in χ² units: within
+    √(2·tol) σ of the minimum; that step is then taken without a model evaluation). A trial
+    point where the model's modes cannot be followed (e.g. K' no longer definite) is rejected
+    like one that raises T. MINPACK's relative tests would cost one more model evaluation per
+    estimate, a third of the time from a warm start.
 
     The Jacobian (the derivative solves: most of a large model's cost) is derived at the start
     and wherever a step lands farther than ``CHORD``·max(1, |x|) from where it last was; nearer,
