@@ -58,8 +58,9 @@ FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with
 # γ with std up to 16 from the data alone; one draw in five took 75 evaluations, with the prior
 # 9 like the others). τ_γ = 5 by that frame's study: with 3, its exact modes (stated noise)
 # crawled for 100 evaluations against the prior's pull; with 10, a noisy draw took 51; with 5
-# both took 9 — and so did they with no prior on α. τ_α = τ_β = 3: a coefficient the data
-# determine to σ moves by (σ/τ)²·x, on the beam (σ ≤ 0.18 at its tip) under 0.4 % of x
+# both took 9 — and so did they with no prior on α (all with Kaufman's Jacobian, before
+# 2026-12-22). τ_α = τ_β = 3: a coefficient the data determine to σ moves by (σ/τ)²·x, on
+# the beam (σ ≤ 0.18 at its tip) under 0.4 % of x
 PRIOR_STD = {"stiffness": 3.0, "damping": 5.0, "mass": 3.0}
 
 
