@@ -161,21 +161,29 @@ class Likelihood:
         if dphi.size <= CHUNK:  # a small model: every mode at once
             shapes = jt[:, 2 * nj:].view(complex).reshape(len(x), nj, nm).transpose(1, 0, 2)
             np.multiply(dphi, (c[:, None] * self.w.T)[:, None, :], out=shapes)
-            along = (np.einsum("jpm,mj->jp", dphi, self.w * v.conj()) * (c / vv)[:, None]
-                     + np.einsum("jpm,mj->jp", dphi, self.w * r.conj()).conj() / vv[:, None])
+            along = _scale_derivative(dphi, self.w.T, v.T, r.T, c, vv)
             shapes -= along[:, :, None] * v.T[:, None, :]
             return residual, jt.T
         for j in range(nj):
             top = 2 * nj + 2 * j * nm
             block = jt[:, top:top + 2 * nm].view(complex)
             np.multiply(dphi[j], (c[j] * self.w[:, j])[None, :], out=block)
-            # the scale's derivative: minus v·(c·vᴴ∂v + ∂vᴴr)/‖v‖², in chunks of rows (no
-            # (p, m) temporary on a large model; one chunk on a small one)
-            along = ((dphi[j] @ (self.w[:, j] * v[:, j].conj())) * (c[j] / vv[j])
-                     + (dphi[j] @ (self.w[:, j] * r[:, j].conj())).conj() / vv[j])
+            # minus v times the scale's derivative, in chunks of rows (no (p, m) temporary on
+            # a large model)
+            along = _scale_derivative(dphi[j], self.w[:, j], v[:, j], r[:, j], c[j], vv[j])
             for k in range(0, len(x), rows):
                 block[k:k + rows] -= along[k:k + rows, None] * v[None, :, j]
         return residual, jt.T
+
+
+def _scale_derivative(dphi: np.ndarray, w: np.ndarray, v: np.ndarray, r: np.ndarray,
+                      c: np.ndarray, vv: np.ndarray) -> np.ndarray:
+    """(c·vᴴ∂v + ∂vᴴr)/‖v‖² for each coefficient, ∂v = W·∂φ: v times it is what the shape
+    scale c = vᴴy/‖v‖² changes less c·∂v's share along v (see :class:`Likelihood`). ``dphi``
+    (..., p, m); ``w``, ``v``, ``r`` (..., m); ``c``, ``vv`` (...) — one mode or a stack."""
+    along_v = np.einsum("...pm,...m->...p", dphi, w * v.conj())
+    along_r = np.einsum("...pm,...m->...p", dphi, w * r.conj()).conj()
+    return (along_v * np.asarray(c)[..., None] + along_r) / np.asarray(vv)[..., None]
 
 
 def refine(model: Model, measured: Measurement, noise: Noise,
