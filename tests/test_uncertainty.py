@@ -463,8 +463,8 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges()
         assert np.all(sd[held] < 0.9 * alone[held]), (sd[held], alone[held])
         z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
         assert np.max(np.abs(z)) < 4, z
-    # the pure likelihood from the same start: its undetermined γ farther from the baseline
-    meas, noise = measured_with_noise(model, estimates[1], None)
+    # the second draw's pure likelihood (its meas, noise and result from the loop's last pass),
+    # from the same start: its undetermined γ farther from the baseline
     p = len(entries)
     pure = refine(model, meas, noise, entries, np.zeros(p), np.zeros((0, p)), np.zeros(0),
                   max_evaluations=20, prior_std={})
