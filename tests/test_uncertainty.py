@@ -201,13 +201,12 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
 
 @pytest.mark.parametrize("chunk", [None, 1], ids=["every mode at once", "mode by mode"])
 def test_the_likelihoods_jacobian_is_the_derivative_of_its_residual(beam, monkeypatch, chunk):
-    """The Jacobian of the whitened residual is its derivative: central differences agree to
-    1e-6 of each column's size on the beam at 10 uy DOFs, measured modes exact (scipy's
-    eigensolver, x ≠ 0). Where the model fits (r = 0) both where a follow's derivatives ride
-    on its last Newton step (arriving from the baseline) and where they are solved for at the
-    converged point (arriving from 1e-7 away); and where it does not (at 0.5·x, the misfit
-    T ≈ 2,500), which Kaufman's projection, dropping the scale's ∂vᴴr, fails (4e-3 there).
-    Both ways of filling Jᵀ: every mode at once and mode by mode (a large model's)."""
+    """At exact modes of the beam (scipy's eigensolver, at 10 uy DOFs, the coefficients
+    x ≠ 0) the residual vanishes, so its Jacobian — the followed modes' exact derivatives — is
+    the derivative of the residual: central differences agree to 1e-6 of each column's size,
+    both where a follow's derivatives ride on its last Newton step (arriving from the baseline)
+    and where they are solved for at the converged point (arriving from 1e-7 away). Both ways
+    of filling Jᵀ: every mode at once, and mode by mode (a large model's)."""
     from shm.engine import likelihood
     from shm.engine.cmcm import Parameters
     from shm.engine.following import parameterized, start_modes
@@ -226,20 +225,16 @@ def test_the_likelihoods_jacobian_is_the_derivative_of_its_residual(beam, monkey
     x = np.array([alpha[n] if f == "stiffness" else gamma[n] for f, n in entries])
     pm = parameterized(model, entries)
     h = 1e-5
-    for start, at, fits in ((np.zeros_like(x), x, True), (x + 1e-7, x, True),
-                            (x, 0.5 * x, False)):
+    for start in (np.zeros_like(x), x + 1e-7):
         lik = Likelihood(pm, meas, meas.noise, start_modes(pm, meas, start))
-        r, J = lik.evaluate(at)
-        if fits:
-            assert np.max(np.abs(r)) < 1e-3  # exact modes: no misfit
-        else:
-            assert r @ r > 1e3
+        r, J = lik.evaluate(x)
+        assert np.max(np.abs(r)) < 1e-3  # exact modes: no misfit
         fd = np.empty_like(J)
         for k in range(len(x)):
             e = np.zeros_like(x)
             e[k] = h
-            fd[:, k] = (lik.evaluate(at + e, jacobian=False)[0]
-                        - lik.evaluate(at - e, jacobian=False)[0]) / (2 * h)
+            fd[:, k] = (lik.evaluate(x + e, jacobian=False)[0]
+                        - lik.evaluate(x - e, jacobian=False)[0]) / (2 * h)
         error = np.linalg.norm(J - fd, axis=0) / np.linalg.norm(fd, axis=0)
         assert np.max(error) < 1e-6, error
 
@@ -433,12 +428,11 @@ def test_a_frame_on_translations_converges_cold_from_its_baseline():
 
 def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges():
     """The same frame with only 2 modes: some γ are barely determined (std up to 6 from the data
-    alone), and the pure likelihood leaves them where the noise puts them (max |x| 9.4 on the
-    second draw; it converges, in 8 and 5 evaluations — with Kaufman's Jacobian it crawled their
-    flat valley for 87 and 47). The weak prior (τ: α 3, γ 5) holds them near the baseline (max
-    |x| 3.5): ≤ 12 evaluations, the α within their std of the truth. Held are the coefficients
-    whose std from the data alone — from an exact Jacobian at the answer, derived here —
-    exceeds τ: the message counts them, and the prior tightens their std by more than 10 %."""
+    alone), and the pure likelihood crawls along their flat valley (87 and 47 evaluations for
+    these two draws). The weak prior (τ: α 3, γ 5) holds them near the baseline: ≤ 12
+    evaluations, the α within their std of the truth. Held are the coefficients whose std from
+    the data alone — from an exact Jacobian at the answer, derived here — exceeds τ: the message
+    counts them, and the prior tightens their std by more than 10 %."""
     from shm.engine.cmcm import Parameters
     from shm.engine.following import ParameterizedModel, start_modes
     from shm.engine.likelihood import PRIOR_STD, Likelihood, refine
@@ -463,10 +457,9 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges()
         assert np.all(sd[held] < 0.9 * alone[held]), (sd[held], alone[held])
         z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
         assert np.max(np.abs(z)) < 4, z
-    # the second draw's pure likelihood (its meas, noise and result from the loop's last pass),
-    # from the same start: its undetermined γ farther from the baseline
+    # the pure likelihood from the same start: still crawling after 20 evaluations
+    meas, noise = measured_with_noise(model, estimates[0], None)
     p = len(entries)
-    pure = refine(model, meas, noise, entries, np.zeros(p), np.zeros((0, p)), np.zeros(0),
-                  max_evaluations=20, prior_std={})
-    assert pure.converged, pure.message
-    assert np.max(np.abs(pure.x)) > 2 * np.max(np.abs(result.x)), (pure.x, result.x)
+    crawl = refine(model, meas, noise, entries, np.zeros(p), np.zeros((0, p)), np.zeros(0),
+                   max_evaluations=20, prior_std={})
+    assert not crawl.converged, crawl.message

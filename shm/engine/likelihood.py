@@ -41,11 +41,7 @@ from shm.engine.model import Model
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
 STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
-# the first step changes no coefficient x by more than this × max(1, |x|): from a cold start
-# (the 14,220-DOF frame on its translations: 6–7 evaluations where a first box of 0.5 took
-# 8–9; 8 took the same as 4) …
-FIRST_STEP = 4.0
-WARM_STEP = 0.5  # … from a warm one, whose first Gauss–Newton step beyond it is given up
+MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
 # model evaluations a refinement may take: the 14,220-DOF frame's slow draws on its translations
@@ -58,9 +54,8 @@ FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with
 # γ with std up to 16 from the data alone; one draw in five took 75 evaluations, with the prior
 # 9 like the others). τ_γ = 5 by that frame's study: with 3, its exact modes (stated noise)
 # crawled for 100 evaluations against the prior's pull; with 10, a noisy draw took 51; with 5
-# both took 9 — and so did they with no prior on α (all with Kaufman's Jacobian, before
-# 2026-12-22). τ_α = τ_β = 3: a coefficient the data determine to σ moves by (σ/τ)²·x, on
-# the beam (σ ≤ 0.18 at its tip) under 0.4 % of x
+# both took 9 — and so did they with no prior on α. τ_α = τ_β = 3: a coefficient the data
+# determine to σ moves by (σ/τ)²·x, on the beam (σ ≤ 0.18 at its tip) under 0.4 % of x
 PRIOR_STD = {"stiffness": 3.0, "damping": 5.0, "mass": 3.0}
 
 
@@ -93,11 +88,12 @@ class Likelihood:
     """Whitened residual of the measured quantities and its Jacobian, for coefficients x.
 
     Each measured shape y is compared with the model's v = W·φ at its best complex scale
-    c = vᴴy/‖v‖² (a nuisance: variable projection), r = c·v − y. The Jacobian is Golub and
-    Pereyra's, the scale's own derivative in full: ∂r = c·∂v − v·(c·vᴴ∂v + ∂vᴴr)/‖v‖².
-    Kaufman's cheaper form drops ∂vᴴr, exact only where r = 0: from the 14,220-DOF frame's
-    cold starts it was off by 46 % along the Gauss–Newton step, and with a first trust region
-    of 2 two draws in five crawled (84 and 100 evaluations) where the full one takes 6–7.
+    c = vᴴy/‖v‖² (a nuisance: variable projection), r = c·v − y. The Jacobian is Kaufman's,
+    ∂r ≈ c·∂v − v·(c·vᴴ∂v)/‖v‖²: it drops the scale's term −v·(∂vᴴr)/‖v‖², exact where r = 0.
+    Golub and Pereyra's full form was tried (scratch trials, 2026-12-22): the same answers, but
+    no surer path — the 3,792-DOF frame's noisy draws at the default first step took 35 and 8
+    evaluations where this takes 9 and 8; the 14,220-DOF frame's 9 as here; with a first step
+    of 4, 5–7 on 8 of 10 of its draws but 74 and 100 (not converged) on the other 2.
     """
 
     def __init__(self, pm: ParameterizedModel, measured: Measurement, noise: Noise,
@@ -161,29 +157,28 @@ class Likelihood:
         if dphi.size <= CHUNK:  # a small model: every mode at once
             shapes = jt[:, 2 * nj:].view(complex).reshape(len(x), nj, nm).transpose(1, 0, 2)
             np.multiply(dphi, (c[:, None] * self.w.T)[:, None, :], out=shapes)
-            along = _scale_derivative(dphi, self.w.T, v.T, r.T, c, vv)
+            along = _projection(dphi, self.w.T, v.T, c, vv)
             shapes -= along[:, :, None] * v.T[:, None, :]
             return residual, jt.T
         for j in range(nj):
             top = 2 * nj + 2 * j * nm
             block = jt[:, top:top + 2 * nm].view(complex)
             np.multiply(dphi[j], (c[j] * self.w[:, j])[None, :], out=block)
-            # minus v times the scale's derivative, in chunks of rows (no (p, m) temporary on
-            # a large model)
-            along = _scale_derivative(dphi[j], self.w[:, j], v[:, j], r[:, j], c[j], vv[j])
+            # minus v times the projection, in chunks of rows (no (p, m) temporary on a
+            # large model)
+            along = _projection(dphi[j], self.w[:, j], v[:, j], c[j], vv[j])
             for k in range(0, len(x), rows):
                 block[k:k + rows] -= along[k:k + rows, None] * v[None, :, j]
         return residual, jt.T
 
 
-def _scale_derivative(dphi: np.ndarray, w: np.ndarray, v: np.ndarray, r: np.ndarray,
-                      c: np.ndarray, vv: np.ndarray) -> np.ndarray:
-    """(c·vᴴ∂v + ∂vᴴr)/‖v‖² for each coefficient, ∂v = W·∂φ: v times it is what the shape
-    scale c = vᴴy/‖v‖² changes less c·∂v's share along v (see :class:`Likelihood`). ``dphi``
-    (..., p, m); ``w``, ``v``, ``r`` (..., m); ``c``, ``vv`` (...) — one mode or a stack."""
-    along_v = np.einsum("...pm,...m->...p", dphi, w * v.conj())
-    along_r = np.einsum("...pm,...m->...p", dphi, w * r.conj()).conj()
-    return (along_v * np.asarray(c)[..., None] + along_r) / np.asarray(vv)[..., None]
+def _projection(dphi: np.ndarray, w: np.ndarray, v: np.ndarray, c: np.ndarray,
+                vv: np.ndarray) -> np.ndarray:
+    """c·vᴴ∂v/‖v‖² for each coefficient, ∂v = W·∂φ: v times it is the share of c·∂v along v,
+    which the shape scale takes up (Kaufman's projection, see :class:`Likelihood`). ``dphi``
+    (..., p, m); ``w``, ``v`` (..., m); ``c``, ``vv`` (...) — one mode or a stack of them."""
+    return (np.einsum("...pm,...m->...p", dphi, w * v.conj())
+            * (np.asarray(c) / np.asarray(vv))[..., None])
 
 
 def refine(model: Model, measured: Measurement, noise: Noise,
@@ -199,15 +194,15 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     ``shapes``: the CMCM update's expanded shapes, to start the model's modes from (else an
     eigen-solve). Levenberg–Marquardt in the null space of the constraints, its steps scaled by
     the Jacobian's columns and its damping set by a trust region — a box of radius·max(1, |x|)
-    on every coefficient, from ``FIRST_STEP`` (``WARM_STEP`` when ``warm``), doubled (to
-    ``MAX_RADIUS``) while the model follows its steps, cut to a fraction of the step when it
-    does not (Moré's rule; Nielsen's damping update, which lowers the damping at most 3× a step,
-    took 27 evaluations from the baseline on the 3,792-DOF frame where this takes 7). Stopped
-    when the next Gauss–Newton step would lower T by less than ``tol`` (in χ² units: within
-    √(2·tol) σ of the minimum; that step is then taken without a model evaluation). A trial
-    point where the model's modes cannot be followed (e.g. K' no longer definite) is rejected
-    like one that raises T. MINPACK's relative tests would cost one more model evaluation per
-    estimate, a third of the time from a warm start.
+    on every coefficient, from ``MAX_STEP``, doubled (to ``MAX_RADIUS``) while the model follows
+    its steps, cut to a fraction of the step when it does not (Moré's rule; Nielsen's damping
+    update, which lowers the damping at most 3× a step, took 27 evaluations from the baseline
+    on the 3,792-DOF frame where this takes 7). Stopped when the next Gauss–Newton step would
+    lower T by less than
+    ``tol`` (in χ² units: within √(2·tol) σ of the minimum; that step is then taken without a
+    model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
+    longer definite) is rejected like one that raises T. MINPACK's relative tests would cost
+    one more model evaluation per estimate, a third of the time from a warm start.
 
     The Jacobian (the derivative solves: most of a large model's cost) is derived at the start
     and wherever a step lands farther than ``CHORD``·max(1, |x|) from where it last was; nearer,
@@ -299,7 +294,7 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
     x_j = lik.modes.derived  # where J was derived; near it, J is carried along the steps
     evaluations, jacobians = 1, int(np.array_equal(x_j, x))
     converged, message = False, "stopped at the evaluation limit"
-    radius = WARM_STEP if warm else FIRST_STEP  # the trust region: a box of radius·max(1, |x|)
+    radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
     normal, stale = _Normal(J, r, space.prior(z)), False
     while evaluations < max_evaluations:
         gauss_newton = normal.step(0.0)  # its decrease is the test (a damped step's is not)
