@@ -181,6 +181,7 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     """Above DENSE_LIMIT DOFs the modes are followed by sparse LU, mode by mode, and only the
     measured rows of ∂φ/∂x are kept: the same answer, std and χ² as the dense path — with the
     10 derivative solves per mode in one block and in blocks of 3 (a large model's way)."""
+    import shm.engine.bordered as bordered
     import shm.engine.following as following
     import shm.engine.likelihood as likelihood
 
@@ -189,7 +190,7 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     dense = update(base, est)
     for module in (following, likelihood):
         monkeypatch.setattr(module, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
-    monkeypatch.setattr(following, "SOLVE_COLUMNS", columns)
+    monkeypatch.setattr(bordered, "SOLVE_COLUMNS", columns)
     entries = tuple((f, n) for f in ("stiffness", "damping") for n in model.family(f).names)
     twins = following.ParameterizedModel(model, entries).twins  # Cₙ = 1e-3·Kₙ: γ rides on α
     assert sorted(twins) == list(range(10, 20))

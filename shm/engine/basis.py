@@ -101,6 +101,13 @@ class Family:
         """[X₁v, …, Xₙv] as columns (ndof, n): one sparse product with every element's matrix
         scattered to (row, parameter) — what modal sensitivities need, without forming one
         matrix per parameter. ``vector`` (ndof, k) gives (ndof·n, k), rows (dof, parameter)."""
+        v = np.asarray(vector)
+        out = self.scattered() @ v  # rows (dof, parameter); columns as v's
+        return out.reshape(self.ndof, self.n) if v.ndim == 1 else out
+
+    def scattered(self) -> sp.csr_array:
+        """Every element's matrix with its rows scattered to (dof, parameter): (ndof·n, ndof),
+        row dof·n + parameter (see :meth:`times`); cached."""
         if "times" not in self._cache:
             rows, cols, vals = [], [], []
             for b in self.blocks:
@@ -116,9 +123,7 @@ class Family:
                                 for a in (rows, cols, vals))
             self._cache["times"] = sp.csr_array(
                 (vals, (rows.astype(int), cols.astype(int))), shape=(self.ndof * self.n, self.ndof))
-        v = np.asarray(vector)
-        out = self._cache["times"] @ v  # rows (dof, parameter); columns as v's
-        return out.reshape(self.ndof, self.n) if v.ndim == 1 else out
+        return self._cache["times"]
 
     def sizes(self) -> np.ndarray:
         """Physical size of each parameter (sum over its elements), e.g. its mass."""

@@ -7,7 +7,8 @@ derivatives come from the same matrix:
     [Q(λ)   Q'(λ)φ] [∂φ/∂xₖ]   [−(∂Q/∂xₖ)φ]
     [  vᵀ      0  ] [∂λ/∂xₖ] = [     0    ],   Q = K' + λC' + λ²M',  Q' = C' + 2λM'.
 
-Small models solve it dense, every mode at once; large ones by sparse LU, mode by mode.
+Small models solve it dense, every mode at once; large ones by sparse LU, mode by mode, on
+one sparsity pattern (:mod:`shm.engine.bordered`).
 """
 
 from __future__ import annotations
@@ -15,10 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spl
 
 from shm.engine.basis import real_times
+from shm.engine.bordered import BorderedLU, BorderedPattern
 from shm.engine.measurement import Measurement
 from shm.engine.modal import DENSE_LIMIT, complex_modes, mac, pair_modes
 from shm.engine.model import Model, remembered
@@ -29,7 +29,6 @@ NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about
 CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
 PARAMETERIZED_CACHE = 8  # parameterizations kept per model (see :func:`parameterized`)
 PARAMETERIZED_BYTES = 64 << 20  # … each with a dense stack of at most this size
-SOLVE_COLUMNS = 16  # right-hand sides per sparse triangular solve (see :class:`OrderedLU`)
 
 
 class ParameterizedModel:
@@ -41,8 +40,6 @@ class ParameterizedModel:
         self.rows = rows  # large models keep ∂φ/∂x at these DOFs only (the measured ones)
         self.power = np.array([POWER[f] for f, _ in entries], int)
         self.index = [(f, model.family(f).names.index(n)) for f, n in entries]
-        families = list(dict.fromkeys(f for f, _ in self.index))  # entries come family by family
-        self.columns = [(f, [k for g, k in self.index if g == f]) for f in families]
         self.dense = model.ndof <= DENSE_LIMIT
         self.stack = None
         if self.dense:
@@ -53,7 +50,8 @@ class ParameterizedModel:
             self.base = [model.family(f).dense_baseline() for f in POWER]
             self.masks = [self.power == q for q in range(3)]
         self.twins = {} if self.dense else proportional_twins(model, entries)
-        self.order = None if self.dense else fill_order(model)
+        self.pattern = None if self.dense else BorderedPattern(model, entries,
+                                                               self.independent(), self.power)
 
     def independent(self) -> np.ndarray:
         """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
@@ -71,31 +69,12 @@ class ParameterizedModel:
         get = self.model.dense_matrices if self.dense else self.model.matrices
         return get(values["stiffness"], values["mass"], values["damping"])
 
-    def derivatives(self, phi: np.ndarray, lam: np.ndarray,
-                    keep: np.ndarray | None = None) -> np.ndarray:
-        """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p); ``keep``: only these entries (in order)."""
-        if self.stack is not None:
-            stack, power = (self.stack, self.power) if keep is None else \
-                (self.stack[keep], self.power[keep])
-            p, n, _ = stack.shape
-            xphi = real_times(stack.reshape(p * n, n), phi).reshape(p, n, -1)  # no upcast
-            return xphi.transpose(2, 1, 0) * (lam[:, None] ** power[None, :])[:, None, :]
-        wanted = set(range(len(self.entries)) if keep is None else np.asarray(keep).tolist())
-        out = np.empty((phi.shape[1], phi.shape[0], len(wanted)), complex)
-        start = k = 0  # per family one sparse product for every mode at once, its columns picked
-        for f, ks in self.columns:
-            picked = [i for i, _ in enumerate(ks) if k + i in wanted]
-            k += len(ks)
-            if not picked:
-                continue
-            t = self.model.family(f).times(phi)  # (ndof·n_f, Nⱼ) → (ndof, n_f, Nⱼ)
-            t = t.reshape(phi.shape[0], -1, phi.shape[1])
-            cols = [ks[i] for i in picked]
-            pick = slice(None) if cols == list(range(t.shape[1])) else cols
-            for j, lj in enumerate(lam):
-                out[j, :, start:start + len(cols)] = t[:, pick, j] * lj ** POWER[f]
-            start += len(cols)
-        return out
+    def derivatives(self, phi: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """(∂Q/∂xₖ)φⱼ = λⱼ^pₖ Xₖφⱼ as (Nⱼ, ndof, p), from the dense stack (a small model's; a
+        large one's come from its :attr:`pattern`)."""
+        p, n, _ = self.stack.shape
+        xphi = real_times(self.stack.reshape(p * n, n), phi).reshape(p, n, -1)  # no upcast
+        return xphi.transpose(2, 1, 0) * (lam[:, None] ** self.power[None, :])[:, None, :]
 
 
 def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
@@ -171,11 +150,10 @@ def follow(pm: ParameterizedModel, x: np.ndarray, modes: FollowedModes,
            derivatives: bool = True) -> None:
     """Newton steps taking ``modes`` to the modes of the model at ``x`` (in place), and, with
     ``derivatives``, ∂λ/∂x and ∂φ/∂x from the bordered matrix at the converged point."""
-    K, C, M = pm.matrices(x)
     if pm.dense:
-        _follow_dense(pm, K, C, M, x, modes, derivatives)
+        _follow_dense(pm, *pm.matrices(x), x, modes, derivatives)
     else:
-        _follow_sparse(pm, K, C, M, x, modes, derivatives)
+        _follow_sparse(pm, pm.pattern.values(x), x, modes, derivatives)
     modes.x = x.copy()
     if derivatives:
         modes.derived = modes.x
@@ -237,18 +215,20 @@ def _derivative_terms(pm, modes: FollowedModes) -> np.ndarray:
                           axis=1)
 
 
-def _follow_sparse(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> None:
+def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool) -> None:
     """Mode by mode, one sparse LU of the bordered matrix per Newton step — or none, where the
-    last point's LU still contracts (2 threads were no faster: SuperLU holds the GIL)."""
+    last point's LU still contracts (2 threads were no faster: SuperLU holds the GIL).
+    ``values``: K', C', M' at x on the pattern."""
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
     dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), len(rows)), complex)
     lus = list(modes.lus or [None] * nj)
 
     def one(j: int) -> None:
-        if not derivatives and lus[j] is not None and _chord_newton(K, C, M, modes, j, lus[j]):
+        if not derivatives and lus[j] is not None and _chord_newton(pm.pattern, values, modes,
+                                                                    j, lus[j]):
             return
-        lus[j] = _newton(K, C, M, modes, j, pm.order)
+        lus[j] = _newton(pm.pattern, values, modes, j)
         if derivatives:
             _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
 
@@ -259,60 +239,20 @@ def _follow_sparse(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> N
         modes.dlam, modes.dphi = dlam, dphi
 
 
-def _newton(K, C, M, modes: FollowedModes, j: int, order: np.ndarray):
-    """Newton steps on mode j's bordered matrix, in place; its last LU (in ``order``)."""
+def _newton(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> BorderedLU:
+    """Newton steps on mode j's bordered matrix, in place; its last LU."""
+    K, C, M = values
     n = len(modes.phi)
     for _ in range(NEWTON_STEPS):
         lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
-        Q = (K + lam * C + lam**2 * M).tocsc()
-        dq = (C + 2 * lam * M) @ phi
-        top = sp.hstack([Q, sp.csc_array(dq[:, None])])
-        lu = OrderedLU(sp.vstack([top, sp.csc_array(np.append(v, 0.0)[None, :])]), order)
-        step = lu.solve(np.append(-(Q @ phi), 1.0 - v @ phi))
+        q = K + lam * C + lam**2 * M
+        lu = pattern.factor(q, pattern.times(C + 2 * lam * M, phi), v)
+        step = lu.solve(np.append(-pattern.times(q, phi), 1.0 - v @ phi))
         modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
         if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
                abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
             return lu
     raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
-
-
-def fill_order(model: Model) -> np.ndarray:
-    """A fill-reducing symmetric ordering for the bordered matrices of ``model``: minimum
-    degree on the pattern of K + C + M (SuperLU's MMD on A + Aᵀ, from a diagonally dominant
-    matrix of that pattern), the border's row and column last. On the 14,220-DOF frame the
-    factors hold 0.2 M entries where column AMD on the bordered matrix (its dense row and
-    column) leaves 0.5 M: the factorization 3× and each solve 1.2× faster."""
-    K, C, M = model.K, model.C, model.M
-    pattern = (abs(K) + abs(C) + abs(M)).tocsc()
-    pattern.data[:] = 1.0
-    pattern = pattern + (model.ndof + 1.0) * sp.identity(model.ndof, format="csc")
-    lu = spl.splu(pattern, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                  options=dict(SymmetricMode=True))
-    return np.append(np.argsort(lu.perm_c), model.ndof)
-
-
-class OrderedLU:
-    """Sparse LU of P A Pᵀ, P the symmetric ``order``, solving A x = b. Threshold pivoting
-    (0.1) keeps it stable where Q(λ) is singular at the eigenvalue (its last pivot ≈ 0: the
-    border's row takes over)."""
-
-    def __init__(self, A, order: np.ndarray):
-        self.order, self.inverse = order, np.argsort(order)
-        self.lu = spl.splu(sp.csc_array(A)[order][:, order].tocsc(), permc_spec="NATURAL",
-                           diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
-
-    def solve(self, b: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """A⁻¹b for b (n,) or (n, k), at ``rows`` only when given; many right-hand sides
-        ``SOLVE_COLUMNS`` at a time (a block stays in cache: the 14,220-DOF frame's 105
-        derivative solves per mode take 64 ms where all at once take 131 ms)."""
-        take = self.inverse if rows is None else self.inverse[rows]
-        b = b[self.order]
-        if b.ndim == 1:
-            return self.lu.solve(b)[take]
-        out = np.empty((len(take), b.shape[1]), np.result_type(b, complex))
-        for k in range(0, b.shape[1], SOLVE_COLUMNS):
-            out[:, k:k + SOLVE_COLUMNS] = self.lu.solve(b[:, k:k + SOLVE_COLUMNS])[take]
-        return out
 
 
 def _mode_derivatives(pm, modes: FollowedModes, j: int, lu, dlam: np.ndarray,
@@ -321,10 +261,8 @@ def _mode_derivatives(pm, modes: FollowedModes, j: int, lu, dlam: np.ndarray,
     per independent entry, its proportional twins scaled from it."""
     n = len(modes.phi)
     solved = pm.independent()  # entries solved for; their twins are multiples of them
-    rhs = np.zeros((n + 1, len(solved)), complex)
-    np.negative(pm.derivatives(modes.phi[:, j:j + 1], modes.lam[j:j + 1], solved)[0],
-                out=rhs[:n])
-    part = lu.solve(rhs, None if pm.rows is None else np.append(pm.rows, n))  # (rows + 1, …)
+    rows = np.arange(n + 1) if pm.rows is None else np.append(pm.rows, n)
+    part = lu.solve_ordered(pm.pattern.derivative_terms(modes.phi[:, j], modes.lam[j]), rows)
     kept = part[:-1].T
     at = _as_slice(solved)
     dlam[at], dphi[at] = part[-1], kept
@@ -339,16 +277,18 @@ def _mode_derivatives(pm, modes: FollowedModes, j: int, lu, dlam: np.ndarray,
         dphi[twins] = kept[of] * factor[:, None]
 
 
-def _chord_newton(K, C, M, modes: FollowedModes, j: int, lu) -> bool:
+def _chord_newton(pattern: BorderedPattern, values, modes: FollowedModes, j: int,
+                  lu: BorderedLU) -> bool:
     """Mode j followed by Newton steps with an earlier point's bordered LU (the modified Newton
     method: a solve per step, no factorization); False, the mode untouched, when the steps do
     not contract fast enough. Stopped at a step of CHORD_NEWTON_TOL: linear convergence leaves
     an error of about (contraction × step), not step²."""
+    K, C, M = values
     n = len(modes.phi)
     lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
     last = np.inf
     for _ in range(NEWTON_STEPS):
-        step = lu.solve(np.append(-(K @ phi + lam * (C @ phi) + lam**2 * (M @ phi)),
+        step = lu.solve(np.append(-pattern.times(K + lam * C + lam**2 * M, phi),
                                   1.0 - v @ phi))
         phi, lam = phi + step[:n], lam + step[n]
         size = max(np.linalg.norm(step[:n]) / np.linalg.norm(phi), abs(step[n]) / abs(lam))
