@@ -200,16 +200,22 @@ def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
     print(f"  maximum likelihood at {len(dofs)} translations of 3 column lines, {draws} noisy "
           f"estimates (f {NOISE.frequency:.2%}, ζ {NOISE.damping:.0%}, shapes "
           f"{NOISE.shape:.1%}), each from cold:")
-    answers = []
+    answers, times = [], []
     for k in range(draws):
         t0 = time.perf_counter()
         r = update(base, noisy())
         t = time.perf_counter() - t0
+        times.append(t)
         undetermined = sum(r.std["gamma"][g] > 0.5 for g in groups)
         print(f"    {k + 1}: {line(r, t)}, {undetermined} of {len(groups)} γ with std > 0.5; "
               f"{r.message[:80]}")
         answers.append(r)
-    print(f"  {sum(r.success for r in answers)} of {draws} succeeded")
+    evaluations = [r.evaluations for r in answers]
+    seconds = sorted(times)
+    print(f"  {sum(r.success for r in answers)} of {draws} succeeded; evaluations "
+          f"{evaluations}: {sum(e > 20 for e in evaluations)} of {draws} crawled past 20 "
+          f"(a curved valley); median {seconds[len(seconds) // 2]:.1f} s, slowest "
+          f"{seconds[-1]:.1f} s")
     last = next((r for r in answers if r.success), None)
     if last is not None:  # as the service would: each next estimate from the last success
         print(f"  the next {draws} noisy estimates, each resumed from the last success "
@@ -259,12 +265,18 @@ def service_path(n: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="smaller frame, fewer repeats")
+    parser.add_argument("--frame-draws", type=int, default=None, metavar="N",
+                        help="noisy estimates of the large frame, each from cold (default 5; "
+                             "2 with --quick)")
+    parser.add_argument("--frame-only", action="store_true", help="only the large frame")
     args = parser.parse_args()
     repeat = 5 if args.quick else 50
-    beam_updates(repeat)
-    service_path(40 if args.quick else 200)
-    sensitivity_comparison(repeat)
-    large_frame(max(3, repeat // 5), args.quick, 2 if args.quick else 5)
+    if not args.frame_only:
+        beam_updates(repeat)
+        service_path(40 if args.quick else 200)
+        sensitivity_comparison(repeat)
+    draws = args.frame_draws or (2 if args.quick else 5)
+    large_frame(max(3, repeat // 5), args.quick, draws)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,8 @@ def test_the_derivative_terms_and_the_bordered_solves_match_a_dense_build(beam_p
         f, name = entries[k]
         X = model.family(f).submatrix(model.family(f).names.index(name)).toarray()
         want[:n, s] = -(lam ** power[k]) * (X @ phi)
-    assert np.allclose(terms[np.argsort(pattern.order)], want, rtol=0, atol=1e-12 * np.abs(want).max())
+    in_dof_order = terms[np.argsort(pattern.order)]
+    assert np.allclose(in_dof_order, want, rtol=0, atol=1e-12 * np.abs(want).max())
     rows = np.array([0, 5, 17, n])  # three DOFs and the border
     assert np.allclose(lu.solve_ordered(terms, rows), np.linalg.solve(B, want)[rows],
                        rtol=1e-10, atol=1e-14)

@@ -45,7 +45,8 @@ MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × m
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
 # model evaluations a refinement may take: the 14,220-DOF frame's slow draws on its translations
-# converge in 52–75 (a limit of 40 stopped 2 of 5 draws short, their α up to 4.4σ off)
+# converge in 41–87 (a limit of 40 stopped 2 of 5 draws short, their α up to 4.4σ off); about 1
+# in 20 of its draws does not converge in 100 (a curved valley of α: see README)
 MAX_EVALUATIONS = 100
 CHUNK = 1 << 16  # complex entries of the Jacobian's temporaries, at most
 FLOOR = 1e-6  # smallest shape std, relative to the mode's largest (entries with none are no data)
