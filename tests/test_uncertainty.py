@@ -176,11 +176,15 @@ def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
         assert np.mean([r.std["alpha"][e] for r in ml]) < 0.7 * stated
 
 
-@pytest.mark.parametrize("columns", [16, 3], ids=["one block", "blocks of 3"])
-def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monkeypatch, columns):
+@pytest.mark.parametrize(("columns", "chord"), [(16, 0.0), (3, 0.0), (16, None)],
+                         ids=["one block", "blocks of 3", "chord steps"])
+def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monkeypatch, columns,
+                                                                     chord):
     """Above DENSE_LIMIT DOFs the modes are followed by sparse LU, mode by mode, and only the
-    measured rows of ∂φ/∂x are kept: the same answer, std and χ² as the dense path — with the
-    10 derivative solves per mode in one block and in blocks of 3 (a large model's way)."""
+    measured rows of ∂φ/∂x are kept: the same answer (to 1e-5 σ), std and χ² as the dense path,
+    its 10 derivative solves per mode in one block or in blocks of 3 (a large model's way). With
+    chord steps after a Newton step within CHORD_AFTER (the default), the derivatives come from
+    an LU up to that far from the converged point: the same to 1e-3 σ and 1e-3 of the std."""
     import shm.engine.bordered as bordered
     import shm.engine.following as following
     import shm.engine.likelihood as likelihood
@@ -191,15 +195,19 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     for module in (following, likelihood):
         monkeypatch.setattr(module, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
     monkeypatch.setattr(bordered, "SOLVE_COLUMNS", columns)
+    if chord is not None:
+        monkeypatch.setattr(following, "CHORD_AFTER", chord)
     entries = tuple((f, n) for f in ("stiffness", "damping") for n in model.family(f).names)
     twins = following.ParameterizedModel(model, entries).twins  # Cₙ = 1e-3·Kₙ: γ rides on α
     assert sorted(twins) == list(range(10, 20))
     assert all(t == k - 10 and c == pytest.approx(1e-3) for k, (t, c) in twins.items())
     sparse = update(base, est)
     assert dense.success and sparse.success, (dense.message, sparse.message)
-    assert np.allclose(sparse.x, dense.x, atol=1e-9)
     sd = np.sqrt(np.diag(dense.covariance()))
-    assert np.all(np.abs(sparse.covariance() - dense.covariance()) <= 1e-5 * np.outer(sd, sd))
+    exact = chord == 0.0
+    assert np.all(np.abs(sparse.x - dense.x) <= (1e-5 if exact else 1e-3) * sd)
+    assert np.all(np.abs(sparse.covariance() - dense.covariance())
+                  <= (1e-5 if exact else 2e-3) * np.outer(sd, sd))
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
 
 

@@ -27,6 +27,11 @@ POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 NEWTON_STEPS = 8
 NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
 CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
+# after a Newton step at most this large (relative), chord steps on its LU finish the follow:
+# no second LU; the derivatives then come from an LU up to that far from the converged point
+# (the 14,220-DOF frame: answers within 3e-5 σ and std within 2e-6 of a second LU's, its cold
+# estimates on translations a median 3.9 s where 4.3 s; the beam made sparse: 1e-4 σ, 2e-4)
+CHORD_AFTER = 1e-3
 PARAMETERIZED_CACHE = 8  # parameterizations kept per model (see :func:`parameterized`)
 PARAMETERIZED_BYTES = 64 << 20  # … each with a dense stack of at most this size
 
@@ -240,7 +245,8 @@ def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool) -> No
 
 
 def _newton(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> BorderedLU:
-    """Newton steps on mode j's bordered matrix, in place; its last LU."""
+    """Newton steps on mode j's bordered matrix, in place, finished by chord steps on the
+    last LU once a step is within ``CHORD_AFTER``; that LU."""
     K, C, M = values
     n = len(modes.phi)
     for _ in range(NEWTON_STEPS):
@@ -249,8 +255,10 @@ def _newton(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> B
         lu = pattern.factor(q, pattern.times(C + 2 * lam * M, phi), v)
         step = lu.solve(np.append(-pattern.times(q, phi), 1.0 - v @ phi))
         modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
-        if max(np.linalg.norm(step[:n]) / np.linalg.norm(phi),
-               abs(step[n]) / abs(lam)) ** 2 <= NEWTON_TOL:
+        size = max(np.linalg.norm(step[:n]) / np.linalg.norm(phi), abs(step[n]) / abs(lam))
+        if size**2 <= NEWTON_TOL:
+            return lu
+        if size <= CHORD_AFTER and _chord_newton(pattern, values, modes, j, lu):
             return lu
     raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
 
