@@ -221,8 +221,9 @@ def _derivative_terms(pm, modes: FollowedModes) -> np.ndarray:
 
 
 def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool) -> None:
-    """Mode by mode, one sparse LU of the bordered matrix per Newton step — or none, where the
-    last point's LU still contracts (2 threads were no faster: SuperLU holds the GIL).
+    """Mode by mode, one sparse LU of the bordered matrix per Newton step until a step is
+    within ``CHORD_AFTER`` (chord steps on its LU then finish) — or none, where the last
+    point's LU still contracts (2 threads were no faster: SuperLU holds the GIL).
     ``values``: K', C', M' at x on the pattern."""
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
