@@ -131,8 +131,8 @@ def sensitivity_comparison(repeat: int) -> None:
           f"{max_error(rm, truth):.2e}")
 
 
-def large_frame(repeat: int, quick: bool, draws: int = 5) -> None:
-    storeys = 8 if quick else 30
+def large_frame(repeat: int, quick: bool, draws: int = 5, storeys: int | None = None) -> None:
+    storeys = storeys or (8 if quick else 30)  # 474 DOFs each: 30 → 14,220, 22 → 10,428
     doc = generate.plane_frame(10, storeys, divisions=8,
                                damping={"type": "element-proportional", "factor": 2e-4})
     members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
@@ -269,6 +269,9 @@ def main() -> None:
                         help="noisy estimates of the large frame, each from cold (default 5; "
                              "2 with --quick)")
     parser.add_argument("--frame-only", action="store_true", help="only the large frame")
+    parser.add_argument("--storeys", type=int, default=None, metavar="N",
+                        help="the large frame's storeys, 474 DOFs each (default 30: 14,220 DOFs; "
+                             "8 with --quick; 22: 10,428)")
     args = parser.parse_args()
     repeat = 5 if args.quick else 50
     if not args.frame_only:
@@ -276,7 +279,7 @@ def main() -> None:
         service_path(40 if args.quick else 200)
         sensitivity_comparison(repeat)
     draws = args.frame_draws or (2 if args.quick else 5)
-    large_frame(max(3, repeat // 5), args.quick, draws)
+    large_frame(max(3, repeat // 5), args.quick, draws, args.storeys)
 
 
 if __name__ == "__main__":

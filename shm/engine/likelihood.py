@@ -44,6 +44,13 @@ POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most 
 MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
+# geodesic acceleration (Transtrum & Sethna) corrects each step from this model evaluation on
+# — where a cold start enters a curved valley (from the 6th, the 10,428-DOF frame's draws still
+# crawled for 42–54 evaluations; from the 1st, every draw took 3 more) — from one evaluation
+# without derivatives at GEODESIC_PROBE of the step, taken when 2‖a‖ ≤ GEODESIC_RATIO·‖v‖
+GEODESIC_FROM = 4
+GEODESIC_PROBE = 0.1
+GEODESIC_RATIO = 0.75
 # model evaluations a refinement may take: the 14,220-DOF frame's slow draws on its translations
 # converge in 41–87 (a limit of 40 stopped 2 of 5 draws short, their α up to 4.4σ off); about 1
 # in 20 of its draws does not converge in 100 (a curved valley of α: see README)
@@ -304,10 +311,14 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
             converged, message = True, f"the next step lowers T by {full:.2g} ≤ {tol:g}"
             break
         size = np.maximum(1.0, np.abs(space.x(z)))
-        boxed, step, predicted = _bounded_step(normal, null, radius * size, gauss_newton)
+        boxed, step, predicted, damping = _bounded_step(normal, null, radius * size,
+                                                        gauss_newton)
         if warm and boxed and evaluations == 1:
             message = "the warm start's first step leaves the trust region"
             break
+        if GEODESIC_FROM <= evaluations < max_evaluations - 1:
+            step = _accelerated(lik, space, z, r, normal, step, damping)
+            evaluations += 1  # the probe
         moved = float(np.max(np.abs(null @ step) / size, initial=0.0))  # the step, in radii
         saved = lik.modes.copy()
         evaluations += 1
@@ -364,19 +375,43 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
                       alone * space.inverse_std**2 > 1.0, lik.modes)
 
 
+def _accelerated(lik: Likelihood, space: _Space, z: np.ndarray, r: np.ndarray,
+                 normal: _Normal, step: np.ndarray, damping: float) -> np.ndarray:
+    """``step`` (the velocity v) corrected by geodesic acceleration (Transtrum and Sethna,
+    2012): the residual's second derivative along v, r'' ≈ (2/h)·((r(z + h·v) − r)/h − J·v)
+    from one evaluation without derivatives at h = GEODESIC_PROBE, gives a = −(JᵀJ + the
+    step's damping)⁻¹Jᵀr''; v + a/2 where the valley bends gently enough, 2‖a‖ ≤
+    GEODESIC_RATIO·‖v‖ (in the coefficients), else v. The model's modes are left as they were."""
+    saved = lik.modes.copy()
+    h = GEODESIC_PROBE
+    try:
+        probe, _ = lik.evaluate(space.x(z + h * step), jacobian=False)
+    except np.linalg.LinAlgError:
+        return step
+    finally:
+        lik.modes = saved
+    a = normal.damped(2.0 / h * ((probe - r) / h - normal.J @ step), damping)
+    null = space.null
+    if 2 * np.linalg.norm(null @ a) <= GEODESIC_RATIO * np.linalg.norm(null @ step):
+        return step + 0.5 * a
+    return step
+
+
 def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray,
-                  gauss_newton: tuple[np.ndarray, float]) -> tuple[bool, np.ndarray, float]:
-    """(boxed, step, its predicted decrease): the Gauss–Newton step (``normal.step(0)``, given)
-    or, when it moves a coefficient (``null`` maps the step to them) by more than ``limit``, the
-    step at the least damping at which none moves farther (the trust region's edge, by
-    geometric bisection: the steps are cheap once ``normal`` is diagonalized). A non-finite
-    step is returned as it is (its trial fails and shrinks the region)."""
+                  gauss_newton: tuple[np.ndarray, float]
+                  ) -> tuple[bool, np.ndarray, float, float]:
+    """(boxed, step, its predicted decrease, its damping): the Gauss–Newton step
+    (``normal.step(0)``, given) or, when it moves a coefficient (``null`` maps the step to
+    them) by more than ``limit``, the step at the least damping at which none moves farther
+    (the trust region's edge, by geometric bisection: the steps are cheap once ``normal`` is
+    diagonalized). A non-finite step is returned as it is (its trial fails and shrinks the
+    region)."""
     def fits(step: np.ndarray) -> bool:
         return not np.any(np.abs(null @ step) > limit)
 
     step, predicted = gauss_newton
     if fits(step):
-        return False, step, predicted
+        return False, step, predicted, 0.0
     lo = hi = 1e-9
     for _ in range(40):  # bracket: 10× per try, until the step fits
         hi *= 10.0
@@ -392,7 +427,7 @@ def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray,
             hi, step, predicted = mid, trial, pred
         else:
             lo = mid
-    return True, step, predicted
+    return True, step, predicted, hi
 
 
 def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
@@ -453,6 +488,15 @@ class _Normal:
         step = (self.v @ y) / self.scale
         predicted = float(-np.sum(y * (2 * self.g + self.s2 * y)))
         return step, predicted
+
+    def damped(self, second: np.ndarray, damping: float) -> np.ndarray:
+        """−(JᵀJ + JₚᵀJₚ + λ·σ²_max‖S·‖²)⁻¹Jᵀ·``second`` (a data residual's second directional
+        derivative; the prior's is 0): the geodesic acceleration at the damping λ of
+        :meth:`step`."""
+        s2 = np.where(self.moves, self.s2, np.inf)
+        top = self.s2.max() if len(self.s2) else 0.0
+        g = self.v.T @ ((self.J.T @ second) / self.scale)
+        return (self.v @ (-g / (s2 + damping * top))) / self.scale
 
     def inverse(self) -> np.ndarray:
         """(JᵀJ + JₚᵀJₚ)⁺, the covariance of a whitened least-squares fit."""
