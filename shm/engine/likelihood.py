@@ -205,7 +205,10 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     on every coefficient, from ``MAX_STEP``, doubled (to ``MAX_RADIUS``) while the model follows
     its steps, cut to a fraction of the step when it does not (Moré's rule; Nielsen's damping
     update, which lowers the damping at most 3× a step, took 27 evaluations from the baseline
-    on the 3,792-DOF frame where this takes 7). Stopped when the next Gauss–Newton step would
+    on the 3,792-DOF frame where this takes 7); from the ``GEODESIC_FROM``-th evaluation on,
+    each step is corrected by geodesic acceleration (:func:`_accelerated`: a curved valley of
+    α on the large frame's translations, where 1 draw in 20 crawled to 100 evaluations, is then
+    followed in 12–14). Stopped when the next Gauss–Newton step would
     lower T by less than
     ``tol`` (in χ² units: within √(2·tol) σ of the minimum; that step is then taken without a
     model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
