@@ -61,37 +61,37 @@ class BorderedPattern:
         owners = [(p.row // max(fam.n, 1), p.row % max(fam.n, 1))  # (row's DOF, parameter)
                   for p, fam in zip(parts, families, strict=True)]
         keys = np.unique(np.concatenate(
-            [self.place[b.col] * n + self.place[b.row] for b in bases]
-            + [self.place[p.col] * n + self.place[d] for p, (d, _) in zip(parts, owners,
-                                                                            strict=True)]))
-        nnz = len(keys)
+            [self._key(b.row, b.col) for b in bases]
+            + [self._key(d, p.col) for p, (d, _) in zip(parts, owners, strict=True)]))
         self.rows = (keys % n).astype(np.int32)  # the pattern by columns, rows sorted
         self.indptr = np.searchsorted(keys // n, np.arange(n + 1)).astype(np.int32)
-
-        def at(r: np.ndarray, c: np.ndarray) -> np.ndarray:  # DOF pairs → place in the pattern
-            return np.searchsorted(keys, self.place[c] * n + self.place[r])
-
-        self.base = [np.bincount(at(b.row, b.col), b.data, minlength=nnz) for b in bases]
+        nnz = len(keys)
+        self.base = [np.bincount(np.searchsorted(keys, self._key(b.row, b.col)), b.data,
+                                 minlength=nnz) for b in bases]
         # per family its parameters' submatrices, as the columns of one (nnz, n_f) matrix
-        self.spread = [sp.csr_array((p.data, (at(d, p.col), g)), shape=(nnz, fam.n))
+        self.spread = [sp.csr_array((p.data, (np.searchsorted(keys, self._key(d, p.col)), g)),
+                                    shape=(nnz, fam.n))
                        for p, (d, g), fam in zip(parts, owners, families, strict=True)]
         self.slots = [(FAMILIES.index(f), model.family(f).names.index(name))
                       for f, name in entries]
-        # B by columns: each of the pattern's with the border row's entry after it, then the
-        # border column (every row but the corner, which is zero)
-        counts = np.diff(self.indptr)
-        self.q_at = np.arange(nnz) + np.repeat(np.arange(n), counts)
-        self.v_at = self.indptr[1:] + np.arange(n)
-        self.b_indptr = np.append(self.indptr + np.arange(n + 1), nnz + 2 * n).astype(np.int32)
-        self.b_rows = np.empty(nnz + 2 * n, np.int32)
-        self.b_rows[self.q_at], self.b_rows[self.v_at] = self.rows, n
-        self.b_rows[nnz + n:] = np.arange(n)
-        # the solved entries' submatrices stacked, rows (entry, place): Xₖφ in B's order
-        solved = np.asarray(solved, int)
-        self.power = np.asarray(power, int)[solved]
+        self.q_at, self.v_at, self.b_indptr, self.b_rows = _bordered_layout(self.rows,
+                                                                            self.indptr)
+        self.power = np.asarray(power, int)[np.asarray(solved, int)]
+        self.targets, self.terms = self._derivative_rows(parts, owners, families, solved)
+        self.target_power = self.power[self.targets // (n + 1)]
+
+    def _key(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        """DOF pairs' keys in the pattern's column-major order of places."""
+        return self.place[col] * self.n + self.place[row]
+
+    def _derivative_rows(self, parts, owners, families, solved) -> tuple[np.ndarray, sp.csr_array]:
+        """The solved entries' submatrices stacked by rows (entry, place) of an (entries, n + 1)
+        C array — Xₖφ in B's order — kept only at the rows they reach (each submatrix is
+        local): (those rows, the matrix from DOFs to them)."""
+        n = self.n
         rows, cols, data = [], [], []
         for f, (p, (d, g), fam) in enumerate(zip(parts, owners, families, strict=True)):
-            which = np.full(fam.n + 1, -1)
+            which = np.full(fam.n + 1, -1)  # parameter → its place among the solved entries
             for s, k in enumerate(solved):
                 if self.slots[k][0] == f:
                     which[self.slots[k][1]] = s
@@ -99,11 +99,9 @@ class BorderedPattern:
             rows.append(which[g][mine] * (n + 1) + self.place[d[mine]])
             cols.append(p.col[mine])
             data.append(p.data[mine])
-        # only the rows Xₖφ can be nonzero at: each entry's submatrix is local
-        self.targets, rows = np.unique(np.concatenate(rows), return_inverse=True)
-        self.terms = sp.csr_array((np.concatenate(data), (rows, np.concatenate(cols))),
-                                  shape=(len(self.targets), n))
-        self.target_power = self.power[self.targets // (n + 1)]
+        targets, rows = np.unique(np.concatenate(rows), return_inverse=True)
+        return targets, sp.csr_array((np.concatenate(data), (rows, np.concatenate(cols))),
+                                     shape=(len(targets), n))
 
     def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """K', C', M' at ``x`` on the pattern (Eqs. 7–9: baseline + Σ coefficient·submatrix)."""
@@ -163,6 +161,21 @@ class BorderedLU:
         for k in range(0, b.shape[1], SOLVE_COLUMNS):
             out[:, k:k + SOLVE_COLUMNS] = self.lu.solve(b[:, k:k + SOLVE_COLUMNS])[take]
         return out
+
+
+def _bordered_layout(rows: np.ndarray, indptr: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """B's compressed columns on a pattern (``rows``, ``indptr``, n × n): each of the pattern's
+    columns with the border row's entry after it, then the border column (every row but the
+    corner, which is zero). (where Q's values go, where v's go, B's indptr, B's rows)."""
+    n, nnz = len(indptr) - 1, len(rows)
+    q_at = np.arange(nnz) + np.repeat(np.arange(n), np.diff(indptr))
+    v_at = indptr[1:] + np.arange(n)
+    b_indptr = np.append(indptr + np.arange(n + 1), nnz + 2 * n).astype(np.int32)
+    b_rows = np.empty(nnz + 2 * n, np.int32)
+    b_rows[q_at], b_rows[v_at] = rows, n
+    b_rows[nnz + n:] = np.arange(n)
+    return q_at, v_at, b_indptr, b_rows
 
 
 def _nonzero(A: sp.sparray) -> sp.coo_array:
