@@ -17,9 +17,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
-from shm.engine.model import Model
+from shm.engine.model import FAMILIES, Model
 
-FAMILIES = ("stiffness", "damping", "mass")
 SOLVE_COLUMNS = 16  # right-hand sides per triangular solve: a block stays in cache (the
 # 14,220-DOF frame's 105 derivative solves per mode: 64 ms where all at once took 131 ms)
 
@@ -179,7 +178,7 @@ def _bordered_layout(rows: np.ndarray, indptr: np.ndarray
 
 
 def _nonzero(A: sp.sparray) -> sp.coo_array:
-    """``A``'s stored entries that are not zero, as COO."""
-    coo = sp.coo_array(A)
-    keep = coo.data != 0
-    return sp.coo_array((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=coo.shape)
+    """``A``'s stored entries that are not zero, as COO (a copy: ``A`` is the model's)."""
+    coo = sp.coo_array(A, copy=True)
+    coo.eliminate_zeros()
+    return coo

@@ -29,8 +29,9 @@ NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about
 CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ
 # after a Newton step at most this large (relative), chord steps on its LU finish the follow:
 # no second LU; the derivatives then come from an LU up to that far from the converged point
-# (the 14,220-DOF frame: answers within 3e-5 σ and std within 2e-6 of a second LU's, its cold
-# estimates on translations a median 3.9 s where 4.3 s; the beam made sparse: 1e-4 σ, 2e-4)
+# (one noisy draw of the 14,220-DOF frame on translations: answers within 3e-5 σ and std within
+# 2e-6 of a second LU's; 30 draws: a median 3.9 s where 4.3 s; 3 noisy draws of the beam made
+# sparse: 1e-4 σ, 2e-4)
 CHORD_AFTER = 1e-3
 PARAMETERIZED_CACHE = 8  # parameterizations kept per model (see :func:`parameterized`)
 PARAMETERIZED_BYTES = 64 << 20  # … each with a dense stack of at most this size

@@ -485,21 +485,23 @@ class _Normal:
     def step(self, damping: float) -> tuple[np.ndarray, float]:
         """argmin ‖r + Jδ‖² + ‖rₚ + Jₚδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and
         the decrease it predicts."""
-        s2 = np.where(self.moves, self.s2, np.inf)
-        top = self.s2.max() if len(self.s2) else 0.0
-        y = -self.g / (s2 + damping * top)
-        step = (self.v @ y) / self.scale
+        y = self._rotated(self.g, damping)
         predicted = float(-np.sum(y * (2 * self.g + self.s2 * y)))
-        return step, predicted
+        return (self.v @ y) / self.scale, predicted
 
     def damped(self, second: np.ndarray, damping: float) -> np.ndarray:
         """−(JᵀJ + JₚᵀJₚ + λ·σ²_max‖S·‖²)⁻¹Jᵀ·``second`` (a data residual's second directional
         derivative; the prior's is 0): the geodesic acceleration at the damping λ of
         :meth:`step`."""
+        g = self.v.T @ ((self.J.T @ second) / self.scale)
+        return (self.v @ self._rotated(g, damping)) / self.scale
+
+    def _rotated(self, g: np.ndarray, damping: float) -> np.ndarray:
+        """−g/(s² + λ·s²_max) in the scaled Gram matrix's eigenbasis, the directions a step may
+        not move along left out."""
         s2 = np.where(self.moves, self.s2, np.inf)
         top = self.s2.max() if len(self.s2) else 0.0
-        g = self.v.T @ ((self.J.T @ second) / self.scale)
-        return (self.v @ (-g / (s2 + damping * top))) / self.scale
+        return -g / (s2 + damping * top)
 
     def inverse(self) -> np.ndarray:
         """(JᵀJ + JₚᵀJₚ)⁺, the covariance of a whitened least-squares fit."""
