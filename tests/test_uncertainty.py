@@ -209,6 +209,9 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     assert np.all(np.abs(sparse.covariance() - dense.covariance())
                   <= (1e-5 if exact else 2e-3) * np.outer(sd, sd))
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
+    if not exact:  # the chord steps did finish some follows: the answer moved off the exact one
+        monkeypatch.setattr(following, "CHORD_AFTER", 0.0)
+        assert not np.array_equal(update(base, est).x, sparse.x)
 
 
 @pytest.mark.parametrize("chunk", [None, 1], ids=["every mode at once", "mode by mode"])
