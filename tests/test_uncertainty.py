@@ -164,11 +164,16 @@ def test_chi2_refuses_a_model_that_lacks_the_physics(beam):
 
 def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
     """The 'cmcm' estimator's std (first-order propagation through the cross equations)
-    matches its Monte-Carlo scatter; the default maximum likelihood is more precise."""
+    matches its Monte-Carlo scatter, and its cross-equation χ² is in χ²(ν) units (its mean over
+    the draws is ν, within 3 Monte-Carlo std); the default maximum likelihood is more precise."""
     model, base, modes, alpha = beam
     estimates = draws(model, modes, list(model.dofs), LEVELS, 60, seed=12)
     cm = [update(base, e, estimator="cmcm") for e in estimates[:60]]
     ml = [update(base, e) for e in estimates[:20]]
+    chi2, nu = np.array([r.chi2 for r in cm]), np.mean([r.chi2_dof for r in cm])
+    print(f"cmcm χ²: mean {chi2.mean():.3g} (sd {chi2.std(ddof=1):.3g}) for ν {nu:.3g}")
+    assert abs(chi2.mean() - nu) <= 3 * np.sqrt(2 * nu / len(cm))
+    assert all(r.success and "the CMCM cross equations fit within" in r.message for r in cm)
     for e in ("e2", "e4", "e6"):
         scatter = np.std([r.alpha[e] for r in cm], ddof=1)
         stated = np.mean([r.std["alpha"][e] for r in cm])
@@ -478,3 +483,24 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges()
     crawl = refine(model, meas, noise, entries, np.zeros(p), np.zeros((0, p)), np.zeros(0),
                    max_evaluations=20, prior_std={})
     assert not crawl.converged, crawl.message
+
+
+def test_a_cmcm_answer_without_stiffness_or_mass_is_named_as_a_problem(beam):
+    """A CMCM answer taking an element's stiffness or mass to zero or below (α or β ≤ −1: the
+    cross equations can fit it within their noise when an expansion amplifies that noise, as
+    on a 10,428-DOF frame's 4 modes at its translations) is a problem naming the coefficients;
+    damping coefficients γ have no such floor."""
+    from shm.engine.cmcm import Parameters
+    from shm.engine.update import _unphysical
+
+    model, *_ = beam
+    params = Parameters.of(model, ("stiffness", "damping"))
+    x = np.zeros(len(params.labels))
+    assert _unphysical(params, x) == []
+    x[params.labels.index("e3.gamma")] = -5.0
+    assert _unphysical(params, x) == []
+    for e, v in (("e2", -1.0), ("e5", -4052.0), ("e7", -2.5), ("e9", -1.5)):
+        x[params.labels.index(f"{e}.alpha")] = v
+    (problem,) = _unphysical(params, x)
+    assert problem == ("the CMCM answer leaves the physical range (e2.alpha = -1, "
+                       "e5.alpha = -4.05e+03, e7.alpha = -2.5 and 1 more: no stiffness or mass)")

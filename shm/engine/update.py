@@ -322,7 +322,7 @@ def update(model: Model | Baseline,
         std=params.split(sd), x=step.x,
         labels=labels, solve=sol.solve, success=not step.problems,
         message="; ".join([*step.problems, *notes] if step.problems else
-                          [_fits(step.chi2, step.dof, step.p, noise), *notes]),
+                          [_fits(step.chi2, step.dof, step.p, noise, ref), *notes]),
         estimator="ml" if ref is not None else "cmcm", fit_ok=step.fit_ok,
         problems=tuple(step.problems), expansion=sol.expansion, iterations=sol.iterations,
         n_equations=sol.n_equations, chi2=step.chi2, chi2_dof=step.dof, p_value=step.p,
@@ -415,9 +415,10 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
     if not fit_ok:
         limit = (f"χ²/ν above {ASSUMED_NOISE_LIMIT:g}, the limit for assumed noise" if assumed
                  else f"p = {p:.2g} < {significance:g}")
-        problems.append(f"the updated model does not fit the measured modes within their "
-                        f"{_noise_words(noise)}: misfit χ² = {chi2:.4g} for {dof:.4g} degrees "
-                        f"of freedom ({limit})")
+        problems.append(f"{_fitted(ref, False)} within their {_noise_words(noise)}: misfit "
+                        f"χ² = {chi2:.4g} for {dof:.4g} degrees of freedom ({limit})")
+    if ref is None:
+        problems.extend(_unphysical(params, x))
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
 
 
@@ -444,21 +445,44 @@ def _noise_words(noise: Noise) -> str:
     return "noise (" + ", ".join(f"{k} {v}" for k, v in sorted(noise.source.items())) + ")"
 
 
-def _fits(chi2: float, dof: float, p: float, noise: Noise) -> str:
+def _fitted(ref: Refinement | None, fits: bool) -> str:
+    """What the χ² test found: whether the refined model fits the measured modes, or (no
+    refinement) whether the CMCM cross equations (Eq. 20) fit what their noise makes of them."""
+    if ref is not None:
+        return f"the updated model {'fits' if fits else 'does not fit'} the measured modes"
+    return f"the CMCM cross equations {'fit' if fits else 'do not fit'}"
+
+
+def _unphysical(params: Parameters, x: np.ndarray) -> list[str]:
+    """A problem when the CMCM answer takes an element's stiffness or mass to zero or below
+    (α or β ≤ −1: no model; the cross equations can fit that within their noise when the
+    expansion amplifies it, e.g. a large frame's 4 modes on its translations)."""
+    out = [f"{lab} = {v:.3g}" for lab, v in zip(params.labels, x, strict=True)
+           if lab.endswith((".alpha", ".beta")) and v <= -1.0]
+    if not out:
+        return []
+    shown = ", ".join(out[:3]) + (f" and {len(out) - 3} more" if len(out) > 3 else "")
+    return [f"the CMCM answer leaves the physical range ({shown}: no stiffness or mass)"]
+
+
+def _fits(chi2: float, dof: float, p: float, noise: Noise, ref: Refinement | None) -> str:
     words = _noise_words(noise)
     if "assumed" in words:
         return (f"fit χ² = {chi2:.4g} for {dof:.4g} degrees of freedom under {words}: state the "
                 "estimate's std_frequency_hz, std_damping_ratio and std_shape for a test of the "
                 "fit")
-    return (f"fits the measured modes within their {words} (χ² = {chi2:.4g} for {dof:.4g} "
+    return (f"{_fitted(ref, True)} within their {words} (χ² = {chi2:.4g} for {dof:.4g} "
             f"degrees of freedom, p = {p:.2g})")
 
 
 def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,
                      A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
     """The CMCM answer with its first-order covariance J⁺NNᵀJ⁺ᵀ and the cross-equation
-    misfit against what the noise explains (:mod:`shm.engine.propagate`). With fixed expanded
-    shapes the final least-squares solve's own SVD gives J⁺ and the residual's projector."""
+    misfit against what the noise explains (:mod:`shm.engine.propagate`): (x, covariance,
+    χ², ν, p), χ² = T/c in the units where Satterthwaite's χ²(ν) approximates it (c =
+    Var T/(2 E T), ν = 2 (E T)²/Var T: its mean is ν, like the refinement's χ²; the raw T's
+    scale is the cross equations'), p from T's three cumulants. With fixed expanded shapes the
+    final least-squares solve's own SVD gives J⁺ and the residual's projector."""
     if sol.expansion == "dynamic":  # the expansion moves with x: the joint problem's Jacobian
         mdl = sol.baseline.model
         split = params.split(sol.x)
@@ -469,7 +493,8 @@ def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: 
         r, J = problem.real_residual(sol.x)
         null = sl.null_space(A) if len(A) else np.eye(len(sol.x))
         mis = statistics(r, J @ null, N, noise.dof)
-        return sol.x, null @ mis.covariance @ null.T, mis.T, mis.dof, mis.p_value
+        return (sol.x, null @ mis.covariance @ null.T, _in_chi2_units(mis.T, mis.mean, mis.dof),
+                mis.dof, mis.p_value)
     S = fixed_shape_noise_covariance(sol.baseline.left_products(params, sol.x), sol.weights,
                                      meas, noise, sol.shapes, sol.transform)
     J, f = sol.system
@@ -480,4 +505,10 @@ def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: 
     mean, var = top * k1, top**2 * k2
     T = float(r @ r)
     dof = 2 * mean**2 / var if var > 0 else float("inf")
-    return sol.x, P @ S @ P.T, T, dof, tail_probability(T, cumulants, noise.dof)
+    return (sol.x, P @ S @ P.T, _in_chi2_units(T, mean, dof), dof,
+            tail_probability(T, cumulants, noise.dof))
+
+
+def _in_chi2_units(T: float, mean: float, dof: float) -> float:
+    """T·ν/E[T]: a misfit whose noise mean is E[T] in the units of χ²(ν)."""
+    return T * dof / mean if mean > 0 and np.isfinite(dof) else T
