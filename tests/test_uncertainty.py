@@ -504,3 +504,49 @@ def test_a_cmcm_answer_without_stiffness_or_mass_is_named_as_a_problem(beam):
     (problem,) = _unphysical(params, x)
     assert problem == ("the CMCM answer leaves the physical range (e2.alpha = -1, "
                        "e5.alpha = -4.05e+03, e7.alpha = -2.5 and 1 more: no stiffness or mass)")
+
+
+def test_a_large_models_modes_start_from_the_baselines_and_are_kept_at_the_baseline(
+        beam, monkeypatch):
+    """Above DENSE_LIMIT a cold start seeks the model's modes first in the baseline's modes
+    (Rayleigh–Ritz, then Newton): the same residual and Jacobian as from a whole-model
+    eigen-solve (both scale-free: each shape's scale is a nuisance). At the baseline they are
+    kept with the parameterization: the next start there returns them without a follow, as a
+    copy (a refinement moving its modes leaves the kept ones as they were)."""
+    from shm.engine import following, likelihood
+    from shm.engine.cmcm import Parameters
+    from shm.engine.likelihood import Likelihood
+    from shm.engine.measurement import Measurement
+
+    for module in (following, likelihood):
+        monkeypatch.setattr(module, "DENSE_LIMIT", 10)  # the beam's 30 DOFs: sparse
+    model, base, modes, _ = beam
+    (est,) = draws(model, modes, UY, LEVELS, 1, seed=8)
+    meas = Measurement.from_estimate(model, est)
+    entries = Parameters.of(model, ("stiffness", "damping")).entries
+    x = np.zeros(len(entries))
+    ritz = []
+    monkeypatch.setattr(following, "_ritz_modes",
+                        lambda *a, f=following._ritz_modes: ritz.append(f(*a)) or ritz[-1])
+    fits = []
+    for basis in (None, base.test_vectors):
+        pm = following.ParameterizedModel(model, entries, meas.dof_index)
+        fits.append(Likelihood(pm, meas, meas.noise,
+                               following.start_modes(pm, meas, x, basis=basis)).evaluate(x))
+    (r0, J0), (r1, J1) = fits
+    assert len(ritz) == 1 and base.test_vectors.shape[1] == len(ritz[0])  # the basis's way
+    assert np.max(np.abs(r1 - r0)) <= 1e-8 * np.max(np.abs(r0))
+    assert np.max(np.abs(J1 - J0)) <= 1e-7 * np.max(np.abs(J0))
+
+    calls = []
+    monkeypatch.setattr(following, "follow", lambda *a, **k: calls.append(a))
+    kept = following.start_modes(pm, meas, x, basis=base.test_vectors)
+    assert not calls  # no follow: the kept modes
+    (stored,) = pm.at_baseline.values()
+    assert kept is not stored and np.array_equal(kept.phi, stored.phi)
+    assert kept.dphi is stored.dphi  # (never written in place: each follow makes its own)
+    kept.phi[:] = 0.0
+    kept.lam[:] = 0.0
+    assert np.any(stored.phi) and np.all(stored.lam)
+    following.start_modes(pm, meas, x + 1e-3, basis=base.test_vectors)
+    assert len(calls) == 1  # elsewhere than at the baseline: followed

@@ -20,7 +20,7 @@ import numpy as np
 from shm.engine.basis import real_times
 from shm.engine.bordered import BorderedLU, BorderedPattern
 from shm.engine.measurement import Measurement
-from shm.engine.modal import DENSE_LIMIT, complex_modes, mac, pair_modes
+from shm.engine.modal import DENSE_LIMIT, Modes, complex_modes, mac, pair_modes
 from shm.engine.model import Model, remembered
 
 POWER = {"stiffness": 0, "damping": 1, "mass": 2}
@@ -58,6 +58,9 @@ class ParameterizedModel:
         self.twins = {} if self.dense else proportional_twins(model, entries)
         self.pattern = None if self.dense else BorderedPattern(model, entries,
                                                                self.independent(), self.power)
+        # the modes followed at the baseline (x = 0), with their derivatives: where every cold
+        # start of an estimate stream begins ({(eigen-solve, paired modes): modes}, one kept)
+        self.at_baseline: dict[tuple, FollowedModes] = {}
 
     def independent(self) -> np.ndarray:
         """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
@@ -87,7 +90,8 @@ def parameterized(model: Model, entries: tuple[tuple[str, str], ...],
                   rows: np.ndarray | None = None) -> ParameterizedModel:
     """The :class:`ParameterizedModel` of ``model`` over ``entries`` (derivatives kept at
     ``rows``), built once and kept in ``model.memo`` (read-only: its stacks, twins and fill
-    order; an estimate stream updates the same entries every time) — unless its dense stack,
+    order, and the modes it followed at the baseline; an estimate stream updates the same
+    entries every time) — unless its dense stack,
     a copy of the families' own, exceeds ``PARAMETERIZED_BYTES``."""
     key = (tuple(entries), None if rows is None else np.asarray(rows).tobytes(),
            model.ndof <= DENSE_LIMIT)  # (a test may lower the dense limit)
@@ -328,12 +332,17 @@ def resembles(lam: np.ndarray, phi: np.ndarray, lam_ref: np.ndarray, phi_ref: np
 
 
 def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
-                shapes: np.ndarray | None = None) -> FollowedModes:
+                shapes: np.ndarray | None = None, basis: np.ndarray | None = None
+                ) -> FollowedModes:
     """The model's modes at ``x`` nearest the measured ones, with their derivatives there.
 
     From ``shapes`` (the measured shapes expanded to every DOF, e.g. by the CMCM update) and the
     measured eigenvalues when Newton takes each to a mode that still resembles it; otherwise
-    from an eigen-solve, paired by MAC and frequency.
+    from an eigen-solve, paired by MAC and frequency — on a large model first in ``basis``
+    (real vectors, e.g. the baseline's modes: Rayleigh–Ritz, a small dense eigen-solve, exact
+    at a baseline of proportional damping; Newton then finishes), else on the whole model. At
+    the baseline (x = 0) the followed modes and their derivatives are kept in ``pm``: the next
+    cold start there only pairs them (the 10,428-DOF frame: 0.25 s saved of each update).
     """
     if shapes is not None:
         modes = FollowedModes.starting(measured.eigenvalues, shapes)
@@ -346,13 +355,40 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
     model = pm.model
     K, C, M = pm.matrices(x)
     n = min(model.ndof, max(2 * measured.n + 10, 20))
-    found = complex_modes(K, C, M, model.dofs, n, refine=False)
+    solves = [lambda: complex_modes(K, C, M, model.dofs, n, refine=False)]
+    if basis is not None and not pm.dense and basis.shape[1] >= 2 * measured.n:
+        solves.insert(0, lambda: _ritz_modes(K, C, M, basis, model.dofs))
     dofs = [model.dofs[i] for i in measured.dof_index]
-    pairing = pair_modes(measured.eigenvalues, measured.shapes, found, dofs, mac_min=0.0,
-                         max_frequency_error=np.inf)
-    if len(pairing.measured) < measured.n:
-        raise np.linalg.LinAlgError("not every measured mode pairs with a mode of the model")
-    pick = np.asarray(pairing.analytical)[np.argsort(pairing.measured)]
-    modes = FollowedModes.starting(found.eigenvalues[pick], found.shapes[:, pick])
-    follow(pm, x, modes)
-    return modes
+    for k, solve in enumerate(solves):
+        last = k == len(solves) - 1
+        found = solve()
+        pairing = pair_modes(measured.eigenvalues, measured.shapes, found, dofs, mac_min=0.0,
+                             max_frequency_error=np.inf)
+        if len(pairing.measured) < measured.n:
+            if last:
+                raise np.linalg.LinAlgError("not every measured mode pairs with a mode of the "
+                                            "model")
+            continue
+        pick = np.asarray(pairing.analytical)[np.argsort(pairing.measured)]
+        key = (k, tuple(pick.tolist())) if not np.any(x) else None  # at the baseline
+        if key in pm.at_baseline:
+            return pm.at_baseline[key].copy()
+        modes = FollowedModes.starting(found.eigenvalues[pick], found.shapes[:, pick])
+        try:
+            follow(pm, x, modes)
+        except np.linalg.LinAlgError:
+            if last:
+                raise
+            continue
+        if key is not None:
+            pm.at_baseline = {key: modes.copy()}
+        return modes
+    raise AssertionError("unreachable")  # the last solve returns or raises
+
+
+def _ritz_modes(K, C, M, basis: np.ndarray, dofs) -> Modes:
+    """The damped modes of K, C, M in the span of ``basis`` (Rayleigh–Ritz: a dense
+    eigen-solve of its size), lifted to every DOF."""
+    reduced = [basis.T @ np.asarray(A @ basis) for A in (K, C, M)]
+    found = complex_modes(*reduced, refine=False)
+    return Modes(found.eigenvalues, basis @ found.shapes, tuple(dofs), found.residuals)

@@ -193,7 +193,8 @@ def refine(model: Model, measured: Measurement, noise: Noise,
            entries: tuple[tuple[str, str], ...], x0: np.ndarray, A: np.ndarray, b: np.ndarray,
            shapes: np.ndarray | None = None, max_evaluations: int = MAX_EVALUATIONS,
            tol: float = 0.1, prior_std: Mapping[str, float] = PRIOR_STD,
-           warm: bool = False, resume: FollowedModes | None = None) -> Refinement:
+           warm: bool = False, resume: FollowedModes | None = None,
+           basis: np.ndarray | None = None) -> Refinement:
     """The coefficients that best explain the measured modes, from ``x0`` (the CMCM answer),
     with ``A x = b`` exact: the likelihood's maximum under the weak prior x ~ N(0, τ²) of
     ``prior_std`` (τ per family; ∞ for none), which only the directions the data leave
@@ -231,6 +232,9 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     near ``x0``, to start from instead of ``shapes`` when they are still the measured ones
     (eigenvalues within 5 %, MAC ≥ ``SAME_MODE_MAC`` at the measured DOFs): no start-up solve,
     and their derivatives carried (Broyden's rule) when derived within ``CHORD`` of ``x0``.
+
+    ``basis``: real vectors (the baseline's modes) in which a large model's modes are first
+    sought when ``shapes`` do not start them (see :func:`~shm.engine.following.start_modes`).
     """
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
@@ -243,7 +247,7 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     if np.any(space.x(z) <= floor):  # no element's stiffness or mass: no model to start at
         raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
     resumed = resume is not None and _resumable(resume, pm, measured)
-    modes = resume.copy() if resumed else start_modes(pm, measured, space.x(z), shapes)
+    modes = resume.copy() if resumed else start_modes(pm, measured, space.x(z), shapes, basis)
     lik = Likelihood(pm, measured, noise, modes)
     return _result(_minimize(lik, z, space, max_evaluations, warm, CHORD if resumed else 0.0),
                    lik, space)

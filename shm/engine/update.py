@@ -384,7 +384,8 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                                sol.shapes if k == 0 else None,
                                max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS,
                                prior_std=prior, warm=from_start,
-                               resume=resume if from_start else None)
+                               resume=resume if from_start else None,
+                               basis=baseline.test_vectors)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue
