@@ -262,6 +262,59 @@ def service_path(n: int) -> None:
               "Jacobians on average")
 
 
+def mid_frames(repeat: int) -> None:
+    """Plane frames of 48–666 DOFs, 4 noisy modes at the translations of three column lines
+    (stated noise), one group per few members × (α, γ): a cold update's median time, by
+    default and — up to 300 DOFs — with every mode followed by the dense batched solves
+    (what the default was up to 1,500 DOFs: 58 s at 666)."""
+    import shm.engine.following as following
+    import shm.engine.likelihood as likelihood
+
+    print("== plane frames on their translations (4 noisy modes, each update from cold): "
+          "the default against the dense follow")
+    for bays, storeys, divisions, n_groups in ((2, 2, 2, 8), (3, 3, 2, 12), (4, 3, 3, 16),
+                                                (6, 3, 3, 16), (10, 3, 4, 16)):
+        doc = generate.plane_frame(bays, storeys, divisions=divisions,
+                                   damping={"type": "element-proportional", "factor": 2e-4})
+        members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
+        chunk = -(-len(members) // n_groups)
+        groups = {f"g{k + 1}": [e for m in members[k * chunk:(k + 1) * chunk]
+                                for e in doc["elements"] if e.rsplit("_", 1)[0] == m]
+                  for k in range(n_groups)}
+        groups = {g: v for g, v in groups.items() if v}
+        doc["parameters"] = {"stiffness": groups, "damping": groups, "mass": "none"}
+        model = model_from_dict(doc)
+        rng = np.random.default_rng(3)
+        truth = {"alpha": {g: float(rng.normal(0, 0.02)) for g in groups},
+                 "gamma": {g: float(abs(rng.normal(0, 0.5))) for g in groups}}
+        measured = model_modes(model, 4, **truth)
+        base = prepare(model, n_modes=min(40, model.ndof - 2))
+        xs = sorted({v[0] for v in model.nodes.values()})
+        lines = {xs[0], xs[len(xs) // 2], xs[-1]}
+        dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
+                for d in ("ux", "uy")]
+        f, z, phi = add_noise(measured.frequency_hz, measured.damping_ratio,
+                              measured.shapes[model.dof_indices(dofs)], NOISE, rng)
+        est = stated_estimate(model.name, dofs, f, z, phi, NOISE)
+        update(base, est)  # the parameterization and the baseline's modes, once
+        t, r = median_time(lambda b=base, e=est: update(b, e), repeat)
+        line = (f"  {model.ndof:4d} DOFs, {len(groups)} groups, {len(dofs)} translations: "
+                f"{t * 1e3:.0f} ms, {r.evaluations} evaluations, success {r.success}")
+        if model.ndof <= 300:
+            limit = following.DENSE_LIMIT
+            following.DENSE_LIMIT = likelihood.DENSE_LIMIT = 10**9
+            try:
+                model.memo.clear()
+                update(base, est)
+                t_dense, rd = median_time(lambda b=base, e=est: update(b, e), repeat)
+            finally:
+                following.DENSE_LIMIT = likelihood.DENSE_LIMIT = limit
+                model.memo.clear()
+            line += (f"; dense follow {t_dense * 1e3:.0f} ms ({t_dense / t:.2f}×), "
+                     f"χ² {rd.chi2:.6g} against {r.chi2:.6g}")
+        print(line)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="smaller frame, fewer repeats")
@@ -278,6 +331,7 @@ def main() -> None:
         beam_updates(repeat)
         service_path(40 if args.quick else 200)
         sensitivity_comparison(repeat)
+        mid_frames(3 if args.quick else 5)
     draws = args.frame_draws or (2 if args.quick else 5)
     large_frame(max(3, repeat // 5), args.quick, draws, args.storeys)
 

@@ -95,3 +95,29 @@ def test_model_modes_family_selection(n):
     modes = model_modes(load_model("paper-beam"), n, family="axial")
     assert len(modes) == n and set(modes.families) == {"axial"}
     assert modes.frequency_hz[0] == pytest.approx(1278.06, rel=1e-4)
+
+
+def test_a_few_damped_modes_of_a_mid_size_model_are_the_state_spaces(monkeypatch):
+    """Above STATE_SPACE_LIMIT DOFs a few damped modes come from the lowest real modes,
+    projected and Newton-refined on the sparse matrices, instead of the dense 2n state space
+    (cubic in n: a 666-DOF frame's 20 modes took 18 s that way): the same eigenvalues and
+    shapes, here on a 207-DOF frame with non-proportional damping (a damper, and damping that
+    differs element by element) given as dense matrices."""
+    import shm.engine.modal as modal
+
+    doc = generate.plane_frame(4, 3, divisions=3,
+                               damping={"type": "element-proportional", "factor": 2e-4})
+    free = [n for n in doc["nodes"] if n not in doc["supports"]]
+    doc["dampers"] = {"d": {"nodes": [free[-1]], "dof": "ux", "c": 3e3}}
+    model = model_from_dict(doc)
+    assert model.ndof > modal.STATE_SPACE_LIMIT
+    rng = np.random.default_rng(0)
+    gamma = {n: rng.uniform(0, 2) for n in model.damping.names}
+    K, C, M = model.dense_matrices(None, None, gamma)
+    projected = modal.complex_modes(K, C, M, model.dofs, 8)
+    assert min(mpc(projected.shapes[:, k]) for k in range(8)) < 0.99  # truly complex
+    monkeypatch.setattr(modal, "STATE_SPACE_LIMIT", 10**9)
+    dense = modal.complex_modes(K, C, M, model.dofs, 8)
+    np.testing.assert_allclose(projected.eigenvalues, dense.eigenvalues, rtol=1e-10)
+    assert np.all(np.diag(mac(projected.shapes, dense.shapes)) > 1 - 1e-10)
+    assert projected.residuals.max() <= 1e-10

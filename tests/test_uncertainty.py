@@ -326,16 +326,16 @@ def test_a_warm_start_that_does_not_converge_soon_gives_way_to_the_cold_one(beam
     assert np.max(np.abs(warm.x - cold.x) / np.sqrt(np.diag(cold.cov))) < 0.45
 
 
-def small_frame():
-    """A 3,792-DOF plane frame, 34 groups × (α, γ), its truth (g7 down 30 %), its baseline and
-    the translations of three column lines."""
-    doc = generate.plane_frame(10, 8, divisions=8,
+def small_frame(storeys=8, divisions=8, n_groups=40):
+    """A plane frame of 10 bays (by default 3,792 DOFs, 34 groups × (α, γ)), its truth (g7 down
+    30 %), its baseline and the translations of three column lines."""
+    doc = generate.plane_frame(10, storeys, divisions=divisions,
                                damping={"type": "element-proportional", "factor": 2e-4})
     members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
-    chunk = -(-len(members) // 40)
+    chunk = -(-len(members) // n_groups)
     groups = {f"g{k + 1}": [e for e in doc["elements"]
                             if e.rsplit("_", 1)[0] in members[k * chunk:(k + 1) * chunk]]
-              for k in range(40)}
+              for k in range(n_groups)}
     groups = {g: v for g, v in groups.items() if v}
     doc["parameters"] = {"stiffness": groups, "damping": groups, "mass": "none"}
     model = model_from_dict(doc)
@@ -388,12 +388,18 @@ def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkey
     from shm.engine.likelihood import refine
     from shm.engine.update import measured_with_noise
 
-    events = []  # each refinement, and each start-up solve of the modes
+    events = []  # each refinement, and each start-up solve of the modes within one
+    inside = []
 
     def counted(name, function):
         def call(*args, **kwargs):
-            events.append(name)
-            return function(*args, **kwargs)
+            if name == "refine" or inside:  # (a cold update's choice of start is not counted)
+                events.append(name)
+            inside.append(name)
+            try:
+                return function(*args, **kwargs)
+            finally:
+                inside.pop()
         return call
 
     monkeypatch.setattr(likelihood, "start_modes", counted("start", likelihood.start_modes))
@@ -442,6 +448,42 @@ def test_a_frame_on_translations_converges_cold_from_its_baseline():
     result = update(base, est)
     assert result.success, result.message
     assert result.evaluations <= 12, result.evaluations
+    z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
+    assert np.max(np.abs(z)) < 4, z
+
+
+def test_a_cold_update_refines_first_from_the_start_the_data_fit_better(monkeypatch):
+    """A 666-DOF frame (3 storeys), 16 groups × (α, γ), 4 noisy modes at 72 translations:
+    CMCM's one-shot answer misfits the data more than the baseline does (here 3×), so the
+    refinement starts from the baseline — one refinement, converged within the noise — where
+    refining from the CMCM answer (what was tried first) stops at the evaluation limit far from
+    any fit (here χ² 2.3e7 after 100)."""
+    from shm.engine import likelihood
+    from shm.engine import update as updating
+    from shm.engine.cmcm import Parameters
+    from shm.engine.likelihood import start_misfit
+    from shm.engine.update import measured_with_noise
+
+    model, alpha, gamma, base, dofs = small_frame(storeys=3, divisions=4, n_groups=20)
+    modes = model_modes(model, 4, alpha=alpha, gamma=gamma)
+    (est,) = draws(model, modes, dofs, LEVELS, 1, seed=3)
+    cmcm = update(base, est, estimator="cmcm", expansion="serep")
+    meas, noise = measured_with_noise(model, est, None)
+    entries = Parameters.of(model, ("stiffness", "damping")).entries
+    t_cmcm = start_misfit(model, meas, noise, entries, cmcm.x, cmcm.expanded_shapes)[0]
+    t_base = start_misfit(model, meas, noise, entries, np.zeros(len(entries)))[0]
+    assert t_base < t_cmcm, (t_base, t_cmcm)
+    none = np.zeros((0, len(entries)))
+    from_cmcm = likelihood.refine(model, meas, noise, entries, cmcm.x, none, np.zeros(0),
+                                  cmcm.expanded_shapes)
+    starts = []
+    monkeypatch.setattr(updating, "refine", lambda *a, **k: starts.append(a[4]) or
+                        likelihood.refine(*a, **k))
+    result = update(base, est)
+    assert result.success, result.message
+    assert len(starts) == 1 and not np.any(starts[0]), starts
+    assert not from_cmcm.converged or from_cmcm.evaluations > 3 * result.evaluations
+    assert from_cmcm.chi2 > 10 * result.chi2, (from_cmcm.chi2, result.chi2)
     z = [(result.alpha[g] - alpha[g]) / result.std["alpha"][g] for g in alpha]
     assert np.max(np.abs(z)) < 4, z
 

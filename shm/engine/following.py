@@ -20,10 +20,15 @@ import numpy as np
 from shm.engine.basis import real_times
 from shm.engine.bordered import BorderedLU, BorderedPattern
 from shm.engine.measurement import Measurement
-from shm.engine.modal import DENSE_LIMIT, Modes, complex_modes, mac, pair_modes
+from shm.engine.modal import Modes, complex_modes, mac, pair_modes
 from shm.engine.model import Model, remembered
 
 POWER = {"stiffness": 0, "damping": 1, "mass": 2}
+# DOFs up to which every mode is followed at once by dense batched solves; above, by sparse LU
+# mode by mode. The same cold updates of plane frames (4 modes on their translations) dense
+# and sparse: 48 DOFs 0.16 s and 0.31 s, 99 DOFs 0.52 and 0.44 s, 207 DOFs 2.3 and 0.51 s,
+# 666 DOFs 58 and 1.1 s (the same χ²); the beam's 30 stay dense
+DENSE_LIMIT = 80
 NEWTON_STEPS = 8
 NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
 CHORD_NEWTON_TOL = 1e-16  # with a reused factorization: about (contraction ≤ 1/4) × δ

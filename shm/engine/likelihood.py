@@ -27,6 +27,7 @@ import numpy as np
 import scipy.linalg as sl
 
 from shm.engine.following import (
+    DENSE_LIMIT,
     FollowedModes,
     ParameterizedModel,
     follow,
@@ -35,7 +36,6 @@ from shm.engine.following import (
     start_modes,
 )
 from shm.engine.measurement import Measurement, Noise
-from shm.engine.modal import DENSE_LIMIT
 from shm.engine.model import Model
 
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
@@ -239,18 +239,50 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
     xc = np.linalg.lstsq(A, b, rcond=None)[0] if len(A) else np.zeros(p)
-    pm = parameterized(model, entries, None if model.ndof <= DENSE_LIMIT else measured.dof_index)
+    pm = _parameterized(model, entries, measured)
     z = null.T @ (np.asarray(x0, float) - xc)
-    floor = np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
+    floor = _floor(entries)
     inverse_std = np.array([1.0 / prior_std.get(f, np.inf) for f, _ in entries])
     space = _Space(xc, null, floor, tol, inverse_std)
-    if np.any(space.x(z) <= floor):  # no element's stiffness or mass: no model to start at
-        raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
+    _check_physical(space.x(z), floor)
     resumed = resume is not None and _resumable(resume, pm, measured)
     modes = resume.copy() if resumed else start_modes(pm, measured, space.x(z), shapes, basis)
     lik = Likelihood(pm, measured, noise, modes)
     return _result(_minimize(lik, z, space, max_evaluations, warm, CHORD if resumed else 0.0),
                    lik, space)
+
+
+def start_misfit(model: Model, measured: Measurement, noise: Noise,
+                 entries: tuple[tuple[str, str], ...], x0: np.ndarray,
+                 shapes: np.ndarray | None = None, basis: np.ndarray | None = None
+                 ) -> tuple[float, FollowedModes]:
+    """The data's misfit T at ``x0`` and the model's modes started there (as :func:`refine`
+    starts them; give them as its ``resume``): to choose between starts before refining from
+    one. Raises LinAlgError where ``x0`` is no model (a stiffness or mass at or below zero) or
+    its modes cannot be started."""
+    x0 = np.asarray(x0, float)
+    _check_physical(x0, _floor(entries))
+    pm = _parameterized(model, entries, measured)
+    modes = start_modes(pm, measured, x0, shapes, basis)
+    r, _ = Likelihood(pm, measured, noise, modes).evaluate(x0, jacobian=False)
+    return float(r @ r), modes
+
+
+def _parameterized(model: Model, entries: tuple[tuple[str, str], ...],
+                   measured: Measurement) -> ParameterizedModel:
+    """The refinement's parameterization: a large model's derivatives at the measured DOFs."""
+    return parameterized(model, entries,
+                         None if model.ndof <= DENSE_LIMIT else measured.dof_index)
+
+
+def _floor(entries: tuple[tuple[str, str], ...]) -> np.ndarray:
+    """Each coefficient's physical floor: −1 for stiffness and mass (none left), none for γ."""
+    return np.array([-1.0 if f in ("stiffness", "mass") else -np.inf for f, _ in entries])
+
+
+def _check_physical(x: np.ndarray, floor: np.ndarray) -> None:
+    if np.any(x <= floor):  # no element's stiffness or mass: no model to start at
+        raise np.linalg.LinAlgError("the start leaves a coefficient's physical range")
 
 
 def _resumable(modes: FollowedModes, pm: ParameterizedModel, measured: Measurement) -> bool:

@@ -20,6 +20,11 @@ import scipy.sparse.linalg as spl
 from scipy.optimize import linear_sum_assignment
 
 DENSE_LIMIT = 1500  # DOFs above which sparse solvers are used
+# DOFs above which a few damped modes come from the lowest real modes (projected, then Newton on
+# the sparse matrices) instead of the dense 2n state space, whose cost grows as n³: plane frames
+# of 99, 297 and 666 DOFs took 0.05, 0.96 and 18 s for 20 modes that way, 0.08, 0.13 and 0.21 s
+# projected and refined (eigenvalues equal to 3e-13)
+STATE_SPACE_LIMIT = 100
 PROPORTIONAL_TOL = 1e-10
 
 
@@ -138,8 +143,10 @@ def complex_modes(K, C, M, dofs: Sequence[str] | None = None, n: int | None = No
     """
     ndof = K.shape[0]
     dofs = tuple(dofs) if dofs is not None else tuple(str(k) for k in range(ndof))
-    large = sp.issparse(K) and ndof > DENSE_LIMIT
-    n_real = None if (n is None or not large) else min(ndof - 2, max(2 * n, n + 20))
+    large = n is not None and ndof > STATE_SPACE_LIMIT  # projected (see STATE_SPACE_LIMIT)
+    if large and not sp.issparse(K):  # (Newton's bordered solves then stay sparse)
+        K, C, M = (sp.csr_array(np.asarray(A, float)) for A in (K, C, M))
+    n_real = None if not large else min(ndof - 2, max(2 * n, n + 20))
     rm = real_modes(K, M, n_real)
     cm = rm.shapes.T @ (C @ rm.shapes)
     off = cm - np.diag(np.diag(cm))

@@ -35,6 +35,7 @@ from shm.engine.likelihood import (
     PRIOR_STD,
     Refinement,
     refine,
+    start_misfit,
 )
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes
@@ -370,21 +371,25 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                         "evaluations")
     ref = None
     if ml and sol.solve.full_rank:
-        # from the CMCM answer, then — if that does not fit — from the baseline: the local
-        # minimum of a biased start (a tip element at 3 % shape noise) is no reason to refuse
-        # an estimate
-        starts = [start] if from_start else [sol.x, np.zeros_like(sol.x)]
+        # cold: from the CMCM answer and from the baseline, the one the data fit better first,
+        # the other if that does not fit: the local minimum of a biased start (a tip element
+        # at 3 % shape noise) is no reason to refuse an estimate, and a CMCM answer far off
+        # (a 666-DOF frame on its translations: χ² 1e8 after 100 evaluations, where the
+        # baseline's took 6) no reason to wait
+        failure = None
+        if from_start:
+            starts = [(start, None, resume)]
+        else:
+            starts, failure = _ordered_starts(baseline, meas, noise, params,
+                                              [(sol.x, sol.shapes), (np.zeros_like(sol.x), None)])
         # a prior is weighed against the data's noise: with assumed levels (a guess) there is
         # none to weigh it against, so none (noise-free data then give the truth exactly)
         prior = {} if any(v == "assumed" for v in noise.source.values()) else PRIOR_STD
-        failure = None
-        for k, x0 in enumerate(starts):
+        for x0, shapes, started in starts:
             try:
-                found = refine(baseline.model, meas, noise, params.entries, x0, A, b,
-                               sol.shapes if k == 0 else None,
+                found = refine(baseline.model, meas, noise, params.entries, x0, A, b, shapes,
                                max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS,
-                               prior_std=prior, warm=from_start,
-                               resume=resume if from_start else None,
+                               prior_std=prior, warm=from_start, resume=started,
                                basis=baseline.test_vectors)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
@@ -421,6 +426,23 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
     if ref is None:
         problems.extend(_unphysical(params, x))
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
+
+
+def _ordered_starts(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
+                    candidates: list[tuple[np.ndarray, np.ndarray | None]]
+                    ) -> tuple[list[tuple], Exception | None]:
+    """The cold refinement's starts (x0, shapes, the modes started there) by the data's misfit
+    there, the lowest first; those that cannot start left out (the first such failure given)."""
+    scored, failure = [], None
+    for x0, shapes in candidates:
+        try:
+            T, modes = start_misfit(baseline.model, meas, noise, params.entries, x0, shapes,
+                                    baseline.test_vectors)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            failure = failure or exc
+            continue
+        scored.append((T, len(scored), (x0, shapes, modes)))
+    return [start for *_, start in sorted(scored, key=lambda s: s[:2])], failure
 
 
 def _determined(step: _Step) -> bool:
