@@ -488,6 +488,30 @@ def test_a_cold_update_refines_first_from_the_start_the_data_fit_better(monkeypa
     assert np.max(np.abs(z)) < 4, z
 
 
+def test_a_mid_size_model_retries_a_failed_warm_start_without_the_iterated_expansion(
+        monkeypatch):
+    """Above RETRY_DYNAMIC_LIMIT DOFs a warm start that fails is retried cold with the quick
+    (SEREP) CMCM answer and the baseline as starts, not the iterated expansion, whose dense
+    joint solves took 35 s per update on this 666-DOF frame: the retry converges all the same."""
+    from shm.engine import update as updating
+
+    model, alpha, gamma, base, dofs = small_frame(storeys=3, divisions=4, n_groups=20)
+    assert model.ndof > updating.RETRY_DYNAMIC_LIMIT
+    modes = model_modes(model, 4, alpha=alpha, gamma=gamma)
+    (est,) = draws(model, modes, dofs, LEVELS, 1, seed=4)
+    cold = update(base, est)
+    methods = []
+    solve = updating.solve_cmcm
+    monkeypatch.setattr(updating, "solve_cmcm",
+                        lambda *a, **k: methods.append(a[5]) or solve(*a, **k))
+    far = {lab: x + (0.8 if lab.endswith("alpha") else 0.0)
+           for lab, x in zip(cold.labels, cold.x, strict=True)}
+    warm = update(base, est, initial=far)
+    assert methods == ["serep", "serep"], methods  # the warm try, then the cold retry
+    assert warm.success and warm.expansion == "serep", warm.message
+    assert np.max(np.abs(warm.x - cold.x) / np.sqrt(np.diag(cold.cov))) < 0.05
+
+
 def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges():
     """The same frame with only 2 modes: some γ are barely determined (std up to 6 from the data
     alone), and the pure likelihood crawls along their flat valley (87 and 47 evaluations for

@@ -59,6 +59,11 @@ UNDETERMINED_STD = 0.5  # a coefficient with a larger std is not determined by t
 # χ² test at ``significance`` applies when the estimate states all of its noise.
 ASSUMED_NOISE_LIMIT = 100.0
 START_TOL = 1e-6  # tolerance of the CMCM start's dynamic expansion under the 'ml' estimator
+# DOFs above which the 'ml' estimator does not retry with the iterated (dynamic) expansion: its
+# dense joint solves grow as n³ (cold CMCM updates of plane frames on their translations: 99
+# DOFs 0.10 s, 207 DOFs 0.81 s, 297 DOFs 2.4 s, 666 DOFs 35 s), and the refinement's cold
+# starts include the baseline
+RETRY_DYNAMIC_LIMIT = 100
 # A warm start not converged in this many model evaluations is lost in a flat valley of weakly
 # determined directions; the cold start is tried then (one whose first step leaves the trust
 # region is given up at once: the 14,220-DOF frame's, where cold starts take 9). The beam's warm
@@ -246,7 +251,7 @@ def update(model: Model | Baseline,
     measured, else 'dynamic' (iterated with the update; above the dense limit 'serep'). The
     'ml' refinement itself needs no expansion: cold on a DOF subset it starts from the one-shot
     SEREP answer, and from the iterated one only when that does not fit, converge or is not
-    determined by the data alone. ``initial``
+    determined by the data alone (up to :data:`RETRY_DYNAMIC_LIMIT` DOFs). ``initial``
     ({label: value}, labels like 'e4.alpha') warm-starts it, e.g. from the previous estimate's
     answer, or that answer itself (an :class:`UpdateResult` of this model: the refinement then
     also resumes from the modes it followed, when they are still the measured ones — no start-up
@@ -298,8 +303,11 @@ def update(model: Model | Baseline,
     step = _solve(baseline, meas, noise, params, A, b, quick, ml, start, warm,
                   significance, settings, resume)
     good = step.ref is not None and step.fit_ok and step.ref.converged
-    if (warm and not good) or (quick != method and not (good and _determined(step))):
-        again = _solve(baseline, meas, noise, params, A, b, method, ml, start, False,
+    # (above RETRY_DYNAMIC_LIMIT DOFs the iterated expansion costs more than it can give a
+    # refinement that also starts from the baseline: a warm failure is retried cold as quick)
+    retry = quick if (ml and method == "dynamic" and mdl.ndof > RETRY_DYNAMIC_LIMIT) else method
+    if (warm and not good) or (quick != retry and not (good and _determined(step))):
+        again = _solve(baseline, meas, noise, params, A, b, retry, ml, start, False,
                        significance, settings)
         if again.ref is not None and (again.fit_ok or again.chi2 < step.chi2 or
                                       step.ref is None):
