@@ -592,8 +592,9 @@ def test_a_large_models_modes_start_from_the_baselines_and_are_kept_at_the_basel
     entries = Parameters.of(model, ("stiffness", "damping")).entries
     x = np.zeros(len(entries))
     ritz = []
+    ritz_modes = following._ritz_modes
     monkeypatch.setattr(following, "_ritz_modes",
-                        lambda *a, f=following._ritz_modes: ritz.append(f(*a)) or ritz[-1])
+                        lambda *a: ritz.append(ritz_modes(*a)) or ritz[-1])
     fits = []
     for basis in (None, base.test_vectors):
         pm = following.ParameterizedModel(model, entries, meas.dof_index)
@@ -606,13 +607,16 @@ def test_a_large_models_modes_start_from_the_baselines_and_are_kept_at_the_basel
 
     calls = []
     monkeypatch.setattr(following, "follow", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(following, "_ritz_modes", lambda *a: calls.append(a))
     kept = following.start_modes(pm, meas, x, basis=base.test_vectors)
-    assert not calls  # no follow: the kept modes
-    (stored,) = pm.at_baseline.values()
+    assert not calls  # no eigen-solve, no follow: the kept modes
+    assert set(pm.at_baseline) == {"ritz", "followed"}
+    stored = pm.at_baseline["followed"][1]
     assert kept is not stored and np.array_equal(kept.phi, stored.phi)
     assert kept.dphi is stored.dphi  # (never written in place: each follow makes its own)
     kept.phi[:] = 0.0
     kept.lam[:] = 0.0
     assert np.any(stored.phi) and np.all(stored.lam)
+    monkeypatch.setattr(following, "_ritz_modes", ritz_modes)
     following.start_modes(pm, meas, x + 1e-3, basis=base.test_vectors)
-    assert len(calls) == 1  # elsewhere than at the baseline: followed
+    assert len(calls) == 1  # elsewhere than at the baseline: solved for and followed

@@ -63,9 +63,10 @@ class ParameterizedModel:
         self.twins = {} if self.dense else proportional_twins(model, entries)
         self.pattern = None if self.dense else BorderedPattern(model, entries,
                                                                self.independent(), self.power)
-        # the modes followed at the baseline (x = 0), with their derivatives: where every cold
-        # start of an estimate stream begins ({(eigen-solve, paired modes): modes}, one kept)
-        self.at_baseline: dict[tuple, FollowedModes] = {}
+        # at the baseline (x = 0), where every cold start of an estimate stream begins: the
+        # modes each eigen-solve found ({"ritz" | "eigen": Modes}) and the last paired ones
+        # followed, with their derivatives ({"followed": ((solve, pairing), FollowedModes)})
+        self.at_baseline: dict = {}
 
     def independent(self) -> np.ndarray:
         """Entries whose derivative is not a multiple of another's (see :attr:`twins`)."""
@@ -360,13 +361,18 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
     model = pm.model
     K, C, M = pm.matrices(x)
     n = min(model.ndof, max(2 * measured.n + 10, 20))
-    solves = [lambda: complex_modes(K, C, M, model.dofs, n, refine=False)]
+    solves = [("eigen", lambda: complex_modes(K, C, M, model.dofs, n, refine=False))]
     if basis is not None and not pm.dense and basis.shape[1] >= 2 * measured.n:
-        solves.insert(0, lambda: _ritz_modes(K, C, M, basis, model.dofs))
+        solves.insert(0, ("ritz", lambda: _ritz_modes(K, C, M, basis, model.dofs)))
     dofs = [model.dofs[i] for i in measured.dof_index]
-    for k, solve in enumerate(solves):
+    kept = pm.at_baseline if not np.any(x) else None  # at the baseline: solved once
+    for k, (name, solve) in enumerate(solves):
         last = k == len(solves) - 1
-        found = solve()
+        found = None if kept is None else kept.get(name)
+        if found is None:
+            found = solve()
+            if kept is not None:
+                kept[name] = found
         pairing = pair_modes(measured.eigenvalues, measured.shapes, found, dofs, mac_min=0.0,
                              max_frequency_error=np.inf)
         if len(pairing.measured) < measured.n:
@@ -375,9 +381,9 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
                                             "model")
             continue
         pick = np.asarray(pairing.analytical)[np.argsort(pairing.measured)]
-        key = (k, tuple(pick.tolist())) if not np.any(x) else None  # at the baseline
-        if key in pm.at_baseline:
-            return pm.at_baseline[key].copy()
+        key = (name, tuple(pick.tolist()))
+        if kept is not None and kept.get("followed", (None,))[0] == key:
+            return kept["followed"][1].copy()
         modes = FollowedModes.starting(found.eigenvalues[pick], found.shapes[:, pick])
         try:
             follow(pm, x, modes)
@@ -385,8 +391,8 @@ def start_modes(pm: ParameterizedModel, measured: Measurement, x: np.ndarray,
             if last:
                 raise
             continue
-        if key is not None:
-            pm.at_baseline = {key: modes.copy()}
+        if kept is not None:
+            kept["followed"] = (key, modes.copy())  # one set of paired modes kept
         return modes
     raise AssertionError("unreachable")  # the last solve returns or raises
 

@@ -255,17 +255,19 @@ def refine(model: Model, measured: Measurement, noise: Noise,
 def start_misfit(model: Model, measured: Measurement, noise: Noise,
                  entries: tuple[tuple[str, str], ...], x0: np.ndarray,
                  shapes: np.ndarray | None = None, basis: np.ndarray | None = None
-                 ) -> tuple[float, FollowedModes]:
-    """The data's misfit T at ``x0`` and the model's modes started there (as :func:`refine`
-    starts them; give them as its ``resume``): to choose between starts before refining from
-    one. Raises LinAlgError where ``x0`` is no model (a stiffness or mass at or below zero) or
-    its modes cannot be started."""
+                 ) -> tuple[float, int, FollowedModes]:
+    """The data's misfit T at ``x0``, the measured quantities it sums (2 per shape entry with a
+    stated std) and the model's modes started there (as :func:`refine` starts them; give them
+    as its ``resume``): to choose between starts before refining from one. Raises
+    LinAlgError where ``x0`` is no model (a stiffness or mass at or below zero) or its modes
+    cannot be started."""
     x0 = np.asarray(x0, float)
     _check_physical(x0, _floor(entries))
     pm = _parameterized(model, entries, measured)
     modes = start_modes(pm, measured, x0, shapes, basis)
-    r, _ = Likelihood(pm, measured, noise, modes).evaluate(x0, jacobian=False)
-    return float(r @ r), modes
+    lik = Likelihood(pm, measured, noise, modes)
+    r, _ = lik.evaluate(x0, jacobian=False)
+    return float(r @ r), 2 * int(np.count_nonzero(lik.informative)), modes
 
 
 def _parameterized(model: Model, entries: tuple[tuple[str, str], ...],

@@ -64,6 +64,9 @@ START_TOL = 1e-6  # tolerance of the CMCM start's dynamic expansion under the 'm
 # DOFs 0.10 s, 207 DOFs 0.81 s, 297 DOFs 2.4 s, 666 DOFs 35 s), and the refinement's cold
 # starts include the baseline
 RETRY_DYNAMIC_LIMIT = 100
+# a cold start whose misfit is within this many times the measured quantities' count is
+# refined from at once, the others tried only if it does not fit (see _ordered_starts)
+CLOSE_START = 10.0
 # A warm start not converged in this many model evaluations is lost in a flat valley of weakly
 # determined directions; the cold start is tried then (one whose first step leaves the trust
 # region is given up at once: the 14,220-DOF frame's, where cold starts take 9). The beam's warm
@@ -440,16 +443,23 @@ def _ordered_starts(baseline: Baseline, meas: Measurement, noise: Noise, params:
                     candidates: list[tuple[np.ndarray, np.ndarray | None]]
                     ) -> tuple[list[tuple], Exception | None]:
     """The cold refinement's starts (x0, shapes, the modes started there) by the data's misfit
-    there, the lowest first; those that cannot start left out (the first such failure given)."""
+    there, the lowest first; those that cannot start left out (the first such failure given).
+    A candidate within ``CLOSE_START`` of the data's own scatter is taken first without
+    scoring the rest (they follow, unstarted: the beam's CMCM answers, where scoring the
+    baseline too cost 1.3 ms of a 4 ms update)."""
     scored, failure = [], None
-    for x0, shapes in candidates:
+    for k, (x0, shapes) in enumerate(candidates):
         try:
-            T, modes = start_misfit(baseline.model, meas, noise, params.entries, x0, shapes,
-                                    baseline.test_vectors)
+            misfit, n, modes = start_misfit(baseline.model, meas, noise, params.entries, x0, shapes,
+                                       baseline.test_vectors)
         except (np.linalg.LinAlgError, ValueError) as exc:
             failure = failure or exc
             continue
-        scored.append((T, len(scored), (x0, shapes, modes)))
+        close = CLOSE_START * max(n, 1)
+        if misfit <= close:
+            rest = [(x, s, None) for x, s in candidates[k + 1:]]
+            return [(x0, shapes, modes), *rest], failure
+        scored.append((misfit, len(scored), (x0, shapes, modes)))
     return [start for *_, start in sorted(scored, key=lambda s: s[:2])], failure
 
 
