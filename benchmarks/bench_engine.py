@@ -131,18 +131,33 @@ def sensitivity_comparison(repeat: int) -> None:
           f"{max_error(rm, truth):.2e}")
 
 
-def large_frame(repeat: int, quick: bool, draws: int = 5, storeys: int | None = None) -> None:
-    storeys = storeys or (8 if quick else 30)  # 474 DOFs each: 30 → 14,220, 22 → 10,428
-    doc = generate.plane_frame(10, storeys, divisions=8,
+def grouped_frame(bays: int, storeys: int, divisions: int, n_groups: int
+                  ) -> tuple[dict, dict[str, list[str]]]:
+    """A plane frame's document (element-proportional damping), its members gathered in order
+    into about ``n_groups`` groups, each a stiffness and a damping parameter; and the groups."""
+    doc = generate.plane_frame(bays, storeys, divisions=divisions,
                                damping={"type": "element-proportional", "factor": 2e-4})
     members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
-    n_groups = 120 if not quick else 40
     chunk = -(-len(members) // n_groups)
     groups = {f"g{k + 1}": [e for m in members[k * chunk:(k + 1) * chunk]
                             for e in doc["elements"] if e.rsplit("_", 1)[0] == m]
               for k in range(n_groups)}
     groups = {g: v for g, v in groups.items() if v}
     doc["parameters"] = {"stiffness": groups, "damping": groups, "mass": "none"}
+    return doc, groups
+
+
+def column_line_translations(model) -> list[str]:
+    """The ux and uy DOFs of a frame's outer and middle column lines, above the ground."""
+    xs = sorted({v[0] for v in model.nodes.values()})
+    lines = {xs[0], xs[len(xs) // 2], xs[-1]}
+    return [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
+            for d in ("ux", "uy")]
+
+
+def large_frame(repeat: int, quick: bool, draws: int = 5, storeys: int | None = None) -> None:
+    storeys = storeys or (8 if quick else 30)  # 474 DOFs each: 30 → 14,220, 22 → 10,428
+    doc, groups = grouped_frame(10, storeys, 8, 120 if not quick else 40)
     t0 = time.perf_counter()
     model = model_from_dict(doc)
     t_build = time.perf_counter() - t0
@@ -171,10 +186,7 @@ def large_frame(repeat: int, quick: bool, draws: int = 5, storeys: int | None = 
     print(f"  maximum likelihood (the default): median {t_ml:.2f} s, {rm.evaluations} model "
           f"evaluations (sparse LU per mode and step)   max |error| {max_error(rm, truth):.2e}")
     # the realistic path: translations at three column lines, stated noise
-    xs = sorted({v[0] for v in model.nodes.values()})
-    lines = {xs[0], xs[len(xs) // 2], xs[-1]}
-    dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
-            for d in ("ux", "uy")]
+    dofs = column_line_translations(model)
     shapes = measured.shapes[model.dof_indices(dofs)]
 
     def noisy():
@@ -265,34 +277,24 @@ def service_path(n: int) -> None:
 def mid_frames(repeat: int) -> None:
     """Plane frames of 48–666 DOFs, 4 noisy modes at the translations of three column lines
     (stated noise), one group per few members × (α, γ): a cold update's median time, by
-    default and — up to 300 DOFs — with every mode followed by the dense batched solves
-    (what the default was up to 1,500 DOFs: 58 s at 666)."""
+    default and — up to 300 DOFs — with the modes followed the other way (dense batched
+    solves above ``following.DENSE_LIMIT``, sparse LU below: the crossover; the dense way was
+    the default up to 1,500 DOFs, 73 s an update at 666)."""
     import shm.engine.following as following
     import shm.engine.likelihood as likelihood
 
     print("== plane frames on their translations (4 noisy modes, each update from cold): "
-          "the default against the dense follow")
+          "the default against the other way of following the modes")
     for bays, storeys, divisions, n_groups in ((2, 2, 2, 8), (3, 3, 2, 12), (4, 3, 3, 16),
                                                 (6, 3, 3, 16), (10, 3, 4, 16)):
-        doc = generate.plane_frame(bays, storeys, divisions=divisions,
-                                   damping={"type": "element-proportional", "factor": 2e-4})
-        members = list(dict.fromkeys(e.rsplit("_", 1)[0] for e in doc["elements"]))
-        chunk = -(-len(members) // n_groups)
-        groups = {f"g{k + 1}": [e for m in members[k * chunk:(k + 1) * chunk]
-                                for e in doc["elements"] if e.rsplit("_", 1)[0] == m]
-                  for k in range(n_groups)}
-        groups = {g: v for g, v in groups.items() if v}
-        doc["parameters"] = {"stiffness": groups, "damping": groups, "mass": "none"}
+        doc, groups = grouped_frame(bays, storeys, divisions, n_groups)
         model = model_from_dict(doc)
         rng = np.random.default_rng(3)
         truth = {"alpha": {g: float(rng.normal(0, 0.02)) for g in groups},
                  "gamma": {g: float(abs(rng.normal(0, 0.5))) for g in groups}}
         measured = model_modes(model, 4, **truth)
         base = prepare(model, n_modes=min(40, model.ndof - 2))
-        xs = sorted({v[0] for v in model.nodes.values()})
-        lines = {xs[0], xs[len(xs) // 2], xs[-1]}
-        dofs = [f"{n}.{d}" for n, v in model.nodes.items() if v[0] in lines and v[1] > 0
-                for d in ("ux", "uy")]
+        dofs = column_line_translations(model)
         f, z, phi = add_noise(measured.frequency_hz, measured.damping_ratio,
                               measured.shapes[model.dof_indices(dofs)], NOISE, rng)
         est = stated_estimate(model.name, dofs, f, z, phi, NOISE)
@@ -300,18 +302,20 @@ def mid_frames(repeat: int) -> None:
         t, r = median_time(lambda b=base, e=est: update(b, e), repeat)
         line = (f"  {model.ndof:4d} DOFs, {len(groups)} groups, {len(dofs)} translations: "
                 f"{t * 1e3:.0f} ms, {r.evaluations} evaluations, success {r.success}")
-        if model.ndof <= 300:
+        if model.ndof <= 300:  # the other way of following the modes
             limit = following.DENSE_LIMIT
-            following.DENSE_LIMIT = likelihood.DENSE_LIMIT = 10**9
+            dense = model.ndof > limit
+            following.DENSE_LIMIT = likelihood.DENSE_LIMIT = 10**9 if dense else 0
             try:
                 model.memo.clear()
                 update(base, est)
-                t_dense, rd = median_time(lambda b=base, e=est: update(b, e), repeat)
+                t_other, ro = median_time(lambda b=base, e=est: update(b, e), repeat)
             finally:
                 following.DENSE_LIMIT = likelihood.DENSE_LIMIT = limit
                 model.memo.clear()
-            line += (f"; dense follow {t_dense * 1e3:.0f} ms ({t_dense / t:.2f}×), "
-                     f"χ² {rd.chi2:.6g} against {r.chi2:.6g}")
+            line += (f" ({'sparse' if dense else 'dense'} follow: the default); "
+                     f"{'dense' if dense else 'sparse'} follow {t_other * 1e3:.0f} ms "
+                     f"({t_other / t:.2f}×), χ² {ro.chi2:.6g} against {r.chi2:.6g}")
         print(line)
 
 

@@ -25,9 +25,10 @@ from shm.engine.model import Model, remembered
 
 POWER = {"stiffness": 0, "damping": 1, "mass": 2}
 # DOFs up to which every mode is followed at once by dense batched solves; above, by sparse LU
-# mode by mode. The same cold updates of plane frames (4 modes on their translations) dense
-# and sparse: 48 DOFs 0.16 s and 0.31 s, 99 DOFs 0.52 and 0.44 s, 207 DOFs 2.3 and 0.51 s,
-# 666 DOFs 58 and 1.1 s (the same χ²); the beam's 30 stay dense
+# mode by mode (bench_engine.py's plane frames on their translations, cold updates followed the
+# other way: sparse 1.5× slower at 48 DOFs, dense 1.9× slower at 99, 3.0× at 207, 6.4× at
+# 297, the same χ²; before the cold start's choice, a 666-DOF frame's took 58 s dense and 1.1 s
+# sparse); the beam's 30 stay dense
 DENSE_LIMIT = 80
 NEWTON_STEPS = 8
 NEWTON_TOL = 1e-10  # a Newton step of relative size δ leaves an error of about δ²
