@@ -5,6 +5,7 @@ r'' = (−20v₀², 0), a probe of a quadratic residual gives exactly."""
 import numpy as np
 
 from shm.engine import likelihood as lk
+from shm.engine.normal import Normal
 
 
 class Valley:
@@ -25,7 +26,7 @@ class Valley:
 def _at(z):
     r = np.array([10 * (z[1] - z[0] ** 2), 1 - z[0]])
     J = np.array([[-20 * z[0], 10.0], [-1.0, 0.0]])
-    return r, lk._Normal(J, r, (np.zeros(0), np.zeros((0, 2))))
+    return r, Normal(J, r, (np.zeros(0), np.zeros((0, 2))))
 
 
 SPACE = lk._Space(np.zeros(2), np.eye(2), np.full(2, -np.inf), 0.1, np.zeros(2))

@@ -37,9 +37,9 @@ from shm.engine.following import (
 )
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.model import Model
+from shm.engine.normal import Normal, bounded_step, broyden, scaled_eigh
 
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
-STEP_RCOND = 1e-6  # directions of J (column-scaled) weaker than this are not stepped along
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
 MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
@@ -324,7 +324,7 @@ class _Fit:
 
     z: np.ndarray
     r: np.ndarray
-    normal: _Normal
+    normal: Normal
     evaluations: int
     jacobians: int
     converged: bool
@@ -344,7 +344,7 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
     evaluations, jacobians = 1, int(np.array_equal(x_j, x))
     converged, message = False, "stopped at the evaluation limit"
     radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
-    normal, stale = _Normal(J, r, space.prior(z)), False
+    normal, stale = Normal(J, r, space.prior(z)), False
     while evaluations < max_evaluations:
         gauss_newton = normal.step(0.0)  # its decrease is the test (a damped step's is not)
         full = gauss_newton[1]
@@ -352,7 +352,7 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
             converged, message = True, f"the next step lowers T by {full:.2g} ≤ {tol:g}"
             break
         size = np.maximum(1.0, np.abs(space.x(z)))
-        boxed, step, predicted, damping = _bounded_step(normal, null, radius * size,
+        boxed, step, predicted, damping = bounded_step(normal, null, radius * size,
                                                         gauss_newton)
         if warm and boxed and evaluations == 1:
             message = "the warm start's first step leaves the trust region"
@@ -376,11 +376,11 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
         if gain > 0:
             gram = None
             if carry:
-                J_new, gram = _broyden(normal, step, r_new - r)
+                J_new, gram = broyden(normal, step, r_new - r)
             else:
                 J_new, x_j, jacobians = reduce(J_new), trial, jacobians + 1
             z, r, J = z + step, r_new, J_new
-            normal, stale = _Normal(J, r, prior, gram), False
+            normal, stale = Normal(J, r, prior, gram), False
             if gain > 0.75 and boxed:  # the box held a step the model follows: widen it
                 radius = min(2 * radius, MAX_RADIUS)
             elif gain < 0.25:
@@ -404,7 +404,7 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
     inverse = normal.inverse()
     data = normal.gram - normal.prior_gram  # the data's JᵀJ
     effective = float(np.sum(inverse * data))
-    scale, s2, v, known = _scaled_eigh(data)
+    scale, s2, v, known = scaled_eigh(data)
     rank = int(np.count_nonzero(known))
     # each coefficient's variance from the data alone; over τ² the prior holds it
     alone = (null @ (v / scale[:, None])) ** 2 @ np.where(known, 1.0 / np.where(known, s2, 1.0),
@@ -417,7 +417,7 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
 
 
 def _accelerated(lik: Likelihood, space: _Space, z: np.ndarray, r: np.ndarray,
-                 normal: _Normal, step: np.ndarray, damping: float) -> np.ndarray:
+                 normal: Normal, step: np.ndarray, damping: float) -> np.ndarray:
     """``step`` (the velocity v) corrected by geodesic acceleration (Transtrum and Sethna,
     2012): the residual's second derivative along v, r'' ≈ (2/h)·((r(z + h·v) − r)/h − J·v)
     from one evaluation without derivatives at h = GEODESIC_PROBE, gives a = −(JᵀJ + the
@@ -436,112 +436,3 @@ def _accelerated(lik: Likelihood, space: _Space, z: np.ndarray, r: np.ndarray,
     if 2 * np.linalg.norm(null @ a) <= GEODESIC_RATIO * np.linalg.norm(null @ step):
         return step + 0.5 * a
     return step
-
-
-def _bounded_step(normal: _Normal, null: np.ndarray, limit: np.ndarray,
-                  gauss_newton: tuple[np.ndarray, float]
-                  ) -> tuple[bool, np.ndarray, float, float]:
-    """(boxed, step, its predicted decrease, its damping): the Gauss–Newton step
-    (``normal.step(0)``, given) or, when it moves a coefficient (``null`` maps the step to
-    them) by more than ``limit``, the step at the least damping at which none moves farther
-    (the trust region's edge, by geometric bisection: the steps are cheap once ``normal`` is
-    diagonalized). A non-finite step is returned as it is (its trial fails and shrinks the
-    region)."""
-    def fits(step: np.ndarray) -> bool:
-        return not np.any(np.abs(null @ step) > limit)
-
-    step, predicted = gauss_newton
-    if fits(step):
-        return False, step, predicted, 0.0
-    lo = hi = 1e-9
-    for _ in range(40):  # bracket: 10× per try, until the step fits
-        hi *= 10.0
-        step, predicted = normal.step(hi)
-        if fits(step):
-            break
-    for _ in range(12):  # a factor √(hi/lo) per halving, in log space: within 3 % of the edge
-        if hi <= 1.03 * lo:
-            break
-        mid = np.sqrt(hi * lo)
-        trial, pred = normal.step(mid)
-        if fits(trial):
-            hi, step, predicted = mid, trial, pred
-        else:
-            lo = mid
-    return True, step, predicted, hi
-
-
-def _broyden(normal: _Normal, step: np.ndarray, change: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Broyden's rank-one update J + u·wᵀ, the J nearest the old one with J·step = the residual's
-    change, and its Gram matrix from the old one (no product over a large model's rows). The
-    old J is overwritten (BLAS ger on its transpose: no temporary of J's size)."""
-    J = normal.J
-    w = step / (step @ step)
-    u = change - J @ step
-    ju = J.T @ u
-    gram = normal.gram + np.outer(ju, w) + np.outer(w, ju) + (u @ u) * np.outer(w, w)
-    ger = sl.get_blas_funcs("ger", (J,))
-    if J.flags.f_contiguous:
-        J = ger(1.0, u, w, a=J, overwrite_a=True)
-    elif J.flags.c_contiguous:
-        J = ger(1.0, w, u, a=J.T, overwrite_a=True).T
-    else:
-        J = J + np.outer(u, w)
-    return J, gram
-
-
-def _scaled_eigh(gram: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(scale, s², V, known): the eigenpairs of the column-scaled Gram matrix S⁻¹GS⁻¹ (S its
-    diagonal's root, 1 where zero), and the directions above 1e-20 of the largest."""
-    scale = np.sqrt(np.maximum(np.diag(gram), 0.0))
-    scale = np.where(scale > 0, scale, 1.0)
-    s2, v = np.linalg.eigh(gram / np.outer(scale, scale))
-    return scale, s2, v, s2 > 1e-20 * s2.max(initial=0.0)
-
-
-class _Normal:
-    """The normal equations (JᵀJ + JₚᵀJₚ) δ = −(Jᵀr + Jₚᵀrₚ) of one point, the prior's rows
-    (rₚ, Jₚ) beside the data's, column-scaled and diagonalized once for every damped step tried
-    there and for the covariance (rank-revealing)."""
-
-    def __init__(self, J: np.ndarray, r: np.ndarray, prior: tuple[np.ndarray, np.ndarray],
-                 gram: np.ndarray | None = None):
-        self.J, self.r = J, r
-        r_p, J_p = prior
-        self.prior_gram = J_p.T @ J_p
-        if gram is None:
-            gram = J.T @ J + self.prior_gram  # one symmetric product, no copy of a large J
-        self.gram = gram
-        self.objective = float(r @ r + r_p @ r_p)
-        # keep: the directions in the covariance (huge where barely determined)
-        self.scale, self.s2, self.v, self.keep = _scaled_eigh(gram)
-        top = self.s2.max() if len(self.s2) else 0.0
-        self.moves = self.s2 > STEP_RCOND**2 * top  # directions a step may move along
-        self.g = self.v.T @ ((J.T @ r + J_p.T @ r_p) / self.scale)
-
-    def step(self, damping: float) -> tuple[np.ndarray, float]:
-        """argmin ‖r + Jδ‖² + ‖rₚ + Jₚδ‖² + λ·σ²_max‖Sδ‖² (λ = ``damping``; 0: Gauss–Newton) and
-        the decrease it predicts."""
-        y = self._rotated(self.g, damping)
-        predicted = float(-np.sum(y * (2 * self.g + self.s2 * y)))
-        return (self.v @ y) / self.scale, predicted
-
-    def damped(self, second: np.ndarray, damping: float) -> np.ndarray:
-        """−(JᵀJ + JₚᵀJₚ + λ·σ²_max‖S·‖²)⁻¹Jᵀ·``second`` (a data residual's second directional
-        derivative; the prior's is 0): the geodesic acceleration at the damping λ of
-        :meth:`step`."""
-        g = self.v.T @ ((self.J.T @ second) / self.scale)
-        return (self.v @ self._rotated(g, damping)) / self.scale
-
-    def _rotated(self, g: np.ndarray, damping: float) -> np.ndarray:
-        """−g/(s² + λ·s²_max) in the scaled Gram matrix's eigenbasis, the directions a step may
-        not move along left out."""
-        s2 = np.where(self.moves, self.s2, np.inf)
-        top = self.s2.max() if len(self.s2) else 0.0
-        return -g / (s2 + damping * top)
-
-    def inverse(self) -> np.ndarray:
-        """(JᵀJ + JₚᵀJₚ)⁺, the covariance of a whitened least-squares fit."""
-        inv = np.where(self.keep, 1.0 / np.where(self.keep, self.s2, 1.0), 0.0)
-        return ((self.v * inv) @ self.v.T) / np.outer(self.scale, self.scale)

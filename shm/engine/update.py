@@ -450,8 +450,8 @@ def _ordered_starts(baseline: Baseline, meas: Measurement, noise: Noise, params:
     scored, failure = [], None
     for k, (x0, shapes) in enumerate(candidates):
         try:
-            misfit, n, modes = start_misfit(baseline.model, meas, noise, params.entries, x0, shapes,
-                                       baseline.test_vectors)
+            misfit, n, modes = start_misfit(baseline.model, meas, noise, params.entries, x0,
+                                            shapes, baseline.test_vectors)
         except (np.linalg.LinAlgError, ValueError) as exc:
             failure = failure or exc
             continue
