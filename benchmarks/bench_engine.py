@@ -17,15 +17,11 @@ import scipy.optimize as so
 import shm  # noqa: F401  (single-threaded BLAS before numpy loads)
 from shm.engine import generate
 from shm.engine.cmcm import Measurement, Parameters, constraint_rows, prepare, solve_cmcm
+from shm.engine.cmcm_check import cmcm_statistics
 from shm.engine.modal import complex_modes, model_modes
 from shm.engine.model import model_from_dict
 from shm.engine.paper import beam, beam_baseline
-from shm.engine.update import (
-    WARM_EVALUATIONS,
-    cmcm_statistics,
-    measured_with_noise,
-    update,
-)
+from shm.engine.update import WARM_EVALUATIONS, measured_with_noise, update
 from shm.simulate.estimates import NoiseLevels, add_noise, stated_estimate
 
 NOISE = NoiseLevels(frequency=5e-4, damping=0.02, shape=5e-3)  # the frame's noisy estimate

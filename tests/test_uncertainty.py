@@ -380,10 +380,11 @@ def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkey
     """Given the previous result, a warm update starts where that refinement's modes were
     followed and carries their derivatives: fewer Jacobians than a warm start from the values
     alone, the same answer, and its std within 6 % of the std from a Jacobian derived at that
-    answer (a carried Jacobian's, 4.7 % at worst from either start on these draws). Modes that
-    are no longer the measured ones (one mode fewer), or measured at other DOFs, are not resumed
-    from: their modes are solved for."""
-    from shm.engine import likelihood
+    answer (a carried Jacobian's, 4.7 % at worst from either start on these draws); warm from
+    the values alone, its modes start from CMCM's expanded shapes, without an eigen-solve.
+    Modes that are no longer the measured ones (one mode fewer), or measured at other DOFs, are
+    not resumed from: their modes are solved for."""
+    from shm.engine import following, likelihood
     from shm.engine import update as updating
     from shm.engine.likelihood import refine
     from shm.engine.update import measured_with_noise
@@ -410,8 +411,14 @@ def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkey
     derived = {"values": 0, "result": 0}
     entries = tuple(("stiffness" if lab.endswith("alpha") else "damping", lab.split(".")[0])
                     for lab in by_result.labels)
+    solved = []  # eigen-solves of the whole model (a start-up without shapes)
+    monkeypatch.setattr(following, "complex_modes",
+                        lambda *a, f=following.complex_modes, **k: solved.append(1) or f(*a, **k))
+    from_values = []  # eigen-solves of each update warm from the values alone
     for est in estimates[1:]:
+        solved.clear()
         a = update(base, est, initial=dict(zip(by_values.labels, by_values.x, strict=True)))
+        from_values.append(len(solved))
         events.clear()
         b = update(base, est, initial=by_result)
         assert a.success and b.success, (a.message, b.message)
@@ -426,6 +433,9 @@ def test_a_warm_update_resumes_from_the_modes_the_last_one_followed(beam, monkey
         derived["result"] += b.jacobians
         by_values, by_result = a, b
     assert derived["result"] < derived["values"], derived
+    # warm from the values, the modes start from CMCM's expanded shapes: no eigen-solve but
+    # where the warm start failed and the cold one began at the baseline (here 1 of 7)
+    assert sum(c == 0 for c in from_values) >= len(from_values) - 2, from_values
     fewer = dataclasses.replace(estimates[-1], modes=estimates[-1].modes[:3])
     events.clear()
     c = update(base, fewer, initial=by_result)
@@ -557,17 +567,17 @@ def test_a_cmcm_answer_without_stiffness_or_mass_is_named_as_a_problem(beam):
     on a 10,428-DOF frame's 4 modes at its translations) is a problem naming the coefficients;
     damping coefficients γ have no such floor."""
     from shm.engine.cmcm import Parameters
-    from shm.engine.update import _unphysical
+    from shm.engine.cmcm_check import unphysical
 
     model, *_ = beam
     params = Parameters.of(model, ("stiffness", "damping"))
     x = np.zeros(len(params.labels))
-    assert _unphysical(params, x) == []
+    assert unphysical(params, x) == []
     x[params.labels.index("e3.gamma")] = -5.0
-    assert _unphysical(params, x) == []
+    assert unphysical(params, x) == []
     for e, v in (("e2", -1.0), ("e5", -4052.0), ("e7", -2.5), ("e9", -1.5)):
         x[params.labels.index(f"{e}.alpha")] = v
-    (problem,) = _unphysical(params, x)
+    (problem,) = unphysical(params, x)
     assert problem == ("the CMCM answer leaves the physical range (e2.alpha = -1, "
                        "e5.alpha = -4.05e+03, e7.alpha = -2.5 and 1 more: no stiffness or mass)")
 

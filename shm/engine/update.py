@@ -16,7 +16,6 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sl
 from scipy import special
 
 from shm.engine.cmcm import (
@@ -28,8 +27,8 @@ from shm.engine.cmcm import (
     prepare,
     solve_cmcm,
 )
+from shm.engine.cmcm_check import cmcm_statistics, unphysical
 from shm.engine.following import FollowedModes
-from shm.engine.joint import JointProblem
 from shm.engine.likelihood import (
     MAX_EVALUATIONS,
     PRIOR_STD,
@@ -38,16 +37,9 @@ from shm.engine.likelihood import (
     start_misfit,
 )
 from shm.engine.measurement import Measurement, Noise
-from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes
+from shm.engine.modal import Modes, mac, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
 from shm.engine.noise import combine
-from shm.engine.propagate import (
-    fixed_shape_noise_covariance,
-    gram_cumulants,
-    noise_map,
-    statistics,
-    tail_probability,
-)
 from shm.engine.solve import LstsqResult, describe_direction
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
@@ -389,7 +381,7 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         # baseline's took 6) no reason to wait
         failure = None
         if from_start:
-            starts = [(start, None, resume)]
+            starts = [(start, sol.shapes, resume)]
         else:
             starts, failure = _ordered_starts(baseline, meas, noise, params,
                                               [(sol.x, sol.shapes), (np.zeros_like(sol.x), None)])
@@ -435,7 +427,7 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         problems.append(f"{_fitted(ref, False)} within their {_noise_words(noise)}: misfit "
                         f"χ² = {chi2:.4g} for {dof:.4g} degrees of freedom ({limit})")
     if ref is None:
-        problems.extend(_unphysical(params, x))
+        problems.extend(unphysical(params, x))
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
 
 
@@ -494,18 +486,6 @@ def _fitted(ref: Refinement | None, fits: bool) -> str:
     return f"the CMCM cross equations {'fit' if fits else 'do not fit'}"
 
 
-def _unphysical(params: Parameters, x: np.ndarray) -> list[str]:
-    """A problem when the CMCM answer takes an element's stiffness or mass to zero or below
-    (α or β ≤ −1: no model; the cross equations can fit that within their noise when the
-    expansion amplifies it, e.g. a large frame's 4 modes on its translations)."""
-    out = [f"{lab} = {v:.3g}" for lab, v in zip(params.labels, x, strict=True)
-           if lab.endswith((".alpha", ".beta")) and v <= -1.0]
-    if not out:
-        return []
-    shown = ", ".join(out[:3]) + (f" and {len(out) - 3} more" if len(out) > 3 else "")
-    return [f"the CMCM answer leaves the physical range ({shown}: no stiffness or mass)"]
-
-
 def _fits(chi2: float, dof: float, p: float, noise: Noise, ref: Refinement | None) -> str:
     words = _noise_words(noise)
     if "assumed" in words:
@@ -514,42 +494,3 @@ def _fits(chi2: float, dof: float, p: float, noise: Noise, ref: Refinement | Non
                 "fit")
     return (f"{_fitted(ref, True)} within their {words} (χ² = {chi2:.4g} for {dof:.4g} "
             f"degrees of freedom, p = {p:.2g})")
-
-
-def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,
-                     A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
-    """The CMCM answer with its first-order covariance J⁺NNᵀJ⁺ᵀ and the cross-equation
-    misfit against what the noise explains (:mod:`shm.engine.propagate`): (x, covariance,
-    χ², ν, p), χ² = T/c in the units where Satterthwaite's χ²(ν) approximates it (c =
-    Var T/(2 E T), ν = 2 (E T)²/Var T: its mean is ν, like the refinement's χ²; the raw T's
-    scale is the cross equations'), p from T's three cumulants. With fixed expanded shapes the
-    final least-squares solve's own SVD gives J⁺ and the residual's projector."""
-    if sol.expansion == "dynamic":  # the expansion moves with x: the joint problem's Jacobian
-        mdl = sol.baseline.model
-        split = params.split(sol.x)
-        mats = (mdl.dense_matrices if mdl.ndof <= DENSE_LIMIT else mdl.matrices)(
-            split["alpha"], split["beta"], split["gamma"])
-        problem = JointProblem(sol.baseline, meas, params, lambda s: sol.weights)
-        N = noise_map(problem, mats, sol.shapes, noise)
-        r, J = problem.real_residual(sol.x)
-        null = sl.null_space(A) if len(A) else np.eye(len(sol.x))
-        mis = statistics(r, J @ null, N, noise.dof)
-        return (sol.x, null @ mis.covariance @ null.T, _in_chi2_units(mis.T, mis.mean, mis.dof),
-                mis.dof, mis.p_value)
-    S = fixed_shape_noise_covariance(sol.baseline.left_products(params, sol.x), sol.weights,
-                                     meas, noise, sol.shapes, sol.transform)
-    J, f = sol.system
-    r = J @ sol.x - f
-    P, U = sol.solve.operator, sol.solve.range_basis  # δx = −J⁺δr; the range of J
-    cumulants = gram_cumulants(S - U @ (U.T @ S))  # of (I − UUᵀ) S (I − UUᵀ)
-    top, k1, k2, _ = cumulants
-    mean, var = top * k1, top**2 * k2
-    T = float(r @ r)
-    dof = 2 * mean**2 / var if var > 0 else float("inf")
-    return (sol.x, P @ S @ P.T, _in_chi2_units(T, mean, dof), dof,
-            tail_probability(T, cumulants, noise.dof))
-
-
-def _in_chi2_units(T: float, mean: float, dof: float) -> float:
-    """T·ν/E[T]: a misfit whose noise mean is E[T] in the units of χ²(ν)."""
-    return T * dof / mean if mean > 0 and np.isfinite(dof) else T
