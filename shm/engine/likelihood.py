@@ -194,7 +194,8 @@ def refine(model: Model, measured: Measurement, noise: Noise,
            shapes: np.ndarray | None = None, max_evaluations: int = MAX_EVALUATIONS,
            tol: float = 0.1, prior_std: Mapping[str, float] = PRIOR_STD,
            warm: bool = False, resume: FollowedModes | None = None,
-           basis: np.ndarray | None = None) -> Refinement:
+           basis: np.ndarray | None = None, started: FollowedModes | None = None
+           ) -> Refinement:
     """The coefficients that best explain the measured modes, from ``x0`` (the CMCM answer),
     with ``A x = b`` exact: the likelihood's maximum under the weak prior x ~ N(0, τ²) of
     ``prior_std`` (τ per family; ∞ for none), which only the directions the data leave
@@ -235,6 +236,8 @@ def refine(model: Model, measured: Measurement, noise: Noise,
 
     ``basis``: real vectors (the baseline's modes) in which a large model's modes are first
     sought when ``shapes`` do not start them (see :func:`~shm.engine.following.start_modes`).
+    ``started``: the modes :func:`start_misfit` started at ``x0``, taken as they are (no
+    start-up solve, and no test that they are a previous refinement's).
     """
     p = len(entries)
     null = sl.null_space(A) if len(A) else np.eye(p)
@@ -245,8 +248,12 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     inverse_std = np.array([1.0 / prior_std.get(f, np.inf) for f, _ in entries])
     space = _Space(xc, null, floor, tol, inverse_std)
     _check_physical(space.x(z), floor)
-    resumed = resume is not None and _resumable(resume, pm, measured)
-    modes = resume.copy() if resumed else start_modes(pm, measured, space.x(z), shapes, basis)
+    resumed = started is None and resume is not None and _resumable(resume, pm, measured)
+    if started is not None:
+        modes = started.copy()
+    else:
+        modes = resume.copy() if resumed else start_modes(pm, measured, space.x(z), shapes,
+                                                          basis)
     lik = Likelihood(pm, measured, noise, modes)
     return _result(_minimize(lik, z, space, max_evaluations, warm, CHORD if resumed else 0.0),
                    lik, space)

@@ -144,8 +144,6 @@ def complex_modes(K, C, M, dofs: Sequence[str] | None = None, n: int | None = No
     ndof = K.shape[0]
     dofs = tuple(dofs) if dofs is not None else tuple(str(k) for k in range(ndof))
     large = n is not None and ndof > STATE_SPACE_LIMIT  # projected (see STATE_SPACE_LIMIT)
-    if large and not sp.issparse(K):  # (Newton's bordered solves then stay sparse)
-        K, C, M = (sp.csr_array(np.asarray(A, float)) for A in (K, C, M))
     n_real = None if not large else min(ndof - 2, max(2 * n, n + 20))
     rm = real_modes(K, M, n_real)
     cm = rm.shapes.T @ (C @ rm.shapes)
@@ -164,6 +162,8 @@ def complex_modes(K, C, M, dofs: Sequence[str] | None = None, n: int | None = No
     order = np.argsort(np.abs(lam), kind="stable")[: n if n is not None else None]
     lam, phi = lam[order], phi[:, order]
     if refine:
+        if large and not sp.issparse(K):  # Newton's bordered solves stay sparse
+            K, C, M = (sp.csr_array(np.asarray(A, float)) for A in (K, C, M))
         for k in range(len(lam)):
             lam[k], phi[:, k] = _newton_refine(K, C, M, lam[k], phi[:, k])
     phi = normalize_largest(phi)

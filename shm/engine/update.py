@@ -300,7 +300,7 @@ def update(model: Model | Baseline,
     good = step.ref is not None and step.fit_ok and step.ref.converged
     # (above RETRY_DYNAMIC_LIMIT DOFs the iterated expansion costs more than it can give a
     # refinement that also starts from the baseline: a warm failure is retried cold as quick)
-    retry = quick if (ml and method == "dynamic" and mdl.ndof > RETRY_DYNAMIC_LIMIT) else method
+    retry = quick if mdl.ndof > RETRY_DYNAMIC_LIMIT else method
     if (warm and not good) or (quick != retry and not (good and _determined(step))):
         again = _solve(baseline, meas, noise, params, A, b, retry, ml, start, False,
                        significance, settings)
@@ -381,7 +381,7 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         # baseline's took 6) no reason to wait
         failure = None
         if from_start:
-            starts = [(start, sol.shapes, resume)]
+            starts = [(start, sol.shapes, None)]
         else:
             starts, failure = _ordered_starts(baseline, meas, noise, params,
                                               [(sol.x, sol.shapes), (np.zeros_like(sol.x), None)])
@@ -392,8 +392,9 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
             try:
                 found = refine(baseline.model, meas, noise, params.entries, x0, A, b, shapes,
                                max_evaluations=WARM_EVALUATIONS if from_start else MAX_EVALUATIONS,
-                               prior_std=prior, warm=from_start, resume=started,
-                               basis=baseline.test_vectors)
+                               prior_std=prior, warm=from_start,
+                               resume=resume if from_start else None,
+                               basis=baseline.test_vectors, started=started)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 failure = failure or exc
                 continue
