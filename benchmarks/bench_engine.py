@@ -313,6 +313,11 @@ def mid_frames(repeat: int) -> None:
                      f"{'dense' if dense else 'sparse'} follow {t_other * 1e3:.0f} ms "
                      f"({t_other / t:.2f}×), χ² {ro.chi2:.6g} against {r.chi2:.6g}")
         print(line)
+        if model.ndof > 300:  # the 'cmcm' estimator there: its expansion's bias (README)
+            c = update(base, est, estimator="cmcm", expansion="serep")
+            z = [abs(c.alpha[g] - truth["alpha"][g]) / c.std["alpha"][g] for g in groups]
+            print(f"    the 'cmcm' estimator there (SEREP): |α − truth| / std {min(z):.0f}–"
+                  f"{max(z):.0f}, success {c.success}")
 
 
 def main() -> None:
