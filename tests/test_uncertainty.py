@@ -165,7 +165,8 @@ def test_chi2_refuses_a_model_that_lacks_the_physics(beam):
 def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
     """The 'cmcm' estimator's std (first-order propagation through the cross equations)
     matches its Monte-Carlo scatter, and its cross-equation χ² is in χ²(ν) units (its mean over
-    the draws is ν, within 3 Monte-Carlo std); the default maximum likelihood is more precise."""
+    the draws is ν, within 3 Monte-Carlo std, with every DOF and on the 10 transverse DOFs); the
+    default maximum likelihood is more precise."""
     model, base, modes, alpha = beam
     estimates = draws(model, modes, list(model.dofs), LEVELS, 60, seed=12)
     cm = [update(base, e, estimator="cmcm") for e in estimates[:60]]
@@ -173,6 +174,12 @@ def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
     chi2, nu = np.array([r.chi2 for r in cm]), np.mean([r.chi2_dof for r in cm])
     print(f"cmcm χ²: mean {chi2.mean():.3g} (sd {chi2.std(ddof=1):.3g}) for ν {nu:.3g}")
     assert abs(chi2.mean() - nu) <= 3 * np.sqrt(2 * nu / len(cm))
+    # the same on the 10 transverse DOFs (the dynamic expansion's statistics): 22.5 for 23.9
+    on_uy = [update(base, e, estimator="cmcm") for e in draws(model, modes, UY, LEVELS, 60,
+                                                              seed=12)]
+    chi2_uy, nu_uy = np.array([r.chi2 for r in on_uy]), np.mean([r.chi2_dof for r in on_uy])
+    assert on_uy[0].expansion == "dynamic"
+    assert abs(chi2_uy.mean() - nu_uy) <= 3 * np.sqrt(2 * nu_uy / len(on_uy))
     assert all(r.success and "the CMCM cross equations fit within" in r.message for r in cm)
     for e in ("e2", "e4", "e6"):
         scatter = np.std([r.alpha[e] for r in cm], ddof=1)
