@@ -57,15 +57,16 @@ def test_the_derivative_terms_and_the_bordered_solves_match_a_dense_build(beam_p
     b = np.arange(n + 1) + 1j
     assert np.allclose(lu.solve(b), np.linalg.solve(B, b), rtol=1e-10, atol=0)
 
-    terms = pattern.derivative_terms(phi, lam)  # (n + 1, solved) in B's order
-    assert terms.shape == (n + 1, len(solved)) and terms.flags.f_contiguous
+    terms = pattern.derivative_terms(phi, lam)  # (n + 1, solved) in B's order, sparse
+    assert terms.shape == (n + 1, len(solved)) and terms.nnz < 0.5 * (n + 1) * len(solved)
     want = np.zeros((n + 1, len(solved)), complex)
     for s, k in enumerate(solved):
         f, name = entries[k]
         X = model.family(f).submatrix(model.family(f).names.index(name)).toarray()
         want[:n, s] = -(lam ** power[k]) * (X @ phi)
-    in_dof_order = terms[np.argsort(pattern.order)]
+    in_dof_order = terms.toarray()[np.argsort(pattern.order)]
     assert np.allclose(in_dof_order, want, rtol=0, atol=1e-12 * np.abs(want).max())
     rows = np.array([0, 5, 17, n])  # three DOFs and the border
-    assert np.allclose(lu.solve_ordered(terms, rows), np.linalg.solve(B, want)[rows],
-                       rtol=1e-10, atol=1e-14)
+    for rhs in (terms, terms.toarray(order="F")):  # sparse as the follow gives them, or dense
+        assert np.allclose(lu.solve_ordered(rhs, rows), np.linalg.solve(B, want)[rows],
+                           rtol=1e-10, atol=1e-14)

@@ -7,8 +7,8 @@ K', C', M' keep the pattern of K + C + M and of every parameter's submatrix what
 coefficients, so their values on that pattern come from one sparse product per family, B's
 compressed columns are laid out once (the border last) and each Newton step's B is a fill of
 its values — no sparse assembly, stacking or permutation per step. The derivative solves'
-right-hand sides −(∂Q/∂xₖ)φ come out in the same order, as the columns of a Fortran array that
-SuperLU takes block by block without a copy.
+right-hand sides −(∂Q/∂xₖ)φ come out in the same order, as the columns of a sparse matrix (each
+parameter's submatrix is local) that SuperLU takes block by block, each block made dense in cache.
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ import scipy.sparse.linalg as spl
 from shm.engine.model import FAMILIES, Model
 
 SOLVE_COLUMNS = 16  # right-hand sides per triangular solve: a block stays in cache (the
-# 14,220-DOF frame's 105 derivative solves per mode: 64 ms where all at once took 131 ms)
+# 14,220-DOF frame's 105 derivative solves per mode: 64 ms where all at once took 131 ms; the
+# 10,428-DOF frame's right-hand sides made dense all at once, 19 MB a mode, cost 8.6 ms of its
+# 47 ms, block by block 1 ms)
 
 
 def fill_order(model: Model) -> np.ndarray:
@@ -76,8 +78,12 @@ class BorderedPattern:
         self.q_at, self.v_at, self.b_indptr, self.b_rows = _bordered_layout(self.rows,
                                                                             self.indptr)
         self.power = np.asarray(power, int)[np.asarray(solved, int)]
-        self.targets, self.terms = self._derivative_rows(parts, owners, families, solved)
-        self.target_power = self.power[self.targets // (n + 1)]
+        targets, self.terms = self._derivative_rows(parts, owners, families, solved)
+        self.target_power = self.power[targets // (n + 1)]
+        # the right-hand sides' layout: compressed columns, one per solved entry
+        self.target_rows = (targets % (n + 1)).astype(np.int32)
+        self.target_indptr = np.searchsorted(targets, np.arange(len(self.power) + 1) * (n + 1)
+                                             ).astype(np.int32)
 
     def _key(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
         """DOF pairs' keys in the pattern's column-major order of places."""
@@ -129,13 +135,13 @@ class BorderedPattern:
             B.eliminate_zeros()
         return BorderedLU(B, self.order)
 
-    def derivative_terms(self, phi: np.ndarray, lam: complex) -> np.ndarray:
+    def derivative_terms(self, phi: np.ndarray, lam: complex) -> sp.csc_array:
         """−(∂Q/∂xₖ)φ = −λ^pₖ Xₖφ of the solved entries as B's right-hand sides in its order:
-        (n + 1, solved), Fortran order, the border row 0."""
+        (n + 1, solved), sparse by columns, the border row 0."""
         parts = self.terms @ np.column_stack([phi.real, phi.imag])  # rows (Re, Im): complex
-        out = np.zeros((len(self.power), self.n + 1), complex)
-        out.ravel()[self.targets] = parts.view(complex)[:, 0] * -(lam ** self.target_power)
-        return out.T
+        data = parts.view(complex)[:, 0] * -(lam ** self.target_power)
+        return sp.csc_array((data, self.target_rows, self.target_indptr),
+                            shape=(self.n + 1, len(self.power)))
 
 
 class BorderedLU:
@@ -152,13 +158,15 @@ class BorderedLU:
         """B⁻¹b for b (n + 1,) in the model's DOF order (the border last)."""
         return self.lu.solve(b[self.order])[self.place]
 
-    def solve_ordered(self, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """B⁻¹b at the DOFs ``rows`` (n + 1 is the border) for right-hand sides b (n + 1, k)
-        already in B's order, ``SOLVE_COLUMNS`` at a time."""
+    def solve_ordered(self, b: np.ndarray | sp.csc_array, rows: np.ndarray) -> np.ndarray:
+        """B⁻¹b at the DOFs ``rows`` (n + 1 is the border) for right-hand sides b (n + 1, k),
+        dense or sparse, already in B's order, ``SOLVE_COLUMNS`` at a time."""
         take = self.place[rows]
         out = np.empty((len(take), b.shape[1]), complex)
         for k in range(0, b.shape[1], SOLVE_COLUMNS):
-            out[:, k:k + SOLVE_COLUMNS] = self.lu.solve(b[:, k:k + SOLVE_COLUMNS])[take]
+            block = b[:, k:k + SOLVE_COLUMNS]
+            block = block.toarray(order="F") if sp.issparse(block) else block
+            out[:, k:k + SOLVE_COLUMNS] = self.lu.solve(block)[take]
         return out
 
 

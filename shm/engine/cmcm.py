@@ -287,13 +287,13 @@ def solve_cmcm(baseline: Baseline, measured: Measurement, params: Parameters, A:
         shapes = measured.placed(mdl.ndof)
     elif method == "serep":
         transform = baseline.serep_transform(measured.dof_index)
-        shapes = transform @ measured.shapes
+        shapes = real_times(transform, measured.shapes)  # (no complex copy of T)
     elif method == "guyan":
         transform = ex.guyan_transform(mdl.K, measured.dof_index)
         Kr, Mr = transform.T @ (mdl.K @ transform), transform.T @ (mdl.M @ transform)
         reduced = real_modes(Kr, Mr)
         baseline = prepare(mdl, test_vectors=transform @ reduced.shapes[:, : baseline.n_test])
-        shapes = transform @ measured.shapes
+        shapes = real_times(transform, measured.shapes)
     else:
         if start is None and "mass" in families and len(families) > 1:  # masses free: start
             # from a fit without them
