@@ -93,11 +93,18 @@ def test_reported_std_matches_the_monte_carlo_scatter_on_random_chains(case, see
 
 
 @pytest.fixture(scope="module")
-def beam():
+def beam_truth():
+    """The healthy beam's truth: (model, α, γ) by element."""
     model = load_model("paper-beam")
     rng = np.random.default_rng(1)
     alpha = {e: 0.01 * rng.standard_normal() for e in model.stiffness.names}
     gamma = {e: rng.uniform(0.015, 0.025) for e in model.damping.names}
+    return model, alpha, gamma
+
+
+@pytest.fixture(scope="module")
+def beam(beam_truth):
+    model, alpha, gamma = beam_truth
     modes = model_modes(model, 4, family="bending", alpha=alpha, gamma=gamma)
     return model, prepare(model, n_modes=10, family="bending"), modes, alpha
 
@@ -186,6 +193,46 @@ def test_cmcm_std_is_its_own_scatter_and_the_likelihood_is_tighter(beam):
         stated = np.mean([r.std["alpha"][e] for r in cm])
         assert stated == pytest.approx(scatter, rel=0.35), e
         assert np.mean([r.std["alpha"][e] for r in ml]) < 0.7 * stated
+
+
+def test_a_cmcm_std_below_the_cramer_rao_bound_is_reported_and_the_claim_holds(beam, beam_truth):
+    """On the 10 transverse DOFs the 'cmcm' estimator's std claims more precision than the data
+    hold (its variance in some direction below the Cramér–Rao bound's): `success` is false and
+    the message says so on nearly every draw. The claim holds by Monte Carlo: along that
+    direction its answers over 40 draws are biased by many of their own std, or scatter more
+    than stated; the 'ml' answers on the same draws pass, unbiased along it. (With every DOF
+    there is no expansion and no check: see the test above.)"""
+    from shm.engine.cmcm import Parameters, constraint_rows
+    from shm.engine.cmcm_check import BOUND_SHARE, bound_share
+    from shm.engine.likelihood import fisher_information
+    from shm.engine.update import measured_with_noise
+
+    model, base, modes, _ = beam
+    _, alpha, gamma = beam_truth
+    estimates = draws(model, modes, UY, LEVELS, 40, seed=21)
+    cm = [update(base, e, estimator="cmcm") for e in estimates]
+    flagged = [not r.success and "below the Cramér–Rao bound" in r.message for r in cm]
+    print(f"flagged {sum(flagged)} of {len(cm)}: {cm[0].message}")
+    assert np.mean(flagged) >= 0.9
+    ml = [update(base, e) for e in estimates]
+    assert sum(r.success for r in ml) >= len(ml) - 1
+    k = flagged.index(True)  # that draw's direction, recomputed
+    meas, noise = measured_with_noise(model, estimates[k], None)
+    params = Parameters.of(model, ("stiffness", "damping"))
+    fisher = fisher_information(model, meas, noise, params.entries, cm[k].x,
+                                cm[k].expanded_shapes, base.test_vectors)
+    share, d = bound_share(cm[k].cov, fisher, constraint_rows(model, params, None, None)[0])
+    assert share < BOUND_SHARE
+    truth = {**{f"{e}.alpha": v for e, v in alpha.items()},
+             **{f"{e}.gamma": v for e, v in gamma.items()}}
+    x_true = np.array([truth[lab] for lab in cm[k].labels])
+    err = np.array([r.x - x_true for r in cm]) @ d
+    mc = err.std(ddof=1) / np.sqrt(len(err))
+    print(f"along it: CMCM error {err.mean():.3g} ± {mc:.2g}, sd {err.std(ddof=1):.3g} where "
+          f"it states {np.sqrt(d @ cm[k].cov @ d):.3g}")
+    assert abs(err.mean()) > 3 * mc or err.var(ddof=1) > 1.5 * (d @ cm[k].cov @ d)
+    err_ml = np.array([r.x - x_true for r in ml]) @ d
+    assert abs(err_ml.mean()) <= 3 * err_ml.std(ddof=1) / np.sqrt(len(err_ml))
 
 
 @pytest.mark.parametrize(("columns", "chord"), [(16, 0.0), (3, 0.0), (16, None)],

@@ -1,6 +1,7 @@
 """The 'cmcm' estimator's answer checked: its first-order covariance and its cross equations'
 misfit against what their noise makes of them (Eq. 20 through :mod:`shm.engine.propagate`),
-and whether it is a model at all."""
+whether it is a model at all, and whether the precision it claims is possible at all (the
+Cramér–Rao bound of the measured data)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from shm.engine.propagate import (
     statistics,
     tail_probability,
 )
+from shm.engine.solve import describe_direction
 
 
 def unphysical(params: Parameters, x: np.ndarray) -> list[str]:
@@ -30,6 +32,46 @@ def unphysical(params: Parameters, x: np.ndarray) -> list[str]:
         return []
     shown = ", ".join(out[:3]) + (f" and {len(out) - 3} more" if len(out) > 3 else "")
     return [f"the CMCM answer leaves the physical range ({shown}: no stiffness or mass)"]
+
+
+# a covariance whose variance in some direction is below this share of the bound's is reported:
+# with every DOF of the beam measured, CMCM's min eig(ΣF) over 30 noisy draws was 1.00–1.13
+# (a scratch study, 2026-12-22); at its 10 uy DOFs 0.05–0.73
+BOUND_SHARE = 0.9
+
+
+def bound_share(covariance: np.ndarray, fisher: np.ndarray, A: np.ndarray
+                ) -> tuple[float, np.ndarray]:
+    """The least share min eig(ΣF) of the Cramér–Rao bound's variance that ``covariance`` Σ
+    claims in some direction of the free coefficients (the null space of the constraints
+    ``A``; F the data's Fisher information), and that direction d in x (unit norm in the
+    coefficients' own std): dᵀΣd / dᵀF⁻¹d. Below 1 no unbiased estimate is that precise."""
+    null = sl.null_space(A) if len(A) else np.eye(len(covariance))
+    w, V = np.linalg.eigh(null.T @ covariance @ null)
+    root = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T  # Σ^½ (free coefficients)
+    share, U = np.linalg.eigh(root @ (null.T @ fisher @ null) @ root)  # eig(ΣF)
+    if not len(share):
+        return float("inf"), np.zeros(len(covariance))
+    sd = np.sqrt(np.maximum(covariance.diagonal(), 0.0))
+    direction = null @ (root @ U[:, 0])
+    scaled = np.linalg.norm(np.where(sd > 0, direction / np.where(sd > 0, sd, 1.0), 0.0))
+    return float(share[0]), direction / (scaled or 1.0)
+
+
+def below_bound(params: Parameters, covariance: np.ndarray, fisher: np.ndarray,
+                A: np.ndarray) -> list[str]:
+    """A problem when ``covariance`` claims more precision than the data hold in some
+    direction (:func:`bound_share` below ``BOUND_SHARE``): the answer is biased there (an
+    expansion's bias: CMCM on a DOF subset) or its std is wrong."""
+    share, direction = bound_share(covariance, fisher, A)
+    if share >= BOUND_SHARE:
+        return []
+    sd = np.sqrt(np.maximum(covariance.diagonal(), 0.0))
+    in_sd = np.where(sd > 0, direction / np.where(sd > 0, sd, 1.0), 0.0)
+    return [f"the CMCM std is below the Cramér–Rao bound of these data: its variance along "
+            f"{describe_direction(in_sd, params.labels)} is {share:.2g}× the bound's — the "
+            "answer is biased there (as an expansion of the unmeasured DOFs makes it) or its "
+            "std is wrong; the 'ml' estimator is neither"]
 
 
 def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,

@@ -277,6 +277,22 @@ def start_misfit(model: Model, measured: Measurement, noise: Noise,
     return float(r @ r), 2 * int(np.count_nonzero(lik.informative)), modes
 
 
+def fisher_information(model: Model, measured: Measurement, noise: Noise,
+                       entries: tuple[tuple[str, str], ...], x: np.ndarray,
+                       shapes: np.ndarray | None = None, basis: np.ndarray | None = None
+                       ) -> np.ndarray:
+    """The measured data's Fisher information JᵀJ about the coefficients at ``x`` (p, p; no
+    prior): any unbiased estimate of x from these frequencies, damping ratios and shape entries
+    at their stated noise has a covariance of at least its inverse (the Cramér–Rao bound).
+    Modes started as :func:`start_misfit` starts them; raises LinAlgError as it does."""
+    x = np.asarray(x, float)
+    _check_physical(x, _floor(entries))
+    pm = _parameterized(model, entries, measured)
+    lik = Likelihood(pm, measured, noise, start_modes(pm, measured, x, shapes, basis))
+    _, J = lik.evaluate(x)
+    return J.T @ J
+
+
 def _parameterized(model: Model, entries: tuple[tuple[str, str], ...],
                    measured: Measurement) -> ParameterizedModel:
     """The refinement's parameterization: a large model's derivatives at the measured DOFs."""
