@@ -10,7 +10,8 @@ Cramér–Rao bound from central differences of those modes (each shape's comple
 nuisance, projected out) — neither uses the code under test.
 
 Per element: bias, Monte-Carlo sd, mean reported std, 2σ coverage, the bound's sd, sd/CRB.
-Run: ``python benchmarks/bench_noise.py [--draws 200] [--estimator ml|cmcm] [--quick]``.
+Run: ``python benchmarks/bench_noise.py [--draws 200] [--estimator ml|cmcm] [--quick]
+[--layout all|uy] [--level EPS]``.
 """
 
 from __future__ import annotations
@@ -195,14 +196,18 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--estimator", default="ml", choices=["ml", "cmcm"])
     ap.add_argument("--quick", action="store_true", help="40 draws, 0.2 %% and 1 %% only")
+    ap.add_argument("--layout", choices=["all", "uy"], action="append",
+                    help="only this layout (repeatable; default both)")
+    ap.add_argument("--level", type=float, action="append", metavar="EPS",
+                    help="only this shape noise, e.g. 0.01 (repeatable; default 0.002 0.01 0.03)")
     args = ap.parse_args()
     draws = 40 if args.quick else args.draws
-    levels = LEVELS[:2] if args.quick else LEVELS
+    levels = args.level or (LEVELS[:2] if args.quick else LEVELS)
     model = load_model("paper-beam")
     base = prepare(model, n_modes=10, family="bending")
     print(f"estimator {args.estimator}; noise: f {F_NOISE:.2%}, ζ {Z_NOISE:.0%}, shape ε as "
           "below (each complex entry × (1 + ε(n₁ + i n₂)))")
-    for layout in ("all", "uy"):
+    for layout in args.layout or ("all", "uy"):
         for eps in levels:
             print_study(layout, eps, study(model, base, layout, eps, draws, args.estimator),
                         draws)
