@@ -403,4 +403,5 @@ def _ritz_modes(K, C, M, basis: np.ndarray, dofs) -> Modes:
     eigen-solve of its size), lifted to every DOF."""
     reduced = [basis.T @ np.asarray(A @ basis) for A in (K, C, M)]
     found = complex_modes(*reduced, refine=False)
-    return Modes(found.eigenvalues, basis @ found.shapes, tuple(dofs), found.residuals)
+    return Modes(found.eigenvalues, real_times(basis, found.shapes), tuple(dofs),
+                 found.residuals)

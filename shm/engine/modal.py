@@ -19,6 +19,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 from scipy.optimize import linear_sum_assignment
 
+from shm.engine.basis import real_times
+
 DENSE_LIMIT = 1500  # DOFs above which sparse solvers are used
 # DOFs above which a few damped modes come from the lowest real modes (projected, then Newton on
 # the sparse matrices) instead of the dense 2n state space, whose cost grows as n³: plane frames
@@ -192,7 +194,7 @@ def _state_space(K, C, M) -> tuple[np.ndarray, np.ndarray]:
 def _projected(K, C, M, rm: RealModes, cm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Damped modes of a large model in the basis of its lowest real modes (refined later)."""
     lam, q = _state_space(np.diag(rm.omega2), cm, np.eye(len(rm.omega2)))
-    return lam, rm.shapes @ q
+    return lam, real_times(rm.shapes, q)
 
 
 # ----------------------------------------------------------------------------- model helpers
