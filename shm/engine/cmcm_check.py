@@ -8,8 +8,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sl
 
-from shm.engine.cmcm import CmcmSolution, Parameters
+from shm.engine.cmcm import Baseline, CmcmSolution, Parameters
 from shm.engine.joint import JointProblem
+from shm.engine.likelihood import fisher_information
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import DENSE_LIMIT
 from shm.engine.propagate import (
@@ -72,6 +73,21 @@ def below_bound(params: Parameters, covariance: np.ndarray, fisher: np.ndarray,
             f"{describe_direction(in_sd, params.labels)} is {share:.2g}× the bound's — the "
             "answer is biased there (as an expansion of the unmeasured DOFs makes it) or its "
             "std is wrong; the 'ml' estimator is neither"]
+
+
+def bound_problems(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
+                   A: np.ndarray, sol: CmcmSolution, covariance: np.ndarray) -> list[str]:
+    """:func:`below_bound` for the CMCM answer ``sol`` with its ``covariance`` under stated
+    ``noise``, on a DOF subset — where an expansion biases it (with every DOF measured it does
+    not: nothing is checked). Nothing either where its modes cannot be started."""
+    if sol.expansion == "complete":
+        return []
+    try:
+        fisher = fisher_information(baseline.model, meas, noise, params.entries, sol.x,
+                                    sol.shapes, baseline.test_vectors)
+    except (np.linalg.LinAlgError, ValueError):  # no model's modes there: nothing to bound
+        return []
+    return below_bound(params, covariance, fisher, A)
 
 
 def cmcm_statistics(sol: CmcmSolution, meas: Measurement, noise: Noise, params: Parameters,

@@ -27,13 +27,12 @@ from shm.engine.cmcm import (
     prepare,
     solve_cmcm,
 )
-from shm.engine.cmcm_check import below_bound, cmcm_statistics, unphysical
+from shm.engine.cmcm_check import bound_problems, cmcm_statistics, unphysical
 from shm.engine.following import FollowedModes
 from shm.engine.likelihood import (
     MAX_EVALUATIONS,
     PRIOR_STD,
     Refinement,
-    fisher_information,
     refine,
     start_misfit,
 )
@@ -428,27 +427,11 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                  else f"p = {p:.2g} < {significance:g}")
         problems.append(f"{_fitted(ref, False)} within their {_noise_words(noise)}: misfit "
                         f"χ² = {chi2:.4g} for {dof:.4g} degrees of freedom ({limit})")
-    if ref is None:
-        problems.extend(unphysical(params, x) or _bound_problems(baseline, meas, noise, params,
-                                                                   A, sol, cov, ml, assumed))
+    if ref is None:  # the CMCM answer: a model at all, its std possible (under assumed noise,
+        # a guess, there is no bound; a failed refinement is a problem already)
+        problems.extend(unphysical(params, x) or (
+            [] if ml or assumed else bound_problems(baseline, meas, noise, params, A, sol, cov)))
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
-
-
-def _bound_problems(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
-                    A: np.ndarray, sol: CmcmSolution, cov: np.ndarray, ml: bool,
-                    assumed: bool) -> list[str]:
-    """The 'cmcm' estimator's std against the Cramér–Rao bound of the measured data (see
-    :func:`~shm.engine.cmcm_check.below_bound`), on a DOF subset with stated noise — where an
-    expansion biases the answer (with every DOF measured it does not: the check is skipped, and
-    assumed noise is a guess that gives no bound)."""
-    if ml or assumed or sol.expansion == "complete":
-        return []
-    try:
-        fisher = fisher_information(baseline.model, meas, noise, params.entries, sol.x,
-                                    sol.shapes, baseline.test_vectors)
-    except (np.linalg.LinAlgError, ValueError):  # no model's modes there: nothing to bound
-        return []
-    return below_bound(params, cov, fisher, A)
 
 
 def _ordered_starts(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
