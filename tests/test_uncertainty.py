@@ -242,8 +242,10 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     """Above DENSE_LIMIT DOFs the modes are followed by sparse LU, mode by mode, and only the
     measured rows of ∂φ/∂x are kept: the same answer (to 1e-5 σ), std and χ² as the dense path,
     its 10 derivative solves per mode in one block or in blocks of 3 (a large model's way). With
-    chord steps after a Newton step within CHORD_AFTER (the default), the derivatives come from
-    an LU up to that far from the converged point: the same to 1e-3 σ and 1e-3 of the std."""
+    chord steps after a Newton step within CHORD_AFTER (the default), the derivatives may come
+    from an LU up to that far from the converged point: the same to 1e-3 σ and 1e-3 of the std.
+    A trial's follow is finished by chord steps on the last point's LU where they contract, and
+    its derivatives, solved only once the trial is taken, on a new LU where it is."""
     import shm.engine.bordered as bordered
     import shm.engine.following as following
     import shm.engine.likelihood as likelihood
@@ -256,6 +258,10 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     monkeypatch.setattr(bordered, "SOLVE_COLUMNS", columns)
     if chord is not None:
         monkeypatch.setattr(following, "CHORD_AFTER", chord)
+    chords = []  # follows finished by chord steps on an earlier LU
+    chord_newton = following._chord_newton
+    monkeypatch.setattr(following, "_chord_newton",
+                        lambda *a: chords.append(chord_newton(*a)) or chords[-1])
     entries = tuple((f, n) for f in ("stiffness", "damping") for n in model.family(f).names)
     twins = following.ParameterizedModel(model, entries).twins  # Cₙ = 1e-3·Kₙ: γ rides on α
     assert sorted(twins) == list(range(10, 20))
@@ -268,9 +274,7 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     assert np.all(np.abs(sparse.covariance() - dense.covariance())
                   <= (1e-5 if exact else 2e-3) * np.outer(sd, sd))
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
-    if not exact:  # the chord steps did finish some follows: the answer moved off the exact one
-        monkeypatch.setattr(following, "CHORD_AFTER", 0.0)
-        assert not np.array_equal(update(base, est).x, sparse.x)
+    assert any(chords)  # chord steps did finish follows (a trial's, on the last point's LU)
 
 
 @pytest.mark.parametrize("chunk", [None, 1], ids=["every mode at once", "mode by mode"])
@@ -521,8 +525,10 @@ def test_a_cold_update_refines_first_from_the_start_the_data_fit_better(monkeypa
     CMCM's one-shot answer misfits the data more than the baseline does (here 3×), so the
     refinement starts from the baseline — one refinement, converged within the noise — where
     refining from the CMCM answer (what was tried first) stops at the evaluation limit far from
-    any fit (here χ² 2.3e7 after 100)."""
-    from shm.engine import likelihood
+    any fit (here χ² 2.3e7 after 100) — its many refused trials without a derivative solve: a
+    large model's derivatives are solved only at the steps taken (37 of 100 evaluations here;
+    51 before they waited)."""
+    from shm.engine import following, likelihood
     from shm.engine import update as updating
     from shm.engine.cmcm import Parameters
     from shm.engine.likelihood import start_misfit
@@ -538,8 +544,21 @@ def test_a_cold_update_refines_first_from_the_start_the_data_fit_better(monkeypa
     t_base = start_misfit(model, meas, noise, entries, np.zeros(len(entries)))[0]
     assert t_base < t_cmcm, (t_base, t_cmcm)
     none = np.zeros((0, len(entries)))
+    derived = []  # each mode's derivative solves: at the steps taken only, none at a refused one
+    mode_derivatives = following._mode_derivatives
+    monkeypatch.setattr(following, "_mode_derivatives",
+                        lambda *a: derived.append(1) or mode_derivatives(*a))
+    trials = []
+    evaluate = likelihood.Likelihood.evaluate
+    monkeypatch.setattr(likelihood.Likelihood, "evaluate", lambda self, x, *a, **k:
+                        trials.append(float((out := evaluate(self, x, *a, **k))[0] @ out[0]))
+                        or out)
     from_cmcm = likelihood.refine(model, meas, noise, entries, cmcm.x, none, np.zeros(0),
                                   cmcm.expanded_shapes)
+    monkeypatch.setattr(likelihood.Likelihood, "evaluate", evaluate)
+    refused = sum(b > a for a, b in zip(trials, trials[1:], strict=False))  # T rose: refused
+    assert refused >= 10 and len(derived) == len(est.modes) * from_cmcm.jacobians, (
+        refused, len(derived), from_cmcm.jacobians)
     starts = []
     monkeypatch.setattr(updating, "refine", lambda *a, **k: starts.append(a[4]) or
                         likelihood.refine(*a, **k))

@@ -143,6 +143,7 @@ class FollowedModes:
     dlam: np.ndarray | None = None  # (Nⱼ, p)
     dphi: np.ndarray | None = None  # (Nⱼ, p, ndof or the measured DOFs)
     lus: tuple | None = field(default=None, repr=False)  # large models: each mode's last LU
+    fresh: tuple | None = None  # … whether it is of this x (Newton's last, not an earlier x's)
 
     @classmethod
     def starting(cls, lam: np.ndarray, phi: np.ndarray) -> FollowedModes:
@@ -200,12 +201,39 @@ def _follow_dense(pm, K, C, M, x, modes: FollowedModes, derivatives: bool) -> No
         ride = derivatives and size**4 <= NEWTON_TOL
     else:
         raise np.linalg.LinAlgError("Newton steps on the model's modes did not converge")
-    if derivatives:
-        if ride:
-            sol = sol[:, :, 1:]
-        else:  # at the converged point
-            sol = np.linalg.solve(_bordered(K, C, M, modes)[0], _derivative_terms(pm, modes))
-        modes.dlam, modes.dphi = sol[:, n], sol[:, :n].transpose(0, 2, 1)
+    if derivatives and ride:
+        modes.dlam, modes.dphi = sol[:, n, 1:], sol[:, :n, 1:].transpose(0, 2, 1)
+    elif derivatives:
+        _dense_derivatives(pm, K, C, M, modes)
+
+
+def _dense_derivatives(pm, K, C, M, modes: FollowedModes) -> None:
+    """∂λ/∂x and ∂φ/∂x of every mode at once, from the bordered matrices where they are."""
+    n = len(modes.phi)
+    sol = np.linalg.solve(_bordered(K, C, M, modes)[0], _derivative_terms(pm, modes))
+    modes.dlam, modes.dphi = sol[:, n], sol[:, :n].transpose(0, 2, 1)
+
+
+def derive(pm: ParameterizedModel, modes: FollowedModes) -> None:
+    """The derivatives of ``modes``, followed to ``modes.x`` without them, at that point
+    (in place): a large model's from each mode's LU of that point where its follow left one
+    (Newton's last), else from one new LU there — no Newton step."""
+    x = modes.x
+    if pm.dense:
+        _dense_derivatives(pm, *pm.matrices(x), modes)
+    else:
+        values = pm.pattern.values(x)
+        nj = modes.phi.shape[1]
+        rows = modes.phi.shape[0] if pm.rows is None else len(pm.rows)
+        dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), rows), complex)
+        lus, fresh = list(modes.lus or [None] * nj), modes.fresh or (False,) * nj
+        for j in range(nj):
+            if not fresh[j] or lus[j] is None:
+                lus[j] = _factor(pm.pattern, values, modes, j)
+            _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
+        modes.lus, modes.fresh = tuple(lus), (True,) * nj
+        modes.dlam, modes.dphi = dlam, dphi
+    modes.derived = x
 
 
 def _bordered(K, C, M, modes: FollowedModes) -> tuple[np.ndarray, np.ndarray]:
@@ -240,21 +268,29 @@ def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool) -> No
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
     dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), len(rows)), complex)
-    lus = list(modes.lus or [None] * nj)
+    lus, fresh = list(modes.lus or [None] * nj), [False] * nj
 
     def one(j: int) -> None:
         if not derivatives and lus[j] is not None and _chord_newton(pm.pattern, values, modes,
                                                                     j, lus[j]):
             return
-        lus[j] = _newton(pm.pattern, values, modes, j)
+        lus[j], fresh[j] = _newton(pm.pattern, values, modes, j), True
         if derivatives:
             _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
 
     for j in range(nj):
         one(j)
-    modes.lus = tuple(lus)
+    modes.lus, modes.fresh = tuple(lus), tuple(fresh)
     if derivatives:
         modes.dlam, modes.dphi = dlam, dphi
+
+
+def _factor(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> BorderedLU:
+    """The LU of mode j's bordered matrix where the mode is."""
+    K, C, M = values
+    lam, phi = modes.lam[j], modes.phi[:, j]
+    return pattern.factor(K + lam * C + lam**2 * M, pattern.times(C + 2 * lam * M, phi),
+                          modes.v[:, j])
 
 
 def _newton(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> BorderedLU:

@@ -30,6 +30,7 @@ from shm.engine.following import (
     DENSE_LIMIT,
     FollowedModes,
     ParameterizedModel,
+    derive,
     follow,
     parameterized,
     resembles,
@@ -132,7 +133,9 @@ class Likelihood:
         followed = md.x is not None and np.array_equal(md.x, x)
         derived = md.derived is not None and bool(np.all(
             np.abs(md.derived - x) <= near * np.maximum(1.0, np.abs(x))))  # near = 0: at x
-        if not followed or (jacobian and not derived):
+        if followed and jacobian and not derived:  # followed here without them: derived
+            derive(self.pm, md)
+        elif not followed:
             md.predict(x)
             follow(self.pm, x, md, derivatives=jacobian and not derived)
         if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
@@ -360,6 +363,10 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
     modes' derivatives when derived within ``near`` of z's coefficients)."""
     null, floor, tol = space.null, space.floor, space.tol
     reduce = (lambda J: J @ null) if null.shape[1] < null.shape[0] else (lambda J: J)
+    # a large model's derivative solves (most of its cost) wait until a trial step is taken:
+    # a refused one needs none (a curved valley refuses 1 trial in 3); a small model's ride
+    # along its last Newton step
+    defer = not lik.pm.dense
     x = space.x(z)
     r, J = lik.evaluate(x, near=near)
     J = reduce(J)
@@ -392,8 +399,10 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
         try:
             if np.any(trial <= floor):  # an element without stiffness or mass: not a model
                 raise np.linalg.LinAlgError("a coefficient left its physical range")
-            r_new, J_new = lik.evaluate(trial, jacobian=not carry)
+            r_new, J_new = lik.evaluate(trial, jacobian=not (carry or defer))
             gain = (normal.objective - r_new @ r_new - prior[0] @ prior[0]) / predicted
+            if gain > 0 and not carry and J_new is None:  # taken: its derivatives now
+                J_new = lik.evaluate(trial)[1]
         except np.linalg.LinAlgError:
             gain = -1.0
         if gain > 0:
