@@ -634,6 +634,32 @@ def test_the_prior_holds_what_the_data_leave_free_and_the_refinement_converges()
     assert not crawl.converged, crawl.message
 
 
+def test_no_degrees_of_freedom_to_round_off_leave_no_fit_to_test(monkeypatch):
+    """One exact mode at the beam's 10 uy DOFs (noise assumed, so no prior): 22 measured
+    quantities for 20 unknowns leave ν = 0 but for round-off (8e-13), which made χ² 0.0097 fail
+    at p = 2e-12 — and the first converged refinement was followed by one from the baseline
+    that crawled for 100 evaluations. Now ν is 0, there is nothing to test, the first converged
+    refinement stands and the update says both."""
+    from shm.engine import likelihood
+    from shm.engine import update as updating
+    from shm.engine.cmcm import Measurement
+    from shm.engine.paper import beam as paper_beam
+    from shm.engine.paper import beam_baseline
+
+    model, _, truth = paper_beam()
+    exact = model_modes(model, 1, family="bending", alpha=truth["alpha"], gamma=truth["gamma"])
+    index = model.dof_indices(UY)
+    meas = Measurement.of(exact.eigenvalues, exact.shapes[index], index)
+    refined = []
+    monkeypatch.setattr(updating, "refine", lambda *a, **k: refined.append(
+        likelihood.refine(*a, **k)) or refined[-1])
+    result = update(beam_baseline(), meas, weighting="none")
+    assert result.success and result.chi2_dof == 0.0, result.message
+    assert "no degrees of freedom are left" in result.message
+    assert all(r.converged and r.evaluations < 100 for r in refined), [
+        (r.evaluations, r.converged) for r in refined]
+
+
 def test_a_cmcm_answer_without_stiffness_or_mass_is_named_as_a_problem(beam):
     """A CMCM answer taking an element's stiffness or mass to zero or below (α or β ≤ −1: the
     cross equations can fit it within their noise when an expansion amplifies that noise, as

@@ -441,7 +441,10 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
     # each coefficient's variance from the data alone; over τ² the prior holds it
     alone = (null @ (v / scale[:, None])) ** 2 @ np.where(known, 1.0 / np.where(known, s2, 1.0),
                                                           1e300)
-    dof = 2 * int(np.count_nonzero(lik.informative)) - effective
+    measured = 2 * int(np.count_nonzero(lik.informative))
+    dof = measured - effective
+    if abs(dof) <= 1e-9 * max(measured, 1):  # none left, to round-off: no test of the fit (a
+        dof = 0.0  # ν of 8e-13 made χ² 0.0097 fail at p = 2e-12: 1 mode at 10 uy, 20 unknowns)
     return Refinement(space.x(z), null @ inverse @ null.T, float(r @ r), dof, rank,
                       fit.evaluations, fit.jacobians, fit.converged, fit.message,
                       lik.modes.lam.copy(), lik.modes.phi.copy(),
