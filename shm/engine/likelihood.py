@@ -44,6 +44,13 @@ SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is re
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
 MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
+# a refused trial cuts the box to this share of its step, and the next step taken does not widen
+# it: in the curved valley of the 10,428-DOF frame's translations (1 draw in 10) the box doubled,
+# its next trial was refused and it fell to a quarter, again and again — with a half and no
+# widening right after, 4 crawling draws took 60, 32, 36 and 48 derivative solves per mode where
+# 88, 64, 44 and 68 (40, 18, 20 and 28 evaluations where 58, 42, 26 and 42); the other 13 draws,
+# which refuse none, the same 20–24
+REFUSED_SHRINK = 0.5
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
 # geodesic acceleration (Transtrum & Sethna) corrects each step from this model evaluation on
 # — where a cold start enters a curved valley (from the 6th, the 10,428-DOF frame's draws still
@@ -374,7 +381,7 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
     evaluations, jacobians = 1, int(np.array_equal(x_j, x))
     converged, message = False, "stopped at the evaluation limit"
     radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
-    normal, stale = Normal(J, r, space.prior(z)), False
+    normal, stale, refused = Normal(J, r, space.prior(z)), False, False
     while evaluations < max_evaluations:
         gauss_newton = normal.step(0.0)  # its decrease is the test (a damped step's is not)
         full = gauss_newton[1]
@@ -413,13 +420,15 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
                 J_new, x_j, jacobians = reduce(J_new), trial, jacobians + 1
             z, r, J = z + step, r_new, J_new
             normal, stale = Normal(J, r, prior, gram), False
-            if gain > 0.75 and boxed:  # the box held a step the model follows: widen it
+            # the box held a step the model follows: widen it — but not right after a refusal
+            if gain > 0.75 and boxed and not refused:
                 radius = min(2 * radius, MAX_RADIUS)
             elif gain < 0.25:
                 radius = max(moved / 2, 1e-9)
+            refused = False
         else:
             lik.modes = saved
-            radius = max(moved / 4, 1e-9)
+            radius, refused = max(moved * REFUSED_SHRINK, 1e-9), True
             stale = carry  # a carried J that mispredicts: derive at the next trial
     return _Fit(z, r, normal, evaluations, jacobians, converged, message)
 
