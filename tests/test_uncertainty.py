@@ -244,8 +244,7 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     its 10 derivative solves per mode in one block or in blocks of 3 (a large model's way). With
     chord steps after a Newton step within CHORD_AFTER (the default), the derivatives may come
     from an LU up to that far from the converged point: the same to 1e-3 σ and 1e-3 of the std.
-    A trial's follow is finished by chord steps on the last point's LU where they contract, and
-    its derivatives, solved only once the trial is taken, on a new LU where it is."""
+    A trial's derivatives are solved only once the trial is taken, on its Newton's last LU."""
     import shm.engine.bordered as bordered
     import shm.engine.following as following
     import shm.engine.likelihood as likelihood
@@ -274,7 +273,7 @@ def test_the_sparse_likelihood_of_large_models_matches_the_dense_one(beam, monke
     assert np.all(np.abs(sparse.covariance() - dense.covariance())
                   <= (1e-5 if exact else 2e-3) * np.outer(sd, sd))
     assert sparse.chi2 == pytest.approx(dense.chi2, rel=1e-6)
-    assert any(chords)  # chord steps did finish follows (a trial's, on the last point's LU)
+    assert any(chords) != exact  # chord steps finished follows only where they may
 
 
 @pytest.mark.parametrize("chunk", [None, 1], ids=["every mode at once", "mode by mode"])

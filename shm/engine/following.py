@@ -165,13 +165,17 @@ class FollowedModes:
 
 
 def follow(pm: ParameterizedModel, x: np.ndarray, modes: FollowedModes,
-           derivatives: bool = True) -> None:
+           derivatives: bool = True, later: bool = False) -> None:
     """Newton steps taking ``modes`` to the modes of the model at ``x`` (in place), and, with
-    ``derivatives``, ∂λ/∂x and ∂φ/∂x from the bordered matrix at the converged point."""
+    ``derivatives``, ∂λ/∂x and ∂φ/∂x from the bordered matrix at the converged point.
+    Without them a large model's follow may be finished by chord steps on the last point's
+    LU — unless they are wanted ``later`` (:func:`derive`): then by Newton's, whose last LU
+    they come from (a follow by chord steps, its derivatives from a new LU at the point, took
+    the 14,220-DOF frame's translations one more Gauss–Newton step on 5 of 16 draws)."""
     if pm.dense:
         _follow_dense(pm, *pm.matrices(x), x, modes, derivatives)
     else:
-        _follow_sparse(pm, pm.pattern.values(x), x, modes, derivatives)
+        _follow_sparse(pm, pm.pattern.values(x), x, modes, derivatives, chord=not later)
     modes.x = x.copy()
     if derivatives:
         modes.derived = modes.x
@@ -260,19 +264,20 @@ def _derivative_terms(pm, modes: FollowedModes) -> np.ndarray:
                           axis=1)
 
 
-def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool) -> None:
+def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool,
+                   chord: bool = True) -> None:
     """Mode by mode, one sparse LU of the bordered matrix per Newton step until a step is
-    within ``CHORD_AFTER`` (chord steps on its LU then finish) — or none, where the last
-    point's LU still contracts (2 threads were no faster: SuperLU holds the GIL).
-    ``values``: K', C', M' at x on the pattern."""
+    within ``CHORD_AFTER`` (chord steps on its LU then finish) — or, without derivatives and
+    with ``chord``, none where the last point's LU still contracts (2 threads were no faster:
+    SuperLU holds the GIL). ``values``: K', C', M' at x on the pattern."""
     n, nj = modes.phi.shape
     rows = np.arange(n) if pm.rows is None else pm.rows
     dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), len(rows)), complex)
     lus, fresh = list(modes.lus or [None] * nj), [False] * nj
 
     def one(j: int) -> None:
-        if not derivatives and lus[j] is not None and _chord_newton(pm.pattern, values, modes,
-                                                                    j, lus[j]):
+        if not derivatives and chord and lus[j] is not None and _chord_newton(
+                pm.pattern, values, modes, j, lus[j]):
             return
         lus[j], fresh[j] = _newton(pm.pattern, values, modes, j), True
         if derivatives:

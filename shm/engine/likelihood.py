@@ -47,8 +47,8 @@ MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's larges
 # a refused trial cuts the box to this share of its step, and the next step taken does not widen
 # it: in the curved valley of the 10,428-DOF frame's translations (1 draw in 10) the box doubled,
 # its next trial was refused and it fell to a quarter, again and again — with a half and no
-# widening right after, 4 crawling draws took 60, 32, 36 and 48 derivative solves per mode where
-# 88, 64, 44 and 68 (40, 18, 20 and 28 evaluations where 58, 42, 26 and 42); the other 13 draws,
+# widening right after, 4 crawling draws took 60, 32, 32 and 48 derivative solves per mode where
+# 88, 64, 44 and 68 (40, 18, 18 and 28 evaluations where 58, 42, 26 and 42); the other 13 draws,
 # which refuse none, the same 20–24
 REFUSED_SHRINK = 0.5
 CHORD = 0.01  # within this × max(1, |x|) of where J was derived, J is carried (Broyden)
@@ -129,12 +129,13 @@ class Likelihood:
         index = measured.dof_index  # every DOF in model order: a view, not a copy
         self.rows = slice(None) if np.array_equal(index, np.arange(pm.model.ndof)) else index
 
-    def evaluate(self, x: np.ndarray, jacobian: bool = True, near: float = 0.0
-                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    def evaluate(self, x: np.ndarray, jacobian: bool = True, near: float = 0.0,
+                 later: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """The whitened residual at ``x`` and, with ``jacobian``, its Jacobian (else None:
-        the model's modes are followed without the derivative solves) — from the modes'
-        derivatives where they were derived, when that is within ``near``·max(1, |x|) of x
-        (a carried Jacobian, see ``CHORD``), else derived at x."""
+        the model's modes are followed without the derivative solves, or with ``later`` as
+        for them, to be derived by a next call at x) — from the modes' derivatives where they
+        were derived, when that is within ``near``·max(1, |x|) of x (a carried Jacobian, see
+        ``CHORD``), else derived at x."""
         md = self.modes
         before = md.phi
         followed = md.x is not None and np.array_equal(md.x, x)
@@ -144,7 +145,7 @@ class Likelihood:
             derive(self.pm, md)
         elif not followed:
             md.predict(x)
-            follow(self.pm, x, md, derivatives=jacobian and not derived)
+            follow(self.pm, x, md, derivatives=jacobian and not derived, later=later)
         if np.min(np.abs(np.sum(before.conj() * md.phi, axis=0)) ** 2 / (
                 np.sum(np.abs(before) ** 2, axis=0) * np.sum(np.abs(md.phi) ** 2, axis=0))) \
                 < SAME_MODE_MAC:
@@ -406,7 +407,8 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
         try:
             if np.any(trial <= floor):  # an element without stiffness or mass: not a model
                 raise np.linalg.LinAlgError("a coefficient left its physical range")
-            r_new, J_new = lik.evaluate(trial, jacobian=not (carry or defer))
+            r_new, J_new = lik.evaluate(trial, jacobian=not (carry or defer),
+                                        later=defer and not carry)
             gain = (normal.objective - r_new @ r_new - prior[0] @ prior[0]) / predicted
             if gain > 0 and not carry and J_new is None:  # taken: its derivatives now
                 J_new = lik.evaluate(trial)[1]
