@@ -45,18 +45,15 @@ def bound_share(covariance: np.ndarray, fisher: np.ndarray, A: np.ndarray
                 ) -> tuple[float, np.ndarray]:
     """The least share min eig(ΣF) of the Cramér–Rao bound's variance that ``covariance`` Σ
     claims in some direction of the free coefficients (the null space of the constraints
-    ``A``; F the data's Fisher information), and that direction d in x (unit norm in the
-    coefficients' own std): dᵀΣd / dᵀF⁻¹d. Below 1 no unbiased estimate is that precise."""
+    ``A``; F the data's Fisher information), and that direction d in x (its scale arbitrary):
+    dᵀΣd / dᵀF⁻¹d. Below 1 no unbiased estimate is that precise."""
     null = sl.null_space(A) if len(A) else np.eye(len(covariance))
     w, V = np.linalg.eigh(null.T @ covariance @ null)
     root = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T  # Σ^½ (free coefficients)
     share, U = np.linalg.eigh(root @ (null.T @ fisher @ null) @ root)  # eig(ΣF)
     if not len(share):
         return float("inf"), np.zeros(len(covariance))
-    sd = np.sqrt(np.maximum(covariance.diagonal(), 0.0))
-    direction = null @ (root @ U[:, 0])
-    scaled = np.linalg.norm(np.where(sd > 0, direction / np.where(sd > 0, sd, 1.0), 0.0))
-    return float(share[0]), direction / (scaled or 1.0)
+    return float(share[0]), null @ (root @ U[:, 0])
 
 
 def below_bound(params: Parameters, covariance: np.ndarray, fisher: np.ndarray,
@@ -68,7 +65,8 @@ def below_bound(params: Parameters, covariance: np.ndarray, fisher: np.ndarray,
     if share >= BOUND_SHARE:
         return []
     sd = np.sqrt(np.maximum(covariance.diagonal(), 0.0))
-    in_sd = np.where(sd > 0, direction / np.where(sd > 0, sd, 1.0), 0.0)
+    in_sd = np.where(sd > 0, direction / np.where(sd > 0, sd, 1.0), 0.0)  # in each one's std
+    in_sd /= np.linalg.norm(in_sd) or 1.0
     return [f"the CMCM std is below the Cramér–Rao bound of these data: its variance along "
             f"{describe_direction(in_sd, params.labels)} is {share:.2g}× the bound's — the "
             "answer is biased there (as an expansion of the unmeasured DOFs makes it) or its "

@@ -175,9 +175,12 @@ def follow(pm: ParameterizedModel, x: np.ndarray, modes: FollowedModes,
     if pm.dense:
         _follow_dense(pm, *pm.matrices(x), x, modes, derivatives)
     else:
-        _follow_sparse(pm, pm.pattern.values(x), x, modes, derivatives, chord=not later)
+        values = pm.pattern.values(x)
+        _follow_sparse(pm.pattern, values, modes, chord=not (derivatives or later))
     modes.x = x.copy()
-    if derivatives:
+    if derivatives and not pm.dense:
+        derive(pm, modes, values)  # from each mode's last Newton LU
+    elif derivatives:
         modes.derived = modes.x
 
 
@@ -218,22 +221,23 @@ def _dense_derivatives(pm, K, C, M, modes: FollowedModes) -> None:
     modes.dlam, modes.dphi = sol[:, n], sol[:, :n].transpose(0, 2, 1)
 
 
-def derive(pm: ParameterizedModel, modes: FollowedModes) -> None:
-    """The derivatives of ``modes``, followed to ``modes.x`` without them, at that point
-    (in place): a large model's from each mode's LU of that point where its follow left one
-    (Newton's last), else from one new LU there — no Newton step."""
+def derive(pm: ParameterizedModel, modes: FollowedModes, values=None) -> None:
+    """The derivatives of ``modes``, followed to ``modes.x``, at that point (in place): a
+    large model's from each mode's LU of that point where its follow left one (Newton's
+    last), else from one new LU there (``values``: K', C', M' there, if at hand) — no Newton
+    step."""
     x = modes.x
     if pm.dense:
         _dense_derivatives(pm, *pm.matrices(x), modes)
     else:
-        values = pm.pattern.values(x)
         nj = modes.phi.shape[1]
         rows = modes.phi.shape[0] if pm.rows is None else len(pm.rows)
         dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), rows), complex)
         lus, fresh = list(modes.lus or [None] * nj), modes.fresh or (False,) * nj
         for j in range(nj):
             if not fresh[j] or lus[j] is None:
-                lus[j] = _factor(pm.pattern, values, modes, j)
+                values = pm.pattern.values(x) if values is None else values
+                lus[j] = _bordered_lu(pm.pattern, values, modes, j)[0]
             _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
         modes.lus, modes.fresh = tuple(lus), (True,) * nj
         modes.dlam, modes.dphi = dlam, dphi
@@ -264,49 +268,38 @@ def _derivative_terms(pm, modes: FollowedModes) -> np.ndarray:
                           axis=1)
 
 
-def _follow_sparse(pm, values, x, modes: FollowedModes, derivatives: bool,
+def _follow_sparse(pattern: BorderedPattern, values, modes: FollowedModes,
                    chord: bool = True) -> None:
     """Mode by mode, one sparse LU of the bordered matrix per Newton step until a step is
-    within ``CHORD_AFTER`` (chord steps on its LU then finish) — or, without derivatives and
-    with ``chord``, none where the last point's LU still contracts (2 threads were no faster:
-    SuperLU holds the GIL). ``values``: K', C', M' at x on the pattern."""
-    n, nj = modes.phi.shape
-    rows = np.arange(n) if pm.rows is None else pm.rows
-    dlam, dphi = np.zeros((nj, len(x)), complex), np.zeros((nj, len(x), len(rows)), complex)
+    within ``CHORD_AFTER`` (chord steps on its LU then finish) — or, with ``chord``, none
+    where the last point's LU still contracts (2 threads were no faster: SuperLU holds the
+    GIL). ``values``: K', C', M' at x on the pattern. Each mode's last LU is kept in
+    ``modes.lus``, and whether it is of this point (Newton's) in ``modes.fresh``."""
+    nj = modes.phi.shape[1]
     lus, fresh = list(modes.lus or [None] * nj), [False] * nj
-
-    def one(j: int) -> None:
-        if not derivatives and chord and lus[j] is not None and _chord_newton(
-                pm.pattern, values, modes, j, lus[j]):
-            return
-        lus[j], fresh[j] = _newton(pm.pattern, values, modes, j), True
-        if derivatives:
-            _mode_derivatives(pm, modes, j, lus[j], dlam[j], dphi[j])
-
     for j in range(nj):
-        one(j)
+        if not (chord and lus[j] is not None
+                and _chord_newton(pattern, values, modes, j, lus[j])):
+            lus[j], fresh[j] = _newton(pattern, values, modes, j), True
     modes.lus, modes.fresh = tuple(lus), tuple(fresh)
-    if derivatives:
-        modes.dlam, modes.dphi = dlam, dphi
 
 
-def _factor(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> BorderedLU:
-    """The LU of mode j's bordered matrix where the mode is."""
+def _bordered_lu(pattern: BorderedPattern, values, modes: FollowedModes, j: int
+                 ) -> tuple[BorderedLU, np.ndarray]:
+    """The LU of mode j's bordered matrix where the mode is, and Q's values there."""
     K, C, M = values
     lam, phi = modes.lam[j], modes.phi[:, j]
-    return pattern.factor(K + lam * C + lam**2 * M, pattern.times(C + 2 * lam * M, phi),
-                          modes.v[:, j])
+    q = K + lam * C + lam**2 * M
+    return pattern.factor(q, pattern.times(C + 2 * lam * M, phi), modes.v[:, j]), q
 
 
 def _newton(pattern: BorderedPattern, values, modes: FollowedModes, j: int) -> BorderedLU:
     """Newton steps on mode j's bordered matrix, in place, finished by chord steps on the
     last LU once a step is within ``CHORD_AFTER``; that LU."""
-    K, C, M = values
     n = len(modes.phi)
     for _ in range(NEWTON_STEPS):
         lam, phi, v = modes.lam[j], modes.phi[:, j], modes.v[:, j]
-        q = K + lam * C + lam**2 * M
-        lu = pattern.factor(q, pattern.times(C + 2 * lam * M, phi), v)
+        lu, q = _bordered_lu(pattern, values, modes, j)
         step = lu.solve(np.append(-pattern.times(q, phi), 1.0 - v @ phi))
         modes.phi[:, j], modes.lam[j] = phi + step[:n], lam + step[n]
         size = max(np.linalg.norm(step[:n]) / np.linalg.norm(phi), abs(step[n]) / abs(lam))

@@ -428,9 +428,10 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         problems.append(f"{_fitted(ref, False)} within their {_noise_words(noise)}: misfit "
                         f"χ² = {chi2:.4g} for {dof:.4g} degrees of freedom ({limit})")
     if ref is None:  # the CMCM answer: a model at all, its std possible (under assumed noise,
-        # a guess, there is no bound; a failed refinement is a problem already)
-        problems.extend(unphysical(params, x) or (
-            [] if ml or assumed else bound_problems(baseline, meas, noise, params, A, sol, cov)))
+        wrong = unphysical(params, x)  # a guess, no bound; a failed refinement: a problem)
+        if not (wrong or ml or assumed):
+            wrong = bound_problems(baseline, meas, noise, params, A, sol, cov)
+        problems.extend(wrong)
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
 
 
