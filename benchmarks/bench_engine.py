@@ -191,8 +191,8 @@ def large_frame(repeat: int, quick: bool, draws: int = 5, storeys: int | None = 
 
     def line(r, seconds: float) -> str:
         worst = max(abs(r.alpha[g] - truth["alpha"][g]) / r.std["alpha"][g] for g in groups)
-        return (f"{seconds:.1f} s, {r.evaluations} evaluations, success {r.success}, worst "
-                f"|α − truth| / std {worst:.1f}")
+        return (f"{seconds:.1f} s, {r.evaluations} evaluations ({r.jacobians} with derivative "
+                f"solves), success {r.success}, worst |α − truth| / std {worst:.1f}")
 
     exact = stated_estimate(model.name, dofs, measured.frequency_hz, measured.damping_ratio,
                             shapes, NOISE)
