@@ -21,7 +21,7 @@ from shm.engine.modal import mac, normalize_largest
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate, estimate_from_dict, make_estimate
 from shm.identify.health import ChannelReport, check_channels
-from shm.identify.plan import Plan, condition, plan
+from shm.identify.plan import Plan, band_above, condition, plan
 from shm.identify.quantity import as_acceleration, check_quantities
 from shm.identify.record import Recording, channel_indices
 from shm.identify.ssi import SsiResult, poles_at, segment_covariances, ssi_cov
@@ -141,6 +141,12 @@ class IdentificationResult:
                          f"({plan.band_source}); decimated {plan.decimation}× to "
                          f"{plan.rate:.4g} Hz; {plan.block_rows} block rows "
                          f"({plan.block_rows_source})")
+        above = self.settings.get("above")
+        if above is not None:
+            found = len(self.settings["above_hz"])
+            lines.append(f" above it {above.band_hz[0]:.4g}–{above.band_hz[1]:.4g} Hz (to the "
+                         f"anti-alias edge) identified too: {found} mode(s); "
+                         f"{above.block_rows} block rows")
         return "\n".join(lines)
 
 
@@ -215,7 +221,9 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
     except ShmError as exc:
         raise exc.within(source) from None
     conditioned = condition(recording, settings)
-    criteria = _in_band(criteria or Criteria(), settings)
+    user_criteria = criteria or Criteria()
+    user_max = user_criteria.max_frequency_hz
+    criteria = _in_band(user_criteria, settings)
     p = settings.block_rows
     result, segments = _identify_with(conditioned, ref_names, ref_index, max_order, p, criteria,
                                       n_segments, n_parts)
@@ -247,8 +255,18 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
         result, segments = _identify_with(conditioned, ref_names, ref_index, max_order,
                                           settings.block_rows, criteria, n_segments, n_parts)
     n_used = segments.shape[0]
-    if n_bootstrap and n_used >= 4 and result.modes:
-        result = with_bootstrap_std(result, segments, n_bootstrap, seed, progress=progress)
+    result = _bootstrapped(result, segments, n_bootstrap, seed, progress)
+    above = None if block_rows is not None else band_above(recording, settings, max_order,
+                                                            len(ref_index))
+    if above is not None and (user_max is None or user_max > above.band_hz[0]):
+        upper, upper_segments = _identify_with(condition(recording, above), ref_names,
+                                               ref_index, max_order, above.block_rows,
+                                               _in_band(user_criteria, above), n_segments,
+                                               n_parts)
+        upper = _bootstrapped(upper, upper_segments, n_bootstrap, seed, progress)
+        result = replace(result, modes=result.modes + upper.modes)
+        result.settings.update(above=above,
+                               above_hz=[round(float(f), 4) for f in upper.frequencies])
     if powers:
         result = replace(result, modes=as_acceleration(result.modes, result.channels, powers))
     lowest = settings.lowest_hz if math.isfinite(settings.lowest_hz) else (
@@ -276,6 +294,15 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                            quantities={c: q for c, q in (quantities or {}).items()})
     return replace(result, modes=tuple(kept), refused=tuple(refused), health=health,
                    warnings=tuple(warnings))
+
+
+def _bootstrapped(result: IdentificationResult, segments: np.ndarray, n_bootstrap: int,
+                  seed: int | None, progress: Callable[[str], None] | None
+                  ) -> IdentificationResult:
+    """``result`` with its bootstrap std, when there are replicates to draw and modes."""
+    if n_bootstrap and segments.shape[0] >= 4 and result.modes:
+        return with_bootstrap_std(result, segments, n_bootstrap, seed, progress=progress)
+    return result
 
 
 def _screen(recording: Recording, settings: Plan, references: tuple[str, ...], drop_bad: bool,

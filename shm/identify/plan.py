@@ -16,7 +16,14 @@ from the band:
    inside that flat part. Fewer samples per period also means fewer block rows.
 3. *Lags.* Block rows p = ⌈``PERIODS`` · fs′ / f_low⌉ (at least what the model order needs, at
    most ``MAX_HANKEL_ROWS`` Hankel rows), f_low the lowest frequency of interest.
-4. *Drift and swell.* The mean and a linear trend are removed. Below the lower edge of a band
+4. *Above the band.* A band whose top comes from the spectrum or a model may miss a mode the
+   record resolves: a damped mode's peak can stand less than ``PEAK_PROMINENCE`` above the
+   sensor noise (the paper beam's 4th bending mode at 0.35 × the sample rate, ζ ≈ 4 %), and a
+   model can be wrong. So the record above such a band, up to the anti-alias edge
+   (``PASSBAND`` × Nyquist), is identified too (:func:`band_above`): at the record's rate, lags
+   for its lower edge, high-passed below it. A band too wide costs time; one too narrow loses a
+   mode. A band the user gives is taken as it is.
+5. *Drift and swell.* The mean and a linear trend are removed. Below the lower edge of a band
    that is given (or from a model), a zero-phase 6th-order Butterworth high-pass at
    ``HIGHPASS`` × that edge removes drift and swell (−30 dB a quarter below the corner; its own
    poles are damped beyond any structural mode's and lie outside the band). A band found in the
@@ -43,6 +50,7 @@ PERIODS = 1.0  # lags span this many periods of the lowest frequency of interest
 MAX_HANKEL_ROWS = 800  # block rows × channels: the SVD's size (once per bootstrap replicate)
 HIGHPASS = 0.8  # corner of the high-pass, fraction of the band's lower edge
 RESOLUTION_HZ = 0.02  # finest spectral resolution sought for the peaks (Welch segments)
+ABOVE_WIDTH = 1.1  # the record above a band is identified when its edge is this far above the top
 
 
 @dataclass(frozen=True)
@@ -129,24 +137,45 @@ def plan(recording: Recording, band: tuple[float, float] | None = None,
     hi = min(hi, PASSBAND * nyquist)
     factor = max(1, int(fs * PASSBAND / (2 * hi))) if decimate else 1
     factor = min(factor, max(1, recording.n_samples // 2000))  # keep enough samples
-    rate = fs / factor
-    channels = recording.data.shape[1]
-    refs = n_references or channels
-    floor = default_block_rows(max_order, refs)
-    cap = max(floor, MAX_HANKEL_ROWS // max(channels, 1))
     if block_rows:
         p, why = int(block_rows), "given"
-    elif math.isfinite(lowest) and lowest > 0:
-        want = math.ceil(PERIODS * rate / lowest)
-        p = int(min(max(want, floor), cap, max(floor, recording.n_samples // factor // 40)))
-        why = (f"{PERIODS:g} period of {lowest:.4g} Hz" if p == want else
+    else:
+        p, why = lags(recording, factor, lowest, max_order, n_references)
+    highpass = HIGHPASS * lo if lo > 0 and source in ("given", "model") else None
+    return Plan((lo, hi), source, fs, factor, p, why, lowest, highpass, peaks)
+
+
+def lags(recording: Recording, factor: int, lowest: float, max_order: int = 80,
+         n_references: int | None = None) -> tuple[int, str]:
+    """Block rows spanning ``PERIODS`` periods of ``lowest`` Hz at the record's rate over
+    ``factor`` (at least what ``max_order`` needs, at most the Hankel size and a 40th of the
+    record), and why."""
+    rate = recording.sample_rate / factor
+    channels = recording.data.shape[1]
+    floor = default_block_rows(max_order, n_references or channels)
+    cap = max(floor, MAX_HANKEL_ROWS // max(channels, 1))
+    if not (math.isfinite(lowest) and lowest > 0):
+        return floor, "no spectral peak: the model order's need"
+    want = math.ceil(PERIODS * rate / lowest)
+    p = int(min(max(want, floor), cap, max(floor, recording.n_samples // factor // 40)))
+    return p, (f"{PERIODS:g} period of {lowest:.4g} Hz" if p == want else
                f"{PERIODS:g} period of {lowest:.4g} Hz wants {want}, "
                + ("the model order needs more" if p > want else "limited by the record "
                   "or the Hankel size"))
-    else:
-        p, why = floor, "no spectral peak: the model order's need"
-    highpass = HIGHPASS * lo if lo > 0 and source in ("given", "model") else None
-    return Plan((lo, hi), source, fs, factor, p, why, lowest, highpass, peaks)
+
+
+def band_above(recording: Recording, settings: Plan, max_order: int = 80,
+               n_references: int | None = None) -> Plan | None:
+    """The settings for the record above ``settings``' band, up to the anti-alias edge, when
+    that band's top came from the spectrum or a model (module docstring, step 4); None for a
+    band given, or one that already reaches the edge."""
+    edge = PASSBAND * recording.sample_rate / 2
+    lo = settings.band_hz[1]
+    if not settings.band_source.startswith(("spectrum", "model")) or edge < ABOVE_WIDTH * lo:
+        return None
+    p, why = lags(recording, 1, lo, max_order, n_references)
+    return Plan((lo, edge), f"above the {settings.band_source} band, to the anti-alias edge",
+                recording.sample_rate, 1, p, why, lo, HIGHPASS * lo)
 
 
 def condition(recording: Recording, settings: Plan) -> Recording:

@@ -1,0 +1,81 @@
+"""The band plan keeps every mode the record resolves up to the anti-alias edge.
+
+The truth is the paper beam built in numpy (``tests/beam_truths.py``, not ``shm``'s model
+builder) with Rayleigh damping heavy enough that the 4th bending mode (≈ 1.42 kHz, ζ ≈ 9 %)
+stands less than a decade above the sensors' noise in the spectrum — so the spectrum's
+prominent peaks stop at the 3rd mode — while SSI still resolves it. Recorded at 10 transverse
+sensors (forces at n1, n4, n7, n10, 2 % noise, the acquisition's anti-alias filters) at rates
+that put that mode at 0.30–0.39 × the sample rate, in short and long records.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sl
+from beam_truths import plain
+
+from shm.identify import identify
+from shm.identify.plan import spectrum_peaks
+from shm.simulate.ambient import ambient_model, simulate
+
+SENSORS = [f"n{k}.uy" for k in range(1, 11)]
+FORCES = ["n1.uy", "n4.uy", "n7.uy", "n10.uy"]
+
+
+def damped_beam():
+    b = plain(3)
+    b.C = b.C + 1.5e-5 * b.K + 0.5 * b.M  # ζ ≈ 0.6 %, 1.4 %, 3.4 %, 6.8 % on modes 1–4
+    return b
+
+
+def bending_hz(b) -> np.ndarray:
+    """The lowest four bending frequencies (modes moving more along y than along x)."""
+    n = len(b.dofs)
+    lam, vec = sl.eig(np.block([[np.zeros((n, n)), np.eye(n)],
+                                [-np.linalg.solve(b.M, b.K), -np.linalg.solve(b.M, b.C)]]))
+    up = lam.imag > 0
+    lam, vec = lam[up], vec[:n, up]
+    ux = [k for k, d in enumerate(b.dofs) if d.endswith(".ux")]
+    uy = [k for k, d in enumerate(b.dofs) if d.endswith(".uy")]
+    bend = np.linalg.norm(vec[uy], axis=0) > np.linalg.norm(vec[ux], axis=0)
+    return np.sort(np.abs(lam[bend]))[:4] / (2 * np.pi)
+
+
+@pytest.mark.parametrize(("share", "seconds"), [(0.30, 30.0), (0.35, 30.0), (0.39, 30.0),
+                                                (0.35, 240.0)])
+def test_every_bending_mode_up_to_the_anti_alias_edge(share, seconds):
+    b = damped_beam()
+    f = bending_hz(b)
+    rate = round(f[3] / share)
+    amb = ambient_model(b.K, b.C, b.M, b.dofs, rate, inputs=FORCES, outputs=SENSORS)
+    rec = simulate(amb, seconds, 2.0, seed=int(100 * share + seconds))
+    result = identify(rec, seed=1)
+    found = [np.min(np.abs(result.frequencies / x - 1)) < 0.01 for x in f]
+    assert all(found), result.table()
+    plan = result.settings["plan"]
+    if plan.band_hz[1] < f[3]:  # the peaks stopped short: the band above found the mode
+        assert any(abs(h / f[3] - 1) < 0.01 for h in result.settings["above_hz"])
+        assert "identified too" in result.table()
+    for h in result.settings.get("above_hz", []):  # the band above adds nothing spurious
+        assert abs(h / f[3] - 1) < 0.05, result.table()
+
+
+def test_the_spectrum_alone_misses_the_damped_mode():
+    """The control: the case above is one the spectral peaks alone do not cover."""
+    b = damped_beam()
+    f = bending_hz(b)
+    amb = ambient_model(b.K, b.C, b.M, b.dofs, round(f[3] / 0.35), inputs=FORCES,
+                        outputs=SENSORS)
+    peaks = spectrum_peaks(simulate(amb, 30.0, 2.0, seed=65))
+    assert peaks.max() < 0.8 * f[3]
+
+
+def test_a_given_band_is_taken_as_it_is():
+    b = damped_beam()
+    f = bending_hz(b)
+    amb = ambient_model(b.K, b.C, b.M, b.dofs, round(f[3] / 0.35), inputs=FORCES,
+                        outputs=SENSORS)
+    result = identify(simulate(amb, 30.0, 2.0, seed=65), band=(20.0, 0.9 * f[3]),
+                      n_bootstrap=0)
+    assert "above" not in result.settings and 0 < result.frequencies.max() < 0.9 * f[3]
