@@ -20,7 +20,7 @@ import json
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -103,6 +103,14 @@ class ModalEstimate:
             rows = [np.broadcast_to(np.asarray(v, float), (shape[0],)) for v in value]
             return np.column_stack(rows)
         return np.full(shape, float(value))
+
+    def select(self, indices: Sequence[int]) -> ModalEstimate:
+        """The estimate of modes ``indices`` only, their stated shape std with them."""
+        extra = dict(self.extra)
+        value = extra.get("std_shape")
+        if isinstance(value, Sequence) and not isinstance(value, str):
+            extra["std_shape"] = [value[i] for i in indices]
+        return replace(self, modes=tuple(self.modes[i] for i in indices), extra=extra)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {

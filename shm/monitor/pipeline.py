@@ -344,9 +344,7 @@ class Pipeline:
             if adv.charted == 1 and self.workers:  # the diagnosis process takes ~1 s to start
                 getattr(self.workers[1], "warm", lambda: None)()
             alerts, held, gone = adv.gate(alerts)
-            paired = estimate.modes if len(pairing.measured) == len(estimate.modes) else \
-                tuple(estimate.modes[i] for i in pairing.measured)
-            entry = replace(estimate, modes=paired)
+            entry = estimate.select(pairing.measured)
             if comp.in_use:
                 entry = at_reference(entry, comp.relation, comp.cfg.channel)
             values = {k: dict(v) for k, v in feed[-1].coefficients.items()} \
