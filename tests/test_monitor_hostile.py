@@ -86,6 +86,7 @@ def test_an_absurd_shape_entry_is_refused(pipe):
 def test_time_going_backwards_is_recorded_not_charted(pipe):
     p, good = pipe
     used = p.detectors["paper-beam"].used
+    counts = dict(p.counters["paper-beam"])
     out = send(p, _with(good[4], 70, time="1990-01-01T00:00:00Z"))
     assert isinstance(out, Accepted) and out.status == "updated"
     assert not out.record["detection"]["charted"]
@@ -94,6 +95,10 @@ def test_time_going_backwards_is_recorded_not_charted(pipe):
     late = send(p, _with(good[2], 71, time=good[2]["time"].replace("04:00", "04:30")))
     assert isinstance(late, Accepted) and not late.record["detection"]["charted"]
     assert send(p, good[4]).record["detection"]["charted"]  # in order again: charted
+    after = p.counters["paper-beam"]  # each estimate not charted is counted by its reason
+    assert after["not_charted_late"] - counts.get("not_charted_late", 0) == 2
+    assert after["charted"] - counts.get("charted", 0) == 1
+    assert p.state("paper-beam")["counters"]["not_charted_late"] == after["not_charted_late"]
 
 
 def test_a_backfill_charts_late_estimates_when_asked():

@@ -32,7 +32,8 @@ def csv_rows(records: Iterable[Mapping[str, Any]]) -> tuple[list[str], list[list
         p = r.get("pairing", {})
         rows.append([
             r["structure"], r["sequence"], r["time"], r["received"], r["status"],
-            r.get("reason") or "", r.get("detection", {}).get("charted", False),
+            r.get("reason") or r.get("detection", {}).get("note") or "",
+            r.get("detection", {}).get("charted", False),
             " ".join(map(str, p.get("modes", []))), len(p.get("unpaired", {})),
             " ".join(map(str, p.get("missing", []))),
             "" if r.get("residual") is None else r["residual"],

@@ -327,14 +327,18 @@ class Pipeline:
         gone: list[Alert] = []
         missing = pairing.missing
         last = self._last_charted.get(name)
+        why = "unusable"  # the counter's name for why it is not charted (``note`` says more)
         if record["status"] != "updated":
-            note = "not charted: unusable"
+            note = f"not charted: unusable ({record.get('reason') or 'no reason'})"
         elif last is not None and estimate.time < last and not self.cfg.backfill:
+            why = "late"
             note = (f"not charted: measured before the last charted estimate ({format_time(last)}"
                     "): late or time going backwards (backfill: true charts it)")
         elif missing:
+            why = "modes_missing"
             alerts, held, gone, note = self._chart_partial(name, record, missing)
         else:
+            why = "no_temperature"
             learning = det.learning
             feed, note = comp.observe(record.get("temperature_c"),
                                       {"alpha": record["alpha"], "gamma": record["gamma"]},
@@ -355,6 +359,9 @@ class Pipeline:
                         learning and not det.learning)
         if note is None:
             self._last_charted[name] = max(estimate.time, last or estimate.time)
+            self.counters[name]["charted"] += 1
+        else:
+            self.counters[name][f"not_charted_{why}"] += 1
         record["detection"] = {"charted": note is None, "note": note,
                                "learning": det.learning, "estimates_charted": det.used}
         if comp.mode != "off":

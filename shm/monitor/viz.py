@@ -34,7 +34,7 @@ TIMELINE = "measurement_time"
 SERIES = ["estimate", "EWMA", "control limit", "absolute limit"]
 SERIES_COLORS = {"alpha": [[70, 130, 220], [20, 20, 120], [240, 160, 30], [220, 30, 30]],
                  "gamma": [[60, 170, 110], [10, 90, 40], [240, 160, 30], [220, 30, 30]]}
-COUNTS = ["accepted", "unusable", "rejected", "duplicates", "dropped"]
+COUNTS = ["accepted", "unusable", "rejected", "duplicates", "dropped", "charted", "not charted"]
 COLUMNS_FROM = 16  # series at least this long are sent as columns
 ALPHA_RED = -0.3  # α drawn fully red
 ALPHA_AXIS = (-0.4, 0.1)
@@ -316,8 +316,10 @@ class RerunSink:
         if not self.enabled or time is None or structure not in self.structures:
             return
         self.rec.set_time(TIMELINE, timestamp=_time64(time))
+        values = {**counters, "not charted": sum(v for k, v in counters.items()
+                                                 if k.startswith("not_charted_"))}
         self.rec.log(f"/{structure}/input/counts",
-                     self.rr.Scalars([float(counters.get(k, 0)) for k in COUNTS]))
+                     self.rr.Scalars([float(values.get(k, 0)) for k in COUNTS]))
 
     def close(self, timeout: float = 10.0) -> None:
         """Flush everything to the sinks and detach them (a viewer that cannot be reached
