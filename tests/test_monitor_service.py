@@ -280,3 +280,27 @@ def test_one_process_watches_several_structures(tmp_path):
         {"e1", "e2", "e3", "e4"}
     rows, _ = rrd_entities(tmp_path / "run.rrd")
     assert rows["/lab/elements/e3/gamma"] > 30 and rows["/lab/map"] > 0
+
+
+def test_shm_simulate_defaults_are_charted_and_a_repeat_is_a_duplicate(tmp_path, capsys):
+    """The default history ends now: after an estimate of last week it is charted, and the same
+    command run again repeats its times with their sequences (duplicates, not conflicts)."""
+    from shm.cli import main
+
+    with running(tmp_path, advisories={"enabled": False}) as (service, _client, cfg):
+        where = ["--connect", cfg.zenoh.listen[0], "--rate", "0", "--count", "6", "--healthy"]
+        week = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() - 7 * 86400))
+        assert main(["simulate", *where[:-3], "--count", "1", "--healthy", "--start", week,
+                     "--first-sequence", "1"]) == 0
+        assert main(["simulate", *where]) == 0
+        assert main(["simulate", *where]) == 0
+        capsys.readouterr()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            counts = service.state("paper-beam")["counters"]
+            if counts.get("accepted", 0) + counts.get("duplicates", 0) >= 13:
+                break
+            time.sleep(0.1)
+    assert counts["accepted"] == 7 and counts["duplicates"] == 6, counts
+    assert counts["charted"] == 7 and not any(k.startswith("not_charted") for k in counts)
+    assert counts.get("rejected", 0) == 0

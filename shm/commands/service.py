@@ -6,8 +6,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
-from datetime import timedelta
+import time
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 from shm.commands.site import client_zenoh, endpoints, load_monitor_config, tls_arguments
@@ -51,7 +53,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bad-every", type=int, default=0,
                    help="a malformed message after every N estimates (all kinds in turn)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--first-sequence", type=int, default=0)
+    p.add_argument("--start", metavar="ISO8601",
+                   help="time of the first estimate (default: the history ends now, so that "
+                        "the service charts every estimate after what it already has)")
+    p.add_argument("--first-sequence", type=int, default=None,
+                   help="sequence of the first estimate (default: its time in intervals since "
+                        "1970, so that a run repeating a time repeats its sequence)")
     p.add_argument("--cache", type=int, default=10_000,
                    help="estimates kept for the service to recover after an outage (0: none)")
     p.add_argument("--linger", type=float, default=0.0,
@@ -132,6 +139,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from shm.engine.model import load_model
+    from shm.estimates import parse_time
     from shm.simulate.estimates import (
         NoiseLevels,
         Scenario,
@@ -155,13 +163,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for name in ("record_seconds", "season_days"):
         if getattr(args, name) <= 0:
             raise ShmError("must be > 0", f"--{name.replace('_', '-')}")
+    if args.interval_hours <= 0:
+        raise ShmError("must be > 0", "--interval-hours")
+    step = args.interval_hours * 3600.0
+    if args.start is None:  # the last estimate in the current interval: nothing in the future
+        start = datetime.fromtimestamp((math.floor(time.time() / step) - args.count + 1) * step,
+                                       UTC)
+    else:
+        start = parse_time(args.start, "--start")
+    first = args.first_sequence if args.first_sequence is not None else \
+        math.floor(start.timestamp() / step)
     temperature = None if args.temperature_swing is None else \
         Temperature.swing(args.temperature_swing, period_days=args.season_days)
     scenario = Scenario(structure=args.structure, model=model, modes=args.modes,
                         interval=timedelta(hours=args.interval_hours), count=args.count,
                         damage=damage, dofs=dofs, p_missing=args.missing,
                         p_spurious=args.spurious, bad_every=args.bad_every, seed=args.seed,
-                        first_sequence=args.first_sequence,
+                        first_sequence=first, start=start,
                         noise=NoiseLevels(args.noise_frequency, args.noise_damping,
                                        args.noise_shape),
                         hidden=tuple(parse_hidden(h) for h in args.hidden),
