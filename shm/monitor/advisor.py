@@ -119,6 +119,8 @@ class Advisor:
                 if e in values:
                     values[e] -= c
             out[p] = values
+        if "std" in coefficients:  # each coefficient's own std, for the charts' weights
+            out["std"] = coefficients["std"]
         return out
 
     def gate(self, alerts: list[Alert]) -> tuple[list[Alert], list[Alert], list[Alert]]:

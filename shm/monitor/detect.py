@@ -14,6 +14,15 @@ Each element's α (stiffness correction) and γ (damping correction) is charted.
   for ``persistence`` estimates raises an *absolute* alarm (severity ``critical``), so that a
   poorly determined element cannot raise one on noise alone.
 
+Each estimate comes with its own std s (the update's): an estimate with fewer modes or DOFs
+determines a coefficient less well than the estimates the chart learned on. Its point enters
+the EWMA with the gain λ·w, w = σ² / (σ² + max(s² − s₀², 0)) (s₀ the median std of the
+learning period, σ² the chart's scatter, which holds s₀²): the weight of a measurement of known
+extra variance, as in a Kalman filter's update. The EWMA's variance, λ·w·σ²/(2 − λ·w) at a
+steady w, never exceeds the λσ²/(2 − λ) the limit is drawn for, so the false-alarm rate stays
+at most the configured one when precise and imprecise estimates mix. A point with w below
+``MIN_WEIGHT`` (s ≳ 5σ) is not determined by its estimate: it is skipped on that chart only.
+
 An alarm is cleared after ``clear_after`` consecutive estimates back inside its limit. The EWMA
 of a step of size δ·σ reaches the limit in about log(1 − L√(λ/(2−λ))/δ)/log(1 − λ) estimates;
 with the defaults (λ = 0.25, L = 6) a 6σ step is flagged within 4 + persistence − 1 estimates.
@@ -33,6 +42,7 @@ from shm.monitor.config import DetectionConfig
 PARAMETERS = ("alpha", "gamma")
 DIRECTION = {"alpha": -1.0, "gamma": +1.0}  # the harmful direction of each coefficient
 KINDS = {"statistical": "warning", "absolute": "critical"}
+MIN_WEIGHT = 0.04  # below: the estimate does not determine the coefficient (s ≳ 5σ): skipped
 
 
 @dataclass(frozen=True)
@@ -93,6 +103,9 @@ class Chart:
     last: float | None = None
     n: int = 0
     alarms: dict[str, Alarm] = field(default_factory=lambda: {k: Alarm() for k in KINDS})
+    stds: list[float] = field(default_factory=list)  # the learning estimates' own std
+    reference_std: float | None = None  # s₀: their median
+    skipped: int = 0  # estimates that did not determine this coefficient
 
     @property
     def learned(self) -> bool:
@@ -114,16 +127,36 @@ class Chart:
     def beyond(self, value: float, limit: float | None) -> bool:
         return limit is not None and DIRECTION[self.parameter] * (value - limit) > 0
 
-    def observe(self, x: float, cfg: DetectionConfig) -> list[tuple[str, str, float]]:
-        """Take one estimate; the (kind, state, threshold) of every alarm that changed."""
-        self.n += 1
-        self.last = x
+    def weight(self, std: float | None) -> float:
+        """w of a point of std ``std`` (module docstring); 1 without a std to weigh."""
+        if std is None or self.reference_std is None:
+            return 1.0
+        extra = max(std**2 - self.reference_std**2, 0.0)
+        return self.sigma**2 / (self.sigma**2 + extra)
+
+    def observe(self, x: float, cfg: DetectionConfig, std: float | None = None
+                ) -> list[tuple[str, str, float]]:
+        """Take one estimate (``std``: its own); the (kind, state, threshold) of every alarm
+        that changed."""
+        if std is not None and not math.isfinite(std):
+            self.skipped += 1  # the estimate does not determine it at all
+            return []
         if not self.learned:
+            self.n += 1
+            self.last = x
             self.learning.append(x)
+            self.stds.append(math.nan if std is None else float(std))
             if len(self.learning) >= cfg.baseline_estimates:
                 self._learn(cfg)
             return []
-        self.ewma = cfg.ewma_lambda * x + (1 - cfg.ewma_lambda) * self.ewma
+        w = self.weight(std)
+        if w < MIN_WEIGHT:
+            self.skipped += 1
+            return []
+        self.n += 1
+        self.last = x
+        gain = cfg.ewma_lambda * w
+        self.ewma = gain * x + (1 - gain) * self.ewma
         stat, absolute = self.control_limit(cfg), self.absolute_limit(cfg)
         stat_breach = self.beyond(self.ewma, stat)
         checks = {"statistical": (stat_breach, stat),
@@ -144,13 +177,16 @@ class Chart:
         floor = cfg.min_sigma_alpha if self.parameter == "alpha" else cfg.min_sigma_gamma
         self.mean, self.sigma = mean, max(math.sqrt(var), floor)
         self.ewma, self.learning = mean, []
+        stated = sorted(v for v in self.stds if math.isfinite(v))
+        self.reference_std = stated[len(stated) // 2] if stated else None
+        self.stds = []
 
     def state(self, cfg: DetectionConfig) -> dict[str, Any]:
         """What the state queryable answers for this chart."""
         return {
             "last": self.last, "ewma": self.ewma, "mean": self.mean, "sigma": self.sigma,
             "control_limit": self.control_limit(cfg), "absolute_limit": self.absolute_limit(cfg),
-            "estimates": self.n,
+            "estimates": self.n, "skipped": self.skipped, "reference_std": self.reference_std,
             "learning": None if self.learned else f"{len(self.learning)}/"
                                                    f"{cfg.baseline_estimates}",
             "alarms": {k: {"active": a.active, "severity": KINDS[k], "since": a.since}
@@ -160,7 +196,8 @@ class Chart:
     def to_dict(self) -> dict[str, Any]:
         return {"element": self.element, "parameter": self.parameter,
                 "learning": list(self.learning), "mean": self.mean, "sigma": self.sigma,
-                "ewma": self.ewma, "last": self.last, "n": self.n,
+                "ewma": self.ewma, "last": self.last, "n": self.n, "stds": list(self.stds),
+                "reference_std": self.reference_std, "skipped": self.skipped,
                 "alarms": {k: {"active": a.active, "beyond": a.beyond, "inside": a.inside,
                                "since": a.since} for k, a in self.alarms.items()}}
 
@@ -193,16 +230,20 @@ class Detector:
     def learning(self) -> bool:
         return any(not c.learned for c in self.charts.values())
 
-    def observe(self, coefficients: Mapping[str, Mapping[str, float]], time: str,
+    def observe(self, coefficients: Mapping[str, Mapping[str, Any]], time: str,
                 sequence: int) -> list[Alert]:
-        """Feed one usable estimate's {'alpha': {e: α}, 'gamma': {e: γ}}; the alerts."""
+        """Feed one usable estimate's {'alpha': {e: α}, 'gamma': {e: γ}} (and its own std
+        under 'std': {'alpha': {e: σ}, …}, when it states them); the alerts."""
         self.used += 1
         alerts = []
+        stds = coefficients.get("std") or {}
         for (e, p), chart in self.charts.items():
             value = coefficients.get(p, {}).get(e)
             if value is None or not math.isfinite(value):
                 continue
-            for kind, state, limit in chart.observe(float(value), self.cfg):
+            std = stds.get(p, {}).get(e)
+            for kind, state, limit in chart.observe(float(value), self.cfg,
+                                                    None if std is None else float(std)):
                 chart.alarms[kind].since = time if state == "raised" else None
                 alerts.append(self._alert(chart, kind, state, limit, time, sequence))
         return alerts

@@ -341,7 +341,8 @@ class Pipeline:
             why = "no_temperature"
             learning = det.learning
             feed, note = comp.observe(record.get("temperature_c"),
-                                      {"alpha": record["alpha"], "gamma": record["gamma"]},
+                                      {"alpha": record["alpha"], "gamma": record["gamma"],
+                                       "std": record["std"]},
                                       record["time"], record["sequence"])
             for h in feed:
                 alerts += det.observe(adv.chart(h.coefficients), h.time, h.sequence)
@@ -412,6 +413,7 @@ class Pipeline:
                                                 "gamma": record["gamma"]}, sigma)
         if not any(coefficients.values()):
             return [], [], [], why
+        coefficients["std"] = record["std"]
         feed, note = comp.observe(record.get("temperature_c"), coefficients, record["time"],
                                   record["sequence"])
         alerts: list[Alert] = []
