@@ -11,6 +11,7 @@ import numpy as np
 
 from shm.diagnosis.locate import Suspect
 from shm.diagnosis.misfit import Prediction
+from shm.diagnosis.power import Power
 
 IDENTIFIABLE = 0.05  # relative std below which a value counts as identified
 DETERMINED = 0.10  # relative std up to which the data determine a value
@@ -126,6 +127,7 @@ class Diagnosis:
     model: str = ""
     temperature: Any = None  # a TemperatureRelation for a series
     residual_map: dict[str, float] = field(default_factory=dict, repr=False)  # node → score
+    power: Power | None = None  # the minimum detectable size of each candidate kind
 
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)
@@ -162,6 +164,7 @@ def to_dict(d) -> dict[str, Any]:
         "modal_force_residual": d.residual_map,
         "partial": [e.to_dict() for e in d.partial], "tried": d.tried, "noise": d.noise,
         "notes": d.notes, "seconds": d.seconds,
+        "power": d.power.to_dict() if d.power is not None else None,
     }
     if d.temperature is not None:
         out["temperature"] = d.temperature.to_dict()
@@ -240,9 +243,18 @@ def text(d) -> str:
         lines += _modes_table(d.fit_after, "fit after")
         lines += _coefficients(d.alpha_before, d.alpha_after, "α (stiffness)",
                                d.std_before.get("alpha"), d.std_after.get("alpha"))
+    if d.power is not None:
+        lines.append("  power: " + power_text(d))
     lines += [f"  note: {n}" for n in d.notes]
     lines.append(f"  ({d.seconds:.2f} s)")
     return "\n".join(lines)
+
+
+def power_text(d) -> str:
+    """What the test could have seen: every kind when nothing was found, else the kinds not
+    named (a named kind's size is its value ± std)."""
+    named = {e.effect for e in d.effects}
+    return d.power.text(skip=named)
 
 
 # ----------------------------------------------------------------------------- rerun

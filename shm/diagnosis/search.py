@@ -37,12 +37,12 @@ from shm.diagnosis.locate import LABEL, Suspect, force_residuals, rank_places, r
 from shm.diagnosis.misfit import (
     Fit,
     Prediction,
-    extra_jacobian,
     fit,
     held_out,
     predict,
     prepared_baseline,
 )
+from shm.diagnosis.power import candidate_columns, power_of
 from shm.diagnosis.report import Diagnosis, Effect, FitReport
 from shm.diagnosis.temperature import diagnose_series
 from shm.engine.cmcm import Baseline, Measurement, prepare
@@ -189,7 +189,9 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
     out = Diagnosis(mismatch, False, "no mismatch beyond noise", [], location, before, None,
                     alpha0, alpha0, gamma0, gamma0, _element_std(ctx, naive),
                     _element_std(ctx, naive), noise=dict(ctx.noise.source),
-                    model=ctx.model.name, residual_map=forces)
+                    model=ctx.model.name, residual_map=forces,
+                    power=power_of(ctx.base_model, naive, candidates, ctx.significance,
+                                   ctx.significance * HELD_OUT_FACTOR, ctx.noise.dof))
     if naive.misfit.dof < 10:
         out.notes.append(f"the measured modes leave about {naive.misfit.dof:.0f} degrees of "
                          "freedom beyond the model's own parameters: little power to detect a "
@@ -356,17 +358,7 @@ def screen(ctx: Context, current: Fit, candidates: list[physics.Candidate]
     ones (the exact least-squares reduction where the problem is linear); χ²₁ = (uᵀr)²/uᵀΣu.
     Also returns the u (columns), whose directions tell candidates the data cannot separate.
     """
-    power = {"stiffness": 0, "damping": 1, "mass": 2}
-    blocks, powers, owner = [], [], []
-    for k, c in enumerate(candidates):
-        bs = (physics.condensed_block(ctx.base_model, c.release, current.alpha)[0],) \
-            if c.release is not None else c.blocks
-        blocks += bs
-        powers += [power[c.family]] * len(bs)
-        owner += [k] * len(bs)
-    jac = extra_jacobian(current, blocks, powers)
-    cols = np.zeros((jac.shape[0], len(candidates)))
-    np.add.at(cols.T, np.array(owner), jac.T)
+    cols = candidate_columns(ctx.base_model, current, candidates)
     mis = current.misfit
     u = cols - mis.basis @ (mis.basis.T @ cols)
     reduction = (u.T @ mis.residual) ** 2 / np.maximum(np.sum(u**2, axis=0), 1e-300)
