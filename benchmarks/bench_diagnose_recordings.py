@@ -74,6 +74,21 @@ def run_case(t: Truth, seed: int, seconds: float, rate: float, model, model_hz) 
             "identify_s": t2 - t1, "diagnose_s": t3 - t2}
 
 
+def power_line(d, t: Truth) -> str:
+    """Where nothing was found: what would have shown — the truth's kind at its place, else
+    the power statement of every kind."""
+    for effect, where, value, dof in t.answer:
+        place = where + (f".{dof}" if dof else "")
+        ps = d.power.places.get(effect, []) if t.in_library else []
+        p = next((p for p in ps if p.place == place or p.place.startswith(place + "@")), None)
+        if p is not None:
+            shows = value <= p.value if p.bound == "below" else value >= p.value
+            return (f"{d.power.power:.0%} power with {d.power.n_modes} modes: {effect} "
+                    f"{p.phrase()} ({p.test} test); the truth's {value:.3g} {p.units} "
+                    f"{'would' if shows else 'would not'} show")
+    return "power: " + d.power.text()
+
+
 def exact_clamp(model) -> None:
     """The condensed clamp from its exact modes (no noise; assumed noise levels)."""
     b = clamp_rotation(100)
@@ -113,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
             kinds = [f"{k.id} {k.share:.0%}" for k in d.location if k.kind == "kind"]
             if kinds:
                 print(f"    kind of misfit: {', '.join(kinds)}")
+            if not d.mismatch and d.power is not None:
+                print("    " + power_line(d, t))
             for f, why in r["shadows"]:
                 print(f"    not published: {f:.1f} Hz, {why}")
             if args.verbose:

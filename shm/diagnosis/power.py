@@ -242,8 +242,11 @@ class Power:
             if blind:
                 text += f", none at {_count(blind, 'place')} the modes do not move"
             parts.append(text)
-        return (f"with these {self.n_modes} modes, the test (p < {self.significance:.2g}) would "
-                f"have flagged with {self.power:.0%} probability: " + "; ".join(parts))
+        tests = f"misfit p < {self.significance:.2g}"
+        if self.held_out_significance is not None and self.n_modes >= 3:
+            tests += f" or held-out p < {self.held_out_significance:.2g}"
+        return (f"with these {self.n_modes} modes the diagnosis ({tests}) would have flagged, "
+                f"with {self.power:.0%} probability: " + "; ".join(parts))
 
 
 def _count(n: int, noun: str) -> str:
