@@ -148,3 +148,19 @@ def test_the_stated_size_is_detected_as_often_as_stated(model, nothing, effect, 
     half = detected(model, build, p.value / 2, DRAWS)
     assert at >= LOW, (effect, p.value, at, half)
     assert half <= 0.3, (effect, p.value, at, half)
+
+
+def test_a_temperature_series_that_shows_nothing_states_the_smallest_kappa():
+    """A series over temperature with no temperature effect states the smallest |κ| its test
+    would flag; the scenario's κ, which the same design finds, is above it."""
+    from shm.simulate import scenarios
+
+    found = next(s for s in scenarios.suite() if s.name == "beam-temperature+damage")
+    none = next(s for s in scenarios.suite() if s.name == "beam-temperature-none")
+    st = scenarios.structure(none.structure)
+    d = diagnose(st.model, scenarios.estimates(none), n_modes=st.test_modes, family=st.family)
+    assert not d.mismatch
+    kappa = d.power.best("temperature-stiffness")
+    assert kappa.units == "1/°C" and 0 < kappa.value < abs(found.kappa)
+    assert kappa.value > 3 * kappa.std  # above the one-term std: a 90 % power at p < 1e-3
+    assert "temperature-stiffness ≥ " in d.text() and "estimates" in d.text()

@@ -45,7 +45,7 @@ from shm.engine.basis import Block
 from shm.engine.measurement import eigenvalue_covariance
 from shm.engine.modal import pair_modes
 from shm.engine.model import Model
-from shm.engine.propagate import gram_cumulants, statistics, tail_probability
+from shm.engine.propagate import Misfit, gram_cumulants, statistics, tail_probability
 
 POWER = 0.9  # the probability of detection the sizes are stated at
 LAMBDA_POWER = {"stiffness": 0, "damping": 1, "mass": 2}  # the power of λ of each family
@@ -205,6 +205,7 @@ class Power:
     n_modes: int
     critical_T: float  # t_α: the misfit the test flags
     held_out_significance: float | None = None  # the held-out test's level (None: not run)
+    estimates: int = 1  # a temperature series: the estimates it fits together
     places: dict[str, list[Detectable]] = field(default_factory=dict)  # effect → best first
 
     def best(self, effect: str) -> Detectable:
@@ -217,6 +218,7 @@ class Power:
         return {"significance": self.significance, "power": self.power,
                 "n_modes": self.n_modes, "critical_T": self.critical_T,
                 "held_out_significance": self.held_out_significance,
+                "estimates": self.estimates,
                 "kinds": {e: {"smallest": ps[0].to_dict(), "largest": ps[-1].to_dict(),
                               "places": [p.to_dict() for p in ps]}
                           for e, ps in self.places.items()}}
@@ -245,7 +247,9 @@ class Power:
         tests = f"misfit p < {self.significance:.2g}"
         if self.held_out_significance is not None and self.n_modes >= 3:
             tests += f" or held-out p < {self.held_out_significance:.2g}"
-        return (f"with these {self.n_modes} modes the diagnosis ({tests}) would have flagged, "
+        data = f"these {self.n_modes} modes" + (f" of {self.estimates} estimates"
+                                                 if self.estimates > 1 else "")
+        return (f"with {data} the diagnosis ({tests}) would have flagged, "
                 f"with {self.power:.0%} probability: " + "; ".join(parts))
 
 
@@ -332,6 +336,29 @@ def sensitivity(d: Detectable) -> float:
     return d.value if d.bound == "below" else -d.value
 
 
+def misfit_detectable(mis: Misfit, cols: np.ndarray, significance: float,
+                      noise_dof: float = np.inf, power: float = POWER
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+    """For the misfit test of ``mis`` (T against its noise at ``significance``): each extra
+    column's minimum detectable coefficient (∞ for a zero column), its one-term std σ_c and
+    the critical value t_α (see the module docstring)."""
+    U, N = mis.basis, mis.noise_map
+    R = N - U @ (U.T @ N)
+    gram = R.T @ R if R.shape[1] < R.shape[0] else R @ R.T
+    cum = gram_cumulants(gram)
+    t_alpha = critical_value(cum, significance, noise_dof)
+    s = cum[0]
+    null = (s, cum[2] * s**2, cum[3] * s**3)  # tr G, 2 tr G², 8 tr G³
+    u = cols - U @ (U.T @ cols)
+    ru = R.T @ u  # Rᵀu: uᵀGu = ‖Rᵀu‖², uᵀG²u = ‖RRᵀu‖²
+    uu, ugu, ug2u = (np.sum(a**2, axis=0) for a in (u, ru, R @ ru))
+    theta = np.array([minimum_detectable(t_alpha, null, (uu[k], 4 * ugu[k], 24 * ug2u[k]),
+                                         power) for k in range(cols.shape[1])])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        std = np.where(uu > 0, np.sqrt(ugu) / np.where(uu > 0, uu, 1.0), np.inf)
+    return theta, std, t_alpha
+
+
 def power_of(model: Model, f: Fit, candidates: Sequence[physics.Candidate],
              significance: float, held_significance: float | None = None,
              noise_dof: float = np.inf, power: float = POWER) -> Power:
@@ -343,32 +370,21 @@ def power_of(model: Model, f: Fit, candidates: Sequence[physics.Candidate],
     smaller of the two tests' (the diagnosis flags when either does, so its power there is at
     least the stated one).
     """
+    cols = candidate_columns(model, f, candidates) if candidates else \
+        np.zeros((len(f.misfit.residual), 0))
     mis = f.misfit
-    U, N = mis.basis, mis.noise_map
-    R = N - U @ (U.T @ N)
-    gram = R.T @ R if R.shape[1] < R.shape[0] else R @ R.T
-    cum = gram_cumulants(gram)
-    t_alpha = critical_value(cum, significance, noise_dof)
-    s = cum[0]
-    null = (s, cum[2] * s**2, cum[3] * s**3)  # tr G, 2 tr G², 8 tr G³
-    cols = candidate_columns(model, f, candidates) if candidates else np.zeros((len(N), 0))
-    u = cols - U @ (U.T @ cols)
-    visible = seen(cols, u, candidates)
-    ru = R.T @ u  # Rᵀu: uᵀGu = ‖Rᵀu‖², uᵀG²u = ‖RRᵀu‖²
-    uu = np.where(visible, np.sum(u**2, axis=0), 0.0)
-    ugu = np.sum(ru**2, axis=0)
-    ug2u = np.sum((R @ ru) ** 2, axis=0)
+    visible = seen(cols, cols - mis.basis @ (mis.basis.T @ cols), candidates)
+    theta, std, t_alpha = misfit_detectable(mis, np.where(visible, 1.0, 0.0) * cols,
+                                            significance, noise_dof, power)
     held = np.full(len(candidates), np.inf)
     if held_significance is not None and f.measurement.n >= 3 and candidates:
         gain = np.where(visible, held_out_gain(model, f, candidates, cols), 0.0)
         held = held_out_detectable(gain, f.measurement.n, held_significance, noise_dof, power)
     out = Power(significance, power, f.measurement.n, t_alpha, held_significance)
     for k, c in enumerate(candidates):
-        theta = minimum_detectable(t_alpha, null, (uu[k], 4 * ugu[k], 24 * ug2u[k]), power)
-        std = float(np.sqrt(ugu[k]) / uu[k]) if uu[k] > 0 else np.inf
         k_rr = physics.condensed_block(model, c.release, f.alpha)[1] if c.release else 0.0
         out.places.setdefault(c.effect, []).append(
-            detectable(c, theta, float(held[k]), std, k_rr))
+            detectable(c, float(theta[k]), float(held[k]), float(std[k]), k_rr))
     for ps in out.places.values():
         ps.sort(key=sensitivity, reverse=True)
     return out
@@ -378,3 +394,26 @@ def one_term(d: Detectable, significance: float, power: float = POWER) -> float:
     """The one-degree-of-freedom reference (z₁₋α/₂ + z_power)·σ_c of a coefficient: what a test
     that knew the term's direction would detect."""
     return float((stats.norm.isf(significance / 2) + stats.norm.ppf(power)) * d.std)
+
+
+def temperature_power(misfit: Misfit, column: np.ndarray, std: float, stated: bool,
+                      significance: float, n_modes: int, estimates: int,
+                      power: float = POWER) -> Power:
+    """The smallest |κ| (1/°C) a temperature series' test flags with ``power``.
+
+    With stated noise the test is the series' misfit T (``misfit``: the fit without κ;
+    ``column``: κ's Jacobian column), as :func:`misfit_detectable`; with noise only assumed it
+    is κ's own z² = (κ/σ_κ)² against χ²₁ (``std``: σ_κ, widened by the misfit), whose minimum
+    detectable size is (z₁₋α/₂ + z_power)·σ_κ.
+    """
+    if stated:
+        theta, sd, t_alpha = misfit_detectable(misfit, column[:, None], significance,
+                                               power=power)
+        kappa, sigma = float(theta[0]), float(sd[0])
+    else:
+        z = stats.norm.isf(significance / 2) + stats.norm.ppf(power)
+        kappa, sigma, t_alpha = float(z * std), float(std), float(stats.chi2.isf(significance, 1))
+    d = Detectable("temperature-stiffness", "structure", kappa, "1/°C", "above", sigma, kappa,
+                   "misfit" if stated else "z", kappa if stated else np.inf)
+    return Power(significance, power, n_modes, t_alpha, None, estimates,
+                 {"temperature-stiffness": [d]})

@@ -243,17 +243,19 @@ def text(d) -> str:
         lines += _modes_table(d.fit_after, "fit after")
         lines += _coefficients(d.alpha_before, d.alpha_after, "α (stiffness)",
                                d.std_before.get("alpha"), d.std_after.get("alpha"))
-    if d.power is not None:
-        lines.append("  power: " + power_text(d))
+    if d.power is not None and (power := power_text(d)):
+        lines.append("  power: " + power)
     lines += [f"  note: {n}" for n in d.notes]
     lines.append(f"  ({d.seconds:.2f} s)")
     return "\n".join(lines)
 
 
 def power_text(d) -> str:
-    """What the test could have seen: every kind when nothing was found, else the kinds not
-    named (a named kind's size is its value ± std)."""
+    """What the tests could have seen: every kind when nothing was found, else the kinds not
+    named (a named kind's size is its value ± std); empty when every kind was named."""
     named = {e.effect for e in d.effects}
+    if set(d.power.places) <= named:
+        return ""
     return d.power.text(skip=named)
 
 

@@ -30,6 +30,7 @@ from shm.diagnosis.misfit import (
     prepared_baseline,
     solve,
 )
+from shm.diagnosis.power import temperature_power
 from shm.diagnosis.report import Diagnosis, Effect, FitReport
 from shm.engine.basis import Block
 from shm.engine.cmcm import Baseline, Measurement, Parameters
@@ -124,8 +125,13 @@ class SeriesFit:
 
     @property
     def kappa_std(self) -> float:
-        k = [n for _, n in self.params.entries].index(PARAMETER)
+        k = kappa_index(self)
         return float(np.sqrt(max(self.misfit.covariance[k, k], 0.0)))
+
+
+def kappa_index(f: SeriesFit) -> int:
+    """κ's column among the fit's parameters."""
+    return [n for _, n in f.params.entries].index(PARAMETER)
 
 
 def series_of(model: Model, estimates: Sequence[ModalEstimate], baseline: Baseline,
@@ -313,7 +319,9 @@ def diagnose_series(model: Model, estimates: Sequence[ModalEstimate], *,
     out = Diagnosis(mismatch, False, "no mismatch beyond noise", [], [
         Suspect("channel", channel, relation.z2, 1.0)], report(naive, held0), None, alpha0,
         alpha0, gamma0, gamma0, noise=dict(series.noises[0].source), model=model.name,
-        temperature=relation)
+        temperature=relation, power=temperature_power(
+            naive.misfit, warm.misfit.jacobian[:, kappa_index(warm)], relation.std, stated,
+            significance, series.measurements[0].n, len(estimates)))
     out.tried.append({"candidate": f"{PARAMETER}:structure", "score": relation.z2,
                       "value": relation.kappa, "std": relation.std, "units": "1/°C",
                       "p_value": warm.misfit.p_value, "held_out_score": h1 if held1 else None})
