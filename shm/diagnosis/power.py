@@ -32,7 +32,7 @@ not linear in θ, but such sizes are detected anyway.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -76,23 +76,34 @@ def candidate_columns(model: Model, f: Fit, candidates: Sequence[physics.Candida
     return cols
 
 
-def eigenvalue_slopes(f: Fit, matrices: np.ndarray, powers: np.ndarray
+def block_forms(blocks: Sequence[Block], owner: np.ndarray, n: int, phi: np.ndarray
+                ) -> np.ndarray:
+    """φᵀXₖφ of each of ``n`` terms given as blocks (block i belongs to term ``owner[i]``),
+    without assembling them (a fixed DOF, index −1, reads φ = 0)."""
+    ext = np.append(phi, 0.0)
+    out = np.zeros(n, complex)
+    for b, k in zip(blocks, owner, strict=True):
+        p = ext[b.dofs]
+        out[k] += np.einsum("ra,rab,rb->", p, b.mats, p)
+    return out
+
+
+def eigenvalue_slopes(f: Fit, forms: Callable[[np.ndarray], np.ndarray], powers: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """(Re, Im) ∂λⱼ/∂x of each measured mode j's partner in the fitted model for terms
-    λ^p·X (``matrices`` (k, n, n), ``powers`` (k,)): −φᵀ(λ^p X)φ / φᵀ(C' + 2λM')φ, the
-    sensitivity of the symmetric quadratic eigenproblem (as
-    :func:`shm.diagnosis.misfit.predict_modes`). Also the measured modes paired, (Nⱼ,) index."""
+    """(Re, Im) ∂λⱼ/∂x, (Nⱼ, 2, k), of each measured mode j's partner in the fitted model for
+    terms λ^p·Xₖ (``forms``: φ ↦ φᵀXₖφ per term; ``powers``: p per term): −λ^p φᵀXₖφ /
+    φᵀ(C' + 2λM')φ, the sensitivity of the symmetric quadratic eigenproblem (as
+    :func:`shm.diagnosis.misfit.predict_modes`). Also the measured modes paired (index)."""
     meas = f.measurement
     dofs = [f.model.dofs[i] for i in meas.dof_index]
     pm = f.modes
     pairing = pair_modes(meas.eigenvalues, meas.shapes, pm, dofs, mac_min=0.0,
                          max_frequency_error=np.inf)
-    _, C, M = (a.toarray() for a in f.matrices())
-    out = np.zeros((meas.n, 2, len(matrices)))
+    _, C, M = f.matrices()
+    out = np.zeros((meas.n, 2, len(powers)))
     for j, a in zip(pairing.measured, pairing.analytical, strict=True):
         lam, phi = pm.eigenvalues[a], pm.shapes[:, a]
-        g = -np.einsum("a,kab,b->k", phi, matrices, phi) * lam ** np.asarray(powers)
-        g = g / (phi @ ((C + 2 * lam * M) @ phi))
+        g = -forms(phi) * lam ** np.asarray(powers) / (phi @ (C @ phi + 2 * lam * (M @ phi)))
         out[j] = np.stack([g.real, g.imag])
     return out, np.asarray(pairing.measured, int)
 
@@ -110,14 +121,12 @@ def held_out_gain(model: Model, f: Fit, candidates: Sequence[physics.Candidate],
     """
     mis, meas = f.misfit, f.measurement
     ni, nj = f.problem.phi.shape[1], meas.n
-    ndof = f.model.ndof
-    blocks, powers, owner = candidate_blocks(model, f, candidates)
-    X = np.zeros((len(candidates), ndof, ndof))
-    for b, k in zip(blocks, owner, strict=True):
-        X[k] += b.coo(np.ones(len(b.group)), ndof).toarray()
-    power = np.array([LAMBDA_POWER[c.family] for c in candidates])
-    own, paired = eigenvalue_slopes(f, f.problem.stack, f.problem.power)
-    term, _ = eigenvalue_slopes(f, X, power)
+    blocks, _, owner = candidate_blocks(model, f, candidates)
+    stack = f.problem.stack
+    own, paired = eigenvalue_slopes(f, lambda phi: np.einsum("a,kab,b->k", phi, stack, phi),
+                                    f.problem.power)
+    term, _ = eigenvalue_slopes(f, lambda phi: block_forms(blocks, owner, len(candidates), phi),
+                                np.array([LAMBDA_POWER[c.family] for c in candidates]))
     meas_cov = eigenvalue_covariance(meas.eigenvalues, f.noise)
     mode = np.tile(np.arange(nj), 2 * ni)  # the misfit's rows: (re|im, i, j), then prior rows
     n_prior = len(mis.residual) - len(mode)

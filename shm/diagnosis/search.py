@@ -19,7 +19,9 @@
    model.
 4. **Report.** :class:`~shm.diagnosis.report.Diagnosis`. Effects are named only when the final
    model leaves no misfit beyond noise; otherwise the verdict is 'unexplained' with the
-   location (and the terms tried as ``partial``).
+   location (and the terms tried as ``partial``). Always also what the tests could have seen
+   (:mod:`shm.diagnosis.power`): per candidate kind, the smallest size at each place that step 1
+   flags with 90 % probability — what "no mismatch beyond noise" rules out.
 """
 
 from __future__ import annotations
