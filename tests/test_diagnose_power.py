@@ -96,6 +96,7 @@ def test_nothing_found_states_what_would_have_shown(nothing):
     assert {p.place for p in dampers if not p.seen} == {f"n{k}.ux" for k in range(1, 11)}
     text = d.text()
     assert "power: with these 4 modes" in text and "lumped-mass ≥ " in text
+    assert f"median {masses[5].phrase()}" in text
     assert f"damper ≥ {dampers[0].value:.2g} N·s/m at n10.uy" in text
     out = d.to_dict()["power"]
     json.dumps(out, allow_nan=False)
@@ -119,6 +120,14 @@ def test_the_cli_states_the_power(nothing, tmp_path, capsys):
     assert main(["diagnose", "--model", "paper-beam", "--modes", str(path), "--test-modes",
                  "10", "--family", "bending"]) == 0
     assert "would have flagged, with 90% probability" in capsys.readouterr().out
+    assert main(["diagnose", "--model", "paper-beam", "--modes", str(path), "--test-modes",
+                 "10", "--family", "bending", "--power", "0.5", "--json"]) == 0
+    half = json.loads(capsys.readouterr().out)["power"]
+    assert half["power"] == 0.5
+    assert half["kinds"]["damper"]["smallest"]["value"] < kinds["damper"]["smallest"]["value"]
+    assert main(["diagnose", "--model", "paper-beam", "--modes", str(path), "--power",
+                 "1.5"]) == 2
+    assert "--power" in capsys.readouterr().err
 
 
 def detected(model, build, value: float, draws: int) -> float:

@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--family", help="use only analytical modes of this family (bending|axial)")
     p.add_argument("--significance", type=float, default=1e-3,
                    help="p-value below which a misfit is beyond noise (default 1e-3)")
+    p.add_argument("--power", type=float, default=0.9,
+                   help="detection probability at which the report states the smallest effect "
+                   "of each kind the tests would flag (default 0.9)")
     p.add_argument("--max-effects", type=int, default=3, help="at most this many effects")
     p.add_argument("--shape-noise", type=float,
                    help="relative std of a shape entry, when the estimates do not state it")
@@ -51,13 +54,15 @@ def cmd_diagnose(args) -> int:
                            "--effects")
     if not 0 < args.significance < 1:
         raise ShmError("must be in (0, 1)", "--significance")
+    if not 0 < args.power < 1:
+        raise ShmError("must be in (0, 1)", "--power")
     if args.max_effects < 0:
         raise ShmError("must be ≥ 0", "--max-effects")
     if args.shape_noise is not None and not args.shape_noise > 0:
         raise ShmError("must be > 0", "--shape-noise")
     d = diagnose(model, estimates, effects=effects, significance=args.significance,
                  max_effects=args.max_effects, shape_noise=args.shape_noise,
-                 n_modes=args.test_modes, family=args.family)
+                 n_modes=args.test_modes, family=args.family, power=args.power)
     if args.rrd:
         from shm.diagnosis.report import write_rrd
         try:

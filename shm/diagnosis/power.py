@@ -244,6 +244,8 @@ class Power:
                 parts.append(f"{effect} at none of {len(ps)} places")
                 continue
             text = f"{effect} {shown[0].phrase()}"
+            if len(shown) >= 4:  # the median place: what "at a place" usually needs
+                text += f", median {shown[len(shown) // 2].phrase()}"
             if len(shown) > 1:
                 text += f" (worst: {shown[-1].phrase()})"
             blind = sum(not np.isfinite(p.coefficient) for p in ps)

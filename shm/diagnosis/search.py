@@ -44,7 +44,7 @@ from shm.diagnosis.misfit import (
     predict,
     prepared_baseline,
 )
-from shm.diagnosis.power import candidate_columns, power_of
+from shm.diagnosis.power import POWER, candidate_columns, power_of
 from shm.diagnosis.report import Diagnosis, Effect, FitReport
 from shm.diagnosis.temperature import diagnose_series
 from shm.engine.cmcm import Baseline, Measurement, prepare
@@ -62,15 +62,16 @@ def diagnose(model: Model, estimates: Sequence[ModalEstimate], *,
              effects: Sequence[str] | None = None, significance: float = 1e-3,
              max_effects: int = 3, top: int = 6, penalty: float = 2.0,
              shape_noise: float | None = None, n_modes: int | None = None,
-             family: str | None = None,
-             temperature_channel: str = "temperature_c") -> Diagnosis:
+             family: str | None = None, temperature_channel: str = "temperature_c",
+             power: float = POWER) -> Diagnosis:
     """Diagnose ``model`` against recent ``estimates`` (one state, or a temperature series).
 
     ``baseline``: the caller's prepared CMCM baseline (its test vectors are reused; the
     service passes its own); else ``n_modes``/``family`` choose them. Several estimates of one
     state are averaged first and their scatter is the noise unless they state uncertainties;
     estimates spread over ``temperature_channel`` go to
-    :func:`shm.diagnosis.temperature.diagnose_series`.
+    :func:`shm.diagnosis.temperature.diagnose_series`. ``power``: the probability of
+    detection at which :attr:`Diagnosis.power` states the minimum detectable sizes.
     """
     start = time.perf_counter()
     if not estimates:
@@ -79,12 +80,13 @@ def diagnose(model: Model, estimates: Sequence[ModalEstimate], *,
     if len(estimates) >= 4 and None not in temps and np.ptp(temps) >= 5.0:
         return diagnose_series(model, estimates, baseline=baseline, families=families,
                                significance=significance, n_modes=n_modes, family=family,
-                               channel=temperature_channel, shape_noise=shape_noise)
+                               channel=temperature_channel, shape_noise=shape_noise,
+                               power=power)
     measurement, noise, notes = combine(model, estimates, shape_noise)
     base_model = physics.restrict(model, families)
     base = prepared_baseline(base_model, baseline, measurement.n, n_modes, family)
     context = Context(model, base_model, base, measurement, noise, tuple(FAMILIES),
-                      significance, penalty, n_modes, family)
+                      significance, penalty, n_modes, family, power)
     out = run(context, physics.library(model, effects), max_effects, top)
     out.notes = notes + out.notes
     if noise.source.get("shapes") == "assumed" or noise.source.get("eigenvalues") == "assumed":
@@ -108,6 +110,7 @@ class Context:
     penalty: float
     n_modes: int | None
     family: str | None
+    power: float = POWER  # the detection probability the minimum detectable sizes are at
 
     def baseline_for(self, model: Model) -> Baseline:
         if model.ndof == self.base_model.ndof:
@@ -193,7 +196,8 @@ def run(ctx: Context, candidates: list[physics.Candidate], max_effects: int,
                     _element_std(ctx, naive), noise=dict(ctx.noise.source),
                     model=ctx.model.name, residual_map=forces,
                     power=power_of(ctx.base_model, naive, candidates, ctx.significance,
-                                   ctx.significance * HELD_OUT_FACTOR, ctx.noise.dof))
+                                   ctx.significance * HELD_OUT_FACTOR, ctx.noise.dof,
+                                   ctx.power))
     if naive.misfit.dof < 10:
         out.notes.append(f"the measured modes leave about {naive.misfit.dof:.0f} degrees of "
                          "freedom beyond the model's own parameters: little power to detect a "

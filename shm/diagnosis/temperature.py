@@ -30,7 +30,7 @@ from shm.diagnosis.misfit import (
     prepared_baseline,
     solve,
 )
-from shm.diagnosis.power import temperature_power
+from shm.diagnosis.power import POWER, temperature_power
 from shm.diagnosis.report import Diagnosis, Effect, FitReport
 from shm.engine.basis import Block
 from shm.engine.cmcm import Baseline, Measurement, Parameters
@@ -292,7 +292,7 @@ def coefficient_dicts(f: SeriesFit, model: Model) -> tuple[dict, dict]:
 def diagnose_series(model: Model, estimates: Sequence[ModalEstimate], *,
                     baseline: Baseline | None, families: Sequence[str], significance: float,
                     n_modes: int | None, family: str | None, channel: str,
-                    shape_noise: float | None, penalty: float = 2.0):
+                    shape_noise: float | None, penalty: float = 2.0, power: float = POWER):
     """Is the scatter of a temperature series explained by a temperature-stiffness term?"""
     import time
 
@@ -321,7 +321,7 @@ def diagnose_series(model: Model, estimates: Sequence[ModalEstimate], *,
         alpha0, gamma0, gamma0, noise=dict(series.noises[0].source), model=model.name,
         temperature=relation, power=temperature_power(
             naive.misfit, warm.misfit.jacobian[:, kappa_index(warm)], relation.std, stated,
-            significance, series.measurements[0].n, len(estimates)))
+            significance, series.measurements[0].n, len(estimates), power))
     out.tried.append({"candidate": f"{PARAMETER}:structure", "score": relation.z2,
                       "value": relation.kappa, "std": relation.std, "units": "1/°C",
                       "p_value": warm.misfit.p_value, "held_out_score": h1 if held1 else None})
