@@ -22,12 +22,20 @@ std of the term were it fitted alone — its score test's, ‖Nᵀu‖/uᵀu —
 minimum detectable size would be (z₁₋α/₂ + z_power)·σ_c; the omnibus T test, which does not
 know the term's direction, needs more.
 
-The diagnosis also flags a mismatch when held-out modes are predicted worse than noise allows;
-that second test only adds power, so the sizes stated here are upper bounds of what the whole
-diagnosis detects (conservative). A released DOF (a support's fixed DOF, an element end's
-rotation) is screened in its condensed form θ = 1/(k_rr + k): what shows is a spring *softer*
-than 1/θ − k_rr. First order: a size that changes the modes by much more than their noise is
-not linear in θ, but such sizes are detected anyway.
+The diagnosis also flags a mismatch when held-out modes are predicted worse than noise allows
+(Σz² over the modes against χ²(2·modes) at a stricter level): a term θ moves each held-out
+prediction error by θgₕ (:func:`held_out_gain`, linearized), so Σz² is a noncentral χ² (F
+with an estimated noise level) of noncentrality θ²ΣₕgₕᵀCₕ⁻¹gₕ (:func:`held_out_detectable`).
+A damping term the element damping absorbs at the fitted modes shows mostly there. The size
+stated at a place is the smaller of the two tests' — the diagnosis flags when either does, so
+its power there is at least the stated one.
+
+A released DOF (a support's fixed DOF, an element end's rotation) is screened in its condensed
+form θ = 1/(k_rr + k): what shows is a spring *softer* than 1/θ − k_rr. Limits: first order (a
+size that changes the modes by much more than their noise is not linear in θ, but such sizes
+are detected anyway), and the noise is the one the measurement states at the data in hand —
+noise stated relative to a value (a damping ratio's std as a share of it) grows with the
+effect, so at the stated size the share detected falls a little below the stated power.
 """
 
 from __future__ import annotations
