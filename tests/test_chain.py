@@ -19,13 +19,14 @@ import pytest
 from monitor_support import running, service_config
 
 from shm.cli import main
+from shm.monitor.store import open_store
 from shm.site.transport import free_port
 
 SENSORS = [f"n{k}.uy" for k in range(1, 11)]
 FORCES = ["n1.uy", "n4.uy", "n7.uy", "n10.uy"]
 GAMMA = [f"--gamma=e{k}=0.005" for k in range(1, 11)]  # ζ ≈ 0.07 % … 2.2 % on modes 1–4
 LEARN, HEALTHY, DAMAGED = 6, 2, 5
-CASES = {"beam-mid": ("e7", -0.25), "beam-tip": ("e10", -0.45)}
+CASES = {"paper-beam": ("e7", -0.25), "beam-tip": ("e10", -0.45)}  # interior, tip
 
 
 def cli(*args: str) -> int:
@@ -38,7 +39,7 @@ def test_recordings_identified_and_published_raise_the_alarm_of_the_damaged_elem
     port = free_port()
     cfg = service_config(tmp_path, port, structures={
         name: {"model": "paper-beam", "detection": {"baseline_estimates": LEARN}}
-        for name in CASES}, advisories={"enabled": False})
+        for name in CASES}, advisories={"process": False})
     endpoint = f"tcp/127.0.0.1:{port}"
     total = LEARN + HEALTHY + DAMAGED
     with running(tmp_path, cfg) as (service, _client, cfg):
@@ -58,10 +59,13 @@ def test_recordings_identified_and_published_raise_the_alarm_of_the_damaged_elem
                 service.state(n)["counters"].get("accepted", 0) < total for n in CASES):
             time.sleep(0.2)
         states = {n: service.state(n) for n in CASES}
+    store = open_store(str(tmp_path / "store.sqlite"), readonly=True)
     for name, (element, _loss) in CASES.items():
         s = states[name]
         counters = s["counters"]
-        assert counters["accepted"] == total and counters["charted"] == total, counters
-        # every record gave all four bending modes (the 4th at 0.355 × the sample rate)
+        why = [(r["sequence"], r["detection"]["note"]) for r in store.records(name)
+               if not r["detection"]["charted"]]
+        assert counters["accepted"] == total and counters["charted"] == total, (counters, why)
+        # every record charted: the learning period charts only estimates of all four modes
         alarms = {(a["element"], a["parameter"]) for a in s["active_alarms"]}
         assert alarms == {(element, "alpha")}, (name, s["active_alarms"])

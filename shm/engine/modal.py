@@ -277,13 +277,20 @@ class Pairing:
     reasons: dict[int, str] = field(default_factory=dict)  # measured index → why unpaired
 
 
+REFUSED = 1e6  # cost of a refused pair in the assignment (admissible costs are below 3)
+
+
 def pair_modes(measured_eigenvalues: np.ndarray, measured_shapes: np.ndarray,
                analytical: Modes, dofs: Sequence[str], mac_min: float = 0.8,
                max_frequency_error: float = 0.3, frequency_weight: float = 1.0) -> Pairing:
     """One-to-one assignment of measured to analytical modes by MAC and frequency.
 
     Cost of a pair: (1 − MAC) + w·|Δf|/f; pairs below ``mac_min`` or beyond
-    ``max_frequency_error`` are refused, and those modes reported unpaired.
+    ``max_frequency_error`` are refused, and those modes reported unpaired. A refused pair costs
+    ``REFUSED``, more than any admissible assignment: the assignment pairs as many modes as can
+    be paired, and only then the closest — an estimate without its first mode is not paired one
+    mode over (its 2nd measured with the 1st analytical, and so on), as a cost unbounded in
+    frequency would.
     """
     shapes_a = analytical.on(dofs)
     m = mac(measured_shapes, shapes_a)
@@ -291,11 +298,13 @@ def pair_modes(measured_eigenvalues: np.ndarray, measured_shapes: np.ndarray,
     fa = analytical.frequency_hz
     rel = (fm[:, None] - fa[None, :]) / fa[None, :]
     cost = (1 - m) + frequency_weight * np.abs(rel)
-    rows, cols = linear_sum_assignment(cost)
-    ok = (m[rows, cols] >= mac_min) & (np.abs(rel[rows, cols]) <= max_frequency_error)
+    admissible = (m >= mac_min) & (np.abs(rel) <= max_frequency_error)
+    rows, cols = linear_sum_assignment(np.where(admissible, cost, REFUSED))
+    ok = admissible[rows, cols]
     reasons = {}
-    for r_, c_, good in zip(rows, cols, ok, strict=True):
+    for r_, good in zip(rows, ok, strict=True):
         if not good:
+            c_ = int(np.argmin(cost[r_]))
             reasons[int(r_)] = (f"best partner analytical mode {c_ + 1} at {fa[c_]:.4g} Hz has "
                                 f"MAC {m[r_, c_]:.3f} and frequency error {rel[r_, c_]:+.1%}")
     for r_ in set(range(len(fm))) - set(rows.tolist()):

@@ -354,8 +354,10 @@ def _shadows(m: IdentifiedMode, host: IdentifiedMode) -> bool:
 
 def refusal(mode: IdentifiedMode, bootstrapped: bool = True) -> str | None:
     """Why ``mode`` is not a mode to publish, or None: no std although the bootstrap ran (it
-    was not found again in the resampled records), a frequency or damping its own std does not
-    determine, or a shape far from a normal mode's (MPC)."""
+    was not found again in the resampled records), a frequency its own std does not determine,
+    or a shape far from a normal mode's (MPC). A damping ratio its std does not determine is no
+    reason: a lightly damped mode (ζ ≲ 0.1 %) has a well determined frequency and shape and an
+    uncertain ζ, which its std states and the update weighs accordingly."""
     if mode.mpc < MIN_MPC:
         return f"its shape is not a mode's (MPC {mode.mpc:.2f} < {MIN_MPC:g})"
     if not bootstrapped:
@@ -365,9 +367,6 @@ def refusal(mode: IdentifiedMode, bootstrapped: bool = True) -> str | None:
     if mode.std_frequency_hz > MAX_FREQUENCY_CV * mode.frequency_hz:
         return (f"its frequency's std is {100 * mode.std_frequency_hz / mode.frequency_hz:.2g} "
                 f"% (> {100 * MAX_FREQUENCY_CV:g} %)")
-    if mode.std_damping_ratio > mode.damping_ratio:
-        return (f"its damping ratio's std {100 * mode.std_damping_ratio:.2g} % exceeds the "
-                f"ratio itself ({100 * mode.damping_ratio:.2g} %)")
     return None
 
 
