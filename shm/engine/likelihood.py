@@ -37,10 +37,18 @@ from shm.engine.following import (
     start_modes,
 )
 from shm.engine.measurement import Measurement, Noise
+from shm.engine.modal import mac
 from shm.engine.model import Model
 from shm.engine.normal import Normal, bounded_step, broyden, scaled_eigh
 
 SAME_MODE_MAC = 0.9  # a step that moves a followed mode further than this is refused
+# a step that takes a followed mode's MAC with its measured mode (at the measured DOFs) below
+# this share of its MAC at the start is refused, as is one after which another followed mode
+# pairs better with a measured mode than its own partner did at the start: many small steps,
+# each within SAME_MODE_MAC of the last, can carry a followed mode off to another one (a fit
+# to a mass-loaded beam ended with MAC 0.12 and 0.0025 on its modes 2 and 3), while a step of a
+# fit to noisy modes moves a MAC by a few per cent
+PAIRED_SHARE = 0.5
 POLISH_LIMIT = 0.01  # the last step, taken without a model evaluation, at most this large
 MAX_STEP = 0.5  # the first step changes no coefficient x by more than this × max(1, |x|)
 MAX_RADIUS = 8.0  # … and no step by more than this (the trust region's largest box)
@@ -96,6 +104,7 @@ class Refinement:
     shapes: np.ndarray = field(repr=False)  # its shape on every DOF (ndof, Nⱼ)
     held: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # the data's std > τ
     followed: FollowedModes | None = field(default=None, repr=False)  # to resume from
+    swaps_refused: int = 0  # trial steps refused because a mode lost its pairing (PAIRED_SHARE)
 
 
 # ----------------------------------------------------------------------------- the data side
@@ -191,6 +200,31 @@ class Likelihood:
         return residual, jt.T
 
 
+class _Pairing:
+    """The followed modes' pairing with the measured ones at the start of a refinement, and
+    the test that a step keeps it (see ``PAIRED_SHARE``): MAC[k, j] between followed mode k
+    and measured mode j on the measured DOFs. Only the followed modes are compared (the others
+    are not computed at a step); a followed mode that turns into another analytical mode loses
+    its MAC with its measured one, which the floor catches."""
+
+    def __init__(self, lik: Likelihood):
+        macs = self.macs(lik)
+        own = np.diag(macs)
+        self.floor = PAIRED_SHARE * own
+        self.paired = own >= macs.max(axis=0)  # measured modes whose own partner pairs best
+
+    @staticmethod
+    def macs(lik: Likelihood) -> np.ndarray:
+        return np.atleast_2d(mac(lik.modes.phi[lik.rows], lik.measured.shapes))
+
+    def holds(self, lik: Likelihood) -> bool:
+        """Whether the modes followed now keep the start's pairing."""
+        macs = self.macs(lik)
+        own = np.diag(macs)
+        return bool(np.all(own >= self.floor)
+                    and np.all(own[self.paired] >= macs.max(axis=0)[self.paired]))
+
+
 def _projection(dphi: np.ndarray, w: np.ndarray, v: np.ndarray, c: np.ndarray,
                 vv: np.ndarray) -> np.ndarray:
     """c·vᴴ∂v/‖v‖² for each coefficient, ∂v = W·∂φ: v times it is the share of c·∂v along v,
@@ -225,8 +259,12 @@ def refine(model: Model, measured: Measurement, noise: Noise,
     lower T by less than
     ``tol`` (in χ² units: within √(2·tol) σ of the minimum; that step is then taken without a
     model evaluation). A trial point where the model's modes cannot be followed (e.g. K' no
-    longer definite) is rejected like one that raises T. MINPACK's relative tests would cost
-    one more model evaluation per estimate, a third of the time from a warm start.
+    longer definite), or after which they no longer pair with the measured modes as they did
+    at the start (``PAIRED_SHARE``), is rejected like one that raises T: every step taken
+    lowers T, so the refinement ends no worse than it started and with the start's pairing;
+    stopped at ``max_evaluations``, it returns that best point, not converged, and says so.
+    MINPACK's relative tests would cost one more model evaluation per estimate, a third of the
+    time from a warm start.
 
     The Jacobian (the derivative solves: most of a large model's cost) is derived at the start
     and wherever a step lands farther than ``CHORD``·max(1, |x|) from where it last was; nearer,
@@ -363,6 +401,7 @@ class _Fit:
     jacobians: int
     converged: bool
     message: str
+    swaps_refused: int = 0
 
 
 def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: int,
@@ -380,7 +419,8 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
     J = reduce(J)
     x_j = lik.modes.derived  # where J was derived; near it, J is carried along the steps
     evaluations, jacobians = 1, int(np.array_equal(x_j, x))
-    converged, message = False, "stopped at the evaluation limit"
+    converged, message = False, ""
+    pairing, swapped = _Pairing(lik), 0  # a step that swaps modes is refused (PAIRED_SHARE)
     radius = MAX_STEP  # the trust region: a box of radius·max(1, |x|) around x
     normal, stale, refused = Normal(J, r, space.prior(z)), False, False
     while evaluations < max_evaluations:
@@ -410,7 +450,9 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
             r_new, J_new = lik.evaluate(trial, jacobian=not (carry or defer),
                                         later=defer and not carry)
             gain = (normal.objective - r_new @ r_new - prior[0] @ prior[0]) / predicted
-            if gain > 0 and not carry and J_new is None:  # taken: its derivatives now
+            if gain > 0 and not pairing.holds(lik):  # refused like one that raises T
+                gain, swapped = -1.0, swapped + 1
+            elif gain > 0 and not carry and J_new is None:  # taken: its derivatives now
                 J_new = lik.evaluate(trial)[1]
         except np.linalg.LinAlgError:
             gain = -1.0
@@ -432,7 +474,12 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
             lik.modes = saved
             radius, refused = max(moved * REFUSED_SHRINK, 1e-9), True
             stale = carry  # a carried J that mispredicts: derive at the next trial
-    return _Fit(z, r, normal, evaluations, jacobians, converged, message)
+    if not converged and not message:  # each step taken lowered T: the best point reached
+        message = (f"stopped at the limit of {max_evaluations} model evaluations; the best "
+                   "point reached is given")
+    if swapped:
+        message += f" ({swapped} trial steps refused: they swapped a mode)"
+    return _Fit(z, r, normal, evaluations, jacobians, converged, message, swapped)
 
 
 def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
@@ -459,7 +506,7 @@ def _result(fit: _Fit, lik: Likelihood, space: _Space) -> Refinement:
     return Refinement(space.x(z), null @ inverse @ null.T, float(r @ r), dof, rank,
                       fit.evaluations, fit.jacobians, fit.converged, fit.message,
                       lik.modes.lam.copy(), lik.modes.phi.copy(),
-                      alone * space.inverse_std**2 > 1.0, lik.modes)
+                      alone * space.inverse_std**2 > 1.0, lik.modes, fit.swaps_refused)
 
 
 def _accelerated(lik: Likelihood, space: _Space, z: np.ndarray, r: np.ndarray,
