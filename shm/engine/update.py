@@ -34,13 +34,18 @@ from shm.engine.likelihood import (
     PRIOR_STD,
     Refinement,
     refine,
-    start_misfit,
 )
 from shm.engine.measurement import Measurement, Noise
 from shm.engine.modal import Modes, mac, model_modes, pair_modes
 from shm.engine.model import FAMILIES, Model
 from shm.engine.noise import combine
 from shm.engine.solve import LstsqResult, describe_direction
+from shm.engine.starts import (
+    cmcm_fits_better,
+    cold_candidates,
+    keep_better,
+    ordered_starts,
+)
 from shm.errors import ShmError
 from shm.estimates import ModalEstimate
 
@@ -56,9 +61,6 @@ START_TOL = 1e-6  # tolerance of the CMCM start's dynamic expansion under the 'm
 # DOFs 0.10 s, 207 DOFs 0.81 s, 297 DOFs 2.4 s, 666 DOFs 35 s), and the refinement's cold
 # starts include the baseline
 RETRY_DYNAMIC_LIMIT = 100
-# a cold start whose misfit is within this many times the measured quantities' count is
-# refined from at once, the others tried only if it does not fit (see _ordered_starts)
-CLOSE_START = 10.0
 # A warm start not converged in this many model evaluations is lost in a flat valley of weakly
 # determined directions; the cold start is tried then (one whose first step leaves the trust
 # region is given up at once: the 14,220-DOF frame's, where cold starts take 9). The beam's warm
@@ -90,7 +92,9 @@ class UpdateResult:
     ``alpha``, ``beta``, ``gamma`` map parameter ids to corrections and ``std`` holds their 1σ
     under the same keys (empty when the family was not updated). ``success`` is False when the
     system was rank deficient, an iteration did not converge or the fit fails its χ² test;
-    ``message`` says why. ``estimator`` is 'ml' (maximum likelihood, the default) or 'cmcm'.
+    ``message`` says why, and the coefficients are then the best point found (never one that
+    fits worse than its start: :mod:`shm.engine.starts`). ``estimator`` is 'ml' (maximum
+    likelihood, the default) or 'cmcm'.
     """
 
     alpha: dict[str, float]
@@ -304,9 +308,7 @@ def update(model: Model | Baseline,
     if (warm and not good) or (quick != retry and not (good and _determined(step))):
         again = _solve(baseline, meas, noise, params, A, b, retry, ml, start, False,
                        significance, settings)
-        if again.ref is not None and (again.fit_ok or again.chi2 < step.chi2 or
-                                      step.ref is None):
-            step = again  # under a misfit, the better of the two fits
+        step = keep_better(step, again)  # never a retry that fits worse than the first
     sol, ref = step.sol, step.ref
     coeffs = params.split(step.x)
     notes = [f"std scaled by √(χ²/ν) = {np.sqrt(step.scale):.3g}"] if step.scale > 1 else []
@@ -379,12 +381,13 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
         # at 3 % shape noise) is no reason to refuse an estimate, and a CMCM answer far off
         # (a 666-DOF frame on its translations: χ² 1e8 after 100 evaluations, where the
         # baseline's took 6) no reason to wait
-        failure = None
+        failure, cmcm_misfit = None, None
         if from_start:
             starts = [(start, sol.shapes, None)]
         else:
-            starts, failure = _ordered_starts(baseline, meas, noise, params,
-                                              [(sol.x, sol.shapes), (np.zeros_like(sol.x), None)])
+            starts, failure, cmcm_misfit = ordered_starts(
+                baseline, meas, noise, params,
+                cold_candidates(baseline, meas, params, A, b, method, sol, start, settings))
         # a prior is weighed against the data's noise: with assumed levels (a guess) there is
         # none to weigh it against, so none (noise-free data then give the truth exactly)
         prior = {} if any(v == "assumed" for v in noise.source.values()) else PRIOR_STD
@@ -402,12 +405,16 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
                 ref = found
             if _tail(ref.chi2, ref.dof, noise.dof) >= significance and ref.converged:
                 break
-        if ref is None:
+        if ref is not None and cmcm_fits_better(ref, cmcm_misfit):
+            problems.append(f"the maximum-likelihood refinement did not converge ({ref.message}) "
+                            f"and fits worse than its CMCM start (misfit {ref.chi2:.4g} against "
+                            f"{cmcm_misfit:.4g}): the CMCM answer is given")
+            ref = None
+        elif ref is None:
             problems.append(f"the maximum-likelihood refinement failed ({failure}); the CMCM "
                             "answer is given")
         elif not ref.converged:
-            problems.append(f"the maximum-likelihood refinement did not converge in "
-                            f"{ref.evaluations} evaluations ({ref.message})")
+            problems.append(f"the maximum-likelihood refinement did not converge ({ref.message})")
         elif ref.rank < sol.solve.n_free:
             problems.append(f"the measured frequencies, damping ratios and shapes determine "
                             f"{ref.rank} of the {sol.solve.n_free} free coefficients")
@@ -433,30 +440,6 @@ def _solve(baseline: Baseline, meas: Measurement, noise: Noise, params: Paramete
             wrong = bound_problems(baseline, meas, noise, params, A, sol, cov)
         problems.extend(wrong)
     return _Step(sol, ref, x, cov * scale, chi2, dof, p, fit_ok, scale, problems)
-
-
-def _ordered_starts(baseline: Baseline, meas: Measurement, noise: Noise, params: Parameters,
-                    candidates: list[tuple[np.ndarray, np.ndarray | None]]
-                    ) -> tuple[list[tuple], Exception | None]:
-    """The cold refinement's starts (x0, shapes, the modes started there) by the data's misfit
-    there, the lowest first; those that cannot start left out (the first such failure given).
-    A candidate within ``CLOSE_START`` of the data's own scatter is taken first without
-    scoring the rest (they follow, unstarted: the beam's CMCM answers, where scoring the
-    baseline too cost 1.3 ms of a 4 ms update)."""
-    scored, failure = [], None
-    for k, (x0, shapes) in enumerate(candidates):
-        try:
-            misfit, n, modes = start_misfit(baseline.model, meas, noise, params.entries, x0,
-                                            shapes, baseline.test_vectors)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            failure = failure or exc
-            continue
-        close = CLOSE_START * max(n, 1)
-        if misfit <= close:
-            rest = [(x, s, None) for x, s in candidates[k + 1:]]
-            return [(x0, shapes, modes), *rest], failure
-        scored.append((misfit, len(scored), (x0, shapes, modes)))
-    return [start for *_, start in sorted(scored, key=lambda s: s[:2])], failure
 
 
 def _determined(step: _Step) -> bool:
