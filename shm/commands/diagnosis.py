@@ -10,7 +10,9 @@ from shm.errors import ShmError
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("diagnose", help="locate a model-form mismatch, name the left-out "
-                       "physics, model it and show the fit improve")
+                       "physics, model it and show the fit improve",
+                       epilog="exit status: 0 no mismatch beyond noise, or one explained by the "
+                       "named effects; 1 a mismatch left unexplained; 2 bad input")
     p.add_argument("--model", required=True, help="model YAML file or built-in name")
     p.add_argument("--modes", required=True, nargs="+", metavar="EST.json",
                    help="modal estimates (shm.modal/1): one, several of one state (averaged, "
@@ -68,4 +70,4 @@ def cmd_diagnose(args) -> int:
         print(json.dumps(d.to_dict(), allow_nan=False))
     else:
         print(d.text())
-    return 0
+    return 1 if d.verdict == "unexplained" else 0  # the diagnosis failed to explain the misfit

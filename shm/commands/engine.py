@@ -7,6 +7,11 @@ import json
 
 from shm.errors import ShmError
 
+# the exit statuses of ``shm update`` (its result's ``success``: see shm.engine.update)
+UPDATE_EXIT = ("exit status: 0 the update succeeded (converged, fits the measured modes within "
+               "their noise, every free coefficient determined); 1 it failed (the message says "
+               "why; the best point found is printed); 2 bad input")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("paper", help="reproduce every numerical study of the CMCM paper")
@@ -16,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_paper)
 
-    p = sub.add_parser("update", help="one CMCM update of a model from a modal estimate")
+    p = sub.add_parser("update", help="one CMCM update of a model from a modal estimate",
+                       description="One CMCM update of a model from a modal estimate, refined "
+                       "to maximum likelihood by default.", epilog=UPDATE_EXIT)
     p.add_argument("--model", required=True, help="model YAML file or built-in name")
     p.add_argument("--modes", required=True, help="modal estimate JSON (shm.modal/1)")
     p.add_argument("--update", default="stiffness,damping",
@@ -119,9 +126,10 @@ def cmd_update(args) -> int:
                     total_mass_change=args.total_mass_change, expansion=args.expansion,
                     estimator=args.estimator, weighting=args.weighting,
                     significance=args.significance)
+    status = 0 if result.success else 1  # a failed update is an answer, not bad input
     if args.json:
         print(json.dumps(result.to_dict(covariance=args.covariance), default=_json_default))
-        return 0
+        return status
     print(f"model {model.name}: {len(estimate.modes)} measured modes on {len(estimate.dofs)} "
           f"of {model.ndof} DOFs, {baseline.n_test} analytical modes; CMCM start with "
           f"expansion {result.expansion}, estimate {result.estimator}")
@@ -145,7 +153,7 @@ def cmd_update(args) -> int:
     if result.undetermined:
         print("not determined by these modes: " + "; ".join(result.undetermined))
     print(("" if result.success else "FAILED: ") + result.message)
-    return 0
+    return status
 
 
 def cmd_modes(args) -> int:
