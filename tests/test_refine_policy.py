@@ -134,3 +134,16 @@ def test_update_exits_0_on_success_and_1_on_failure(capsys, monkeypatch, fig7_es
     out = capsys.readouterr().out
     assert "FAILED" in out and "limit of 1 model evaluations" in out
     assert main([*argv, "--json"]) == 1
+
+
+def test_diagnose_exits_1_when_the_mismatch_is_left_unexplained(tmp_path, capsys):
+    from shm.simulate import scenarios
+
+    s = next(s for s in scenarios.suite() if s.name == "chain-mass-m2")
+    path = str(tmp_path / "e.json")
+    write_estimate(scenarios.estimates(s)[0], path)
+    base = ["diagnose", "--model", "paper-4dof", "--modes", path]
+    assert main(base) == 0 and "EXPLAINED" in capsys.readouterr().out
+    # a lumped mass the candidates cannot model: a failed diagnosis
+    assert main([*base, "--effects", "damper"]) == 1
+    assert "UNEXPLAINED" in capsys.readouterr().out
