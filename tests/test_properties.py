@@ -1,14 +1,17 @@
-"""Property tests: corrections recovered on random structures, invariances, rank deficiency."""
+"""Property tests: corrections recovered on random structures, invariances, rank deficiency,
+and refinements that neither end worse than their start nor swap modes."""
 
 import numpy as np
-from hypothesis import example, given, settings
+from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
 from shm.engine import generate
-from shm.engine.cmcm import Measurement
-from shm.engine.modal import model_modes
+from shm.engine.cmcm import Measurement, Parameters, constraint_rows
+from shm.engine.cmcm_check import unphysical
+from shm.engine.likelihood import refine, start_misfit
+from shm.engine.modal import mac, model_modes
 from shm.engine.model import model_from_dict
-from shm.engine.update import update
+from shm.engine.update import measured_with_noise, update
 
 SETTINGS = settings(max_examples=25, deadline=None)
 
@@ -122,3 +125,65 @@ def test_tikhonov_regularization_makes_a_rank_deficient_update_unique_and_small(
     assert np.linalg.norm(reg.x) <= np.linalg.norm(plain.x) + 1e-12
     # the regularized answer still satisfies the data almost as well
     assert reg.solve.relative_residual < 1e-2
+
+
+@st.composite
+def noisy_incomplete(draw):
+    """A random chain, 2 of its modes measured on a random subset of its DOFs with complex
+    shape noise of 0.5–5 % and frequency and damping noise; no noise stated (assumed levels,
+    so no prior: the refinement's objective is the data's misfit itself)."""
+    model, alpha, beta, gamma = draw(chains())
+    n = model.ndof
+    dofs = sorted(draw(st.sets(st.integers(0, n - 1), min_size=max(2, n - 2),
+                               max_size=max(2, n - 1))))
+    level = draw(st.floats(0.005, 0.05))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    modes = model_modes(model, 2, alpha=alpha, gamma=gamma)
+    lam = modes.eigenvalues * (1 + 0.002 * rng.standard_normal(2))
+    shapes = modes.shapes[dofs] * (1 + level * (rng.standard_normal((len(dofs), 2))
+                                                + 1j * rng.standard_normal((len(dofs), 2))))
+    return model, Measurement.of(lam, shapes, np.array(dofs))
+
+
+def pairing(phi: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+    """For each measured mode, the followed mode that pairs best with it (MAC at the measured
+    DOFs)."""
+    return np.argmax(mac(phi, shapes), axis=0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(noisy_incomplete())
+def test_a_refinement_never_ends_worse_than_its_start_nor_with_a_swapped_mode(case):
+    model, meas = case
+    r = update(model, meas)
+    event(f"update {'succeeded' if r.success else 'failed'}, estimator {r.estimator}")
+    m, noise = measured_with_noise(model, meas, None)
+    params = Parameters.of(model, ("stiffness", "damping"))
+    A, b = constraint_rows(model, params, None, None)
+    starts = [(np.zeros_like(r.x), None)]
+    if not unphysical(params, r.start):
+        starts.insert(0, (r.start, r.expanded_shapes))
+        try:
+            cmcm = start_misfit(model, m, noise, params.entries, r.start, r.expanded_shapes)[0]
+        except np.linalg.LinAlgError:  # (its modes cannot be followed there: no start)
+            cmcm = np.inf
+        if r.estimator == "ml":  # the update is never worse than its CMCM answer
+            assert r.chi2 <= cmcm * (1 + 1e-9) + 1e-12, (r.chi2, cmcm, r.message)
+    for x0, shapes in starts:  # each refinement from each start: no worse, no swap
+        try:
+            t0, _, modes = start_misfit(model, m, noise, params.entries, x0, shapes)
+            ref = refine(model, m, noise, params.entries, x0, A, b, shapes, prior_std={})
+        except np.linalg.LinAlgError:
+            event("a start could not be refined")
+            continue
+        event("converged" if ref.converged else "stopped at the evaluation limit")
+        if ref.swaps_refused:
+            event("trial steps refused for swapping a mode")
+        assert ref.chi2 <= t0 * (1 + 1e-9) + 1e-12
+        # every measured mode its own followed mode paired best with at the start still is
+        # (a start that paired two measured modes with one followed mode may be put right)
+        rows, own = meas.dof_index, np.arange(meas.n)
+        paired = pairing(modes.phi[rows], meas.shapes) == own
+        if not paired.all():
+            event("a start paired a measured mode with another followed mode")
+        assert np.all(pairing(ref.shapes[rows], meas.shapes)[paired] == own[paired])
