@@ -62,7 +62,7 @@ def test_the_evaluation_limit_is_a_failure_that_gives_the_best_point(monkeypatch
     # no step at all: every try fails, and the update keeps the one that fits best
     monkeypatch.setattr(update_module, "MAX_EVALUATIONS", 1)
     r = update(baseline, meas, families=families)
-    assert not r.success and "limit of 1 model evaluations" in r.message
+    assert not r.success and "limit of 1 model evaluation;" in r.message
     assert r.estimator == "ml" and r.chi2 <= start
 
 
@@ -132,7 +132,7 @@ def test_update_exits_0_on_success_and_1_on_failure(capsys, monkeypatch, fig7_es
     monkeypatch.setattr(update_module, "MAX_EVALUATIONS", 1)
     assert main(argv) == 1
     out = capsys.readouterr().out
-    assert "FAILED" in out and "limit of 1 model evaluations" in out
+    assert "FAILED" in out and "limit of 1 model evaluation;" in out
     assert main([*argv, "--json"]) == 1
 
 

@@ -475,8 +475,8 @@ def _minimize(lik: Likelihood, z: np.ndarray, space: _Space, max_evaluations: in
             radius, refused = max(moved * REFUSED_SHRINK, 1e-9), True
             stale = carry  # a carried J that mispredicts: derive at the next trial
     if not converged and not message:  # each step taken lowered T: the best point reached
-        message = (f"stopped at the limit of {max_evaluations} model evaluations; the best "
-                   "point reached is given")
+        message = (f"stopped at the limit of {max_evaluations} model evaluation"
+                   f"{'s' if max_evaluations != 1 else ''}; the best point reached is given")
     if swapped:
         message += f" ({swapped} trial steps refused: they swapped a mode)"
     return _Fit(z, r, normal, evaluations, jacobians, converged, message, swapped)
