@@ -6,13 +6,15 @@ for a joint, a Winkler foundation, a tuned mass, …), not the library's basis t
 recorded as ambient accelerations at the 10 transverse sensors (white forces at n1, n4, n7,
 n10; exact ZOH behind an analog anti-alias filter, FIR decimation to ``--rate``; 2 % sensor
 noise), identified with the defaults (the band from the model's modes, as ``shm identify
---model``; bootstrap std of every frequency, damping ratio and shape entry), and diagnosed
+--model``, or with ``--band spectrum`` from the record's spectrum, as plain ``shm identify``;
+bootstrap std of every frequency, damping ratio and shape entry), and diagnosed
 against ``paper-beam`` (stiffness and damping updated, masses fixed). Scored as the
 50-scenario suite is (``shm.simulate.scenarios.judge``): the right effect and place, "no
 mismatch" on structures without missing physics, "unexplained" and located for effects outside
 the library.
 
     python benchmarks/bench_diagnose_recordings.py [--draws 3] [--seconds 300] [--only NAME ...]
+                                                   [--band model|spectrum]
 """
 
 from __future__ import annotations
@@ -106,10 +108,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=300.0, help="record length (s)")
     p.add_argument("--rate", type=float, default=4000.0, help="sample rate (Hz)")
     p.add_argument("--only", nargs="*", help="structure names (default: all)")
+    p.add_argument("--band", choices=("model", "spectrum"), default="model",
+                   help="identification band from the model's modes (shm identify --model) "
+                        "or from the record's spectrum (shm identify's default)")
     p.add_argument("-v", "--verbose", action="store_true", help="print each diagnosis")
     args = p.parse_args(argv)
     model = load_model("paper-beam")
-    model_hz = model_modes(model, 4, family="bending").frequency_hz
+    model_hz = model_modes(model, 4, family="bending").frequency_hz \
+        if args.band == "model" else None
     cases = [t for t in suite() if not args.only or t.name in args.only]
     rows = []
     print(f"{'structure':<22} {'seed':>4} {'modes':>5} {'verdict':<26} {'ok':<3} "
