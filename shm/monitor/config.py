@@ -1,7 +1,9 @@
 """The monitoring service's YAML configuration, validated at start into frozen dataclasses.
 
 Every problem raises one :class:`ShmError` naming the file and the dotted field, e.g.
-``config/monitor.yaml: structures.paper-beam.mac_min: must be in (0, 1], got 1.5``.
+``config/monitor.yaml: structures.paper-beam.mac_min: must be in (0, 1], got 1.5``. The file is
+read as model files are (:mod:`shm.engine.document`): a duplicate key or an unknown field is
+refused (with the closest known field), and ``1e-3`` is a number.
 See ``config/monitor.yaml`` for a commented example.
 """
 
@@ -14,8 +16,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from shm.engine.document import as_number, check_keys, range_problem, read_yaml
 from shm.errors import ShmError
 from shm.monitor.store import URL_SCHEMES, redact
 
@@ -206,10 +207,7 @@ class _Fields:
             obj = {}
         if not isinstance(obj, Mapping):
             raise ShmError("must be a mapping", source, where or None)
-        unknown = sorted(set(map(str, obj)) - known)
-        if unknown:
-            raise ShmError(f"unknown field (known: {', '.join(sorted(known))})", source,
-                           self._name(unknown[0]))
+        check_keys(obj, known, source, where)
         self.obj = obj
 
     def _name(self, key: str) -> str:
@@ -235,17 +233,14 @@ class _Fields:
             if optional:
                 return None
             raise self.fail(key, "missing")
-        kind = int if integer else (int, float)
-        if isinstance(value, bool) or not isinstance(value, kind):
+        number = as_number(value)
+        if number is None or integer and not isinstance(number, int):
             raise self.fail(key, f"must be {'an integer' if integer else 'a number'}, "
                             f"got {value!r}")
-        if value != value or value in (float("inf"), float("-inf")):
-            raise self.fail(key, "must be finite")
-        if lo is not None and (value <= lo if open_lo else value < lo):
-            raise self.fail(key, f"must be {'>' if open_lo else '≥'} {lo:g}, got {value:g}")
-        if hi is not None and value > hi:
-            raise self.fail(key, f"must be ≤ {hi:g}, got {value:g}")
-        return value
+        problem = range_problem(number, lo, hi, open_lo=open_lo)
+        if problem:
+            raise self.fail(key, problem)
+        return number
 
     def text(self, key: str, default: str | None, choices: tuple[str, ...] | None = None,
              optional: bool = False) -> Any:
@@ -283,12 +278,7 @@ def load_config(path: str | Path, check_files: bool = True) -> MonitorConfig:
         text = path.read_text()
     except OSError as exc:
         raise ShmError(f"cannot be read ({exc.strerror})", str(path)) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ShmError(f"is not valid YAML{where}", str(path)) from None
+    data = read_yaml(text, str(path))
     return config_from_dict(data, str(path), base=path.parent, check_files=check_files)
 
 
