@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,3 +100,34 @@ def test_console_script_runs_paper_subset():
     out = subprocess.run([sys.executable, "-m", "shm.cli", "paper", "--only", "fig2"],
                          capture_output=True, text=True, check=True).stdout
     assert "fig2" in out and "perfect match" in out
+
+
+BEAM_YAML = (Path(__file__).resolve().parents[1] / "shm" / "models" / "paper-beam.yaml").read_text()
+# One typo each, and the key the refusal must name (today's silent answers: a free-free beam,
+# the masses dropped, the damping basis dropped, an element key ignored, a node moved).
+TYPOS = {
+    "suports": (("supports:", "suports:"), "suports: unknown field (did you mean 'supports'?"),
+    "masess": (("supports:", "masess: {n10: 1.5}\nsupports:"),
+               "masess: unknown field (did you mean 'masses'?"),
+    "dampign": (("\ndamping:", "\ndampign:"), "dampign: unknown field (did you mean 'damping'?"),
+    "element key": (("nodes: [n3, n4], material: steel, section: bar",
+                     "nodes: [n3, n4], material: steel, secton: bar"),
+                    "elements.e4.secton: unknown field (did you mean 'section'?"),
+    "duplicate node": (("  n2: [0.2, 0.0]\n", "  n2: [0.2, 0.0]\n  n1: [0.15, 0.0]\n"),
+                       "nodes.n1: duplicate key at line 9 (first at line 7)"),
+}
+
+
+@pytest.mark.parametrize("command", ["modes", "update"])
+@pytest.mark.parametrize("typo", sorted(TYPOS))
+def test_a_typo_in_a_model_file_is_refused_naming_the_key(capsys, tmp_path, beam_estimate,
+                                                          command, typo):
+    (old, new), words = TYPOS[typo]
+    assert BEAM_YAML.count(old) == 1  # the typo is made where meant, once
+    path = tmp_path / "F.yaml"
+    path.write_text(BEAM_YAML.replace(old, new))
+    argv = ["--model", str(path)] + (["--modes", str(beam_estimate[0])] if command == "update"
+                                     else [])
+    code, out, err = run(capsys, command, *argv)
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith(f"shm {command}: {path}: {words}")

@@ -1,5 +1,7 @@
 """Model files: matrices, DOF names, damping types, and one clear error per mistake."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.linalg as sl
@@ -8,6 +10,7 @@ import yaml
 from shm.engine.model import load_model, model_from_dict
 from shm.errors import ShmError
 
+ROOT = Path(__file__).resolve().parents[1]
 
 def frequencies(model, n=None):
     w2 = sl.eigh(model.K.toarray(), model.M.toarray(), eigvals_only=True)
@@ -141,3 +144,72 @@ def test_unknown_dof_names_are_reported():
     beam = load_model("paper-beam")
     with pytest.raises(ShmError, match="n11.uy"):
         beam.dof_indices(["n1.uy", "n11.uy"])
+
+
+@pytest.mark.parametrize("mutate, field, words", [
+    (lambda d: d.update(suports=d.pop("supports")), "suports", "did you mean 'supports'?"),
+    (lambda d: d["materials"]["steel"].update(densty=1.0), "materials.steel.densty",
+     "did you mean 'density'?"),
+    (lambda d: d["sections"]["col"].update(Iy=1.0), "sections.col.Iy", "known: A, I"),
+    (lambda d: d["elements"]["c1"].update(k=1.0), "elements.c1.k", "unknown field"),
+    (lambda d: d["elements"]["c1"].update(mass="lumpd"), "elements.c1.mass", "'lumpd'"),
+    (lambda d: d.update(damping={"type": "rayleigh", "factor": 1e-3}), "damping.factor",
+     "unknown field"),
+    (lambda d: d.update(dampers={"d1": {"nodes": ["b"], "dof": "ux", "cc": 1.0}}),
+     "dampers.d1.cc", "did you mean 'c'?"),
+    (lambda d: d.update(parameters={"stifness": "each"}), "parameters.stifness",
+     "did you mean 'stiffness'?"),
+    (lambda d: d["elements"]["c1"].update(material="stel"), "elements.c1.material",
+     "did you mean 'steel'?"),
+])
+def test_unknown_keys_are_refused_with_the_closest_known_one(mutate, field, words):
+    data = portal()
+    mutate(data)
+    with pytest.raises(ShmError) as err:
+        model_from_dict(data, "m.yaml")
+    assert str(err.value).startswith(f"m.yaml: {field}: ") and words in str(err.value)
+
+
+def test_a_duplicate_key_is_refused_with_its_path_and_lines(tmp_path):
+    text = yaml.safe_dump(portal(), sort_keys=False).replace(
+        "    type: truss2d\n", "    type: truss2d\n    type: frame2d\n")
+    path = tmp_path / "dup.yaml"
+    path.write_text(text)
+    line = [k for k, t in enumerate(text.splitlines(), 1) if t == "    type: frame2d"][-1]
+    with pytest.raises(ShmError) as err:
+        load_model(path)
+    assert str(err.value) == (f"{path}: elements.br.type: duplicate key at line {line} "
+                              f"(first at line {line - 1})")
+
+
+def test_an_exponent_without_a_dot_is_a_number_in_models_and_configs(tmp_path):
+    """YAML 1.1 reads 1e-3 as a string; both loaders read it as the number it means."""
+    from shm.monitor.config import load_config
+
+    text = (ROOT / "shm" / "models" / "paper-beam.yaml").read_text()
+    path = tmp_path / "beam.yaml"
+    path.write_text(text.replace("factor: 1.0e-3", "factor: 1e-3").replace("E: 2.05e11",
+                                                                           "E: 205e9"))
+    np.testing.assert_allclose(load_model(path).C.toarray(),
+                               load_model("paper-beam").C.toarray())
+    np.testing.assert_allclose(frequencies(load_model(path), 4),
+                               frequencies(load_model("paper-beam"), 4))
+    cfg = tmp_path / "monitor.yaml"
+    cfg.write_text("structures: {b: {model: paper-beam}}\nadvisories: {significance: 1e-3}\n")
+    assert load_config(cfg).structures["b"].advisories.significance == 1e-3
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "config").glob("*.yaml"))
+                         + sorted((ROOT / "deploy").glob("monitor*.yaml")), ids=str)
+def test_every_shipped_model_and_config_still_loads(path):
+    from shm.monitor.config import load_config
+
+    if path.name.startswith("monitor"):
+        assert load_config(path, check_files=False).structures
+    else:
+        assert load_model(path).ndof > 0
+
+
+@pytest.mark.parametrize("name", ["paper-beam", "paper-4dof"])
+def test_every_builtin_model_still_loads(name):
+    assert load_model(name).ndof > 0

@@ -17,10 +17,16 @@ File format (see README for the full reference)::
     damping: {type: element-proportional, factor: 1.0e-3, baseline: 0}
     dampers: {d1: {nodes: [n10], dof: uy, c: 20.0}}
     parameters: {stiffness: each, damping: each, mass: each}   # or lists / {group: [ids]}
+
+The file is read strictly (:mod:`shm.engine.document`): a key the format does not know at any
+level (``suports:``, an element's ``secton:``, ``factor:`` of Rayleigh damping) or a key stated
+twice is refused with its path and the closest known key — a typo must not silently give
+another structure.
 """
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -30,10 +36,10 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-import yaml
 
 from shm.engine import elements as el
 from shm.engine.basis import Block, Family
+from shm.engine.document import as_number, check_keys, range_problem, read_yaml
 from shm.errors import ShmError
 
 FAMILIES = ("stiffness", "damping", "mass")
@@ -41,6 +47,20 @@ COEFFICIENT = {"stiffness": "alpha", "damping": "gamma", "mass": "beta"}
 CANONICAL_DOFS = ("ux", "uy", "rz")
 ELEMENT_TYPES = ("frame2d", "truss2d", "spring")
 DAMPING_TYPES = ("none", "element-proportional", "rayleigh")
+# The keys a model file may state, per level (and per element or damping type): anything else
+# is a typo (``suports:`` would silently free the beam) and is refused, naming the closest key.
+TOP_KEYS = ("name", "nodes", "materials", "sections", "elements", "supports", "masses",
+            "damping", "dampers", "parameters")
+MATERIAL_KEYS = ("E", "density")
+SECTION_KEYS = ("A", "I")
+ELEMENT_KEYS = {"frame2d": ("type", "nodes", "material", "section", "mass"),
+                "truss2d": ("type", "nodes", "material", "section", "mass"),
+                "spring": ("type", "nodes", "dof", "k", "c")}
+ELEMENT_MASSES = ("consistent", "lumped")
+DAMPER_KEYS = ("nodes", "dof", "c")
+DAMPING_KEYS = {"none": ("type",),
+                "element-proportional": ("type", "factor", "baseline"),
+                "rayleigh": ("type", "mass_factor", "stiffness_factor", "baseline")}
 
 
 @dataclass(frozen=True)
@@ -167,7 +187,7 @@ def load_model(path_or_name: str | Path) -> Model:
     if not path.exists() and not path.suffix:
         builtin = resources.files("shm") / "models" / f"{path_or_name}.yaml"
         if builtin.is_file():
-            return model_from_dict(_read_yaml(builtin.read_text(), str(path_or_name)),
+            return model_from_dict(read_yaml(builtin.read_text(), str(path_or_name)),
                                    str(path_or_name))
         raise ShmError(f"no such file, and no built-in model of that name (built-in: "
                        f"{', '.join(builtin_models())})", str(path_or_name))
@@ -175,22 +195,12 @@ def load_model(path_or_name: str | Path) -> Model:
         text = path.read_text()
     except OSError as exc:
         raise ShmError(f"cannot be read ({exc.strerror})", str(path)) from None
-    return model_from_dict(_read_yaml(text, str(path)), str(path))
+    return model_from_dict(read_yaml(text, str(path)), str(path))
 
 
 def builtin_models() -> list[str]:
     folder = resources.files("shm") / "models"
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
-
-
-def _read_yaml(text: str, source: str) -> Any:
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ShmError(f"is not valid YAML{where}: {getattr(exc, 'problem', exc)}", source) \
-            from None
 
 
 class _Reader:
@@ -201,6 +211,11 @@ class _Reader:
 
     def fail(self, where: str, message: str) -> ShmError:
         return ShmError(message, self.source, where)
+
+    def keys(self, obj: Mapping, known: Sequence[str], where: str) -> Mapping:
+        """``obj`` when it states only ``known`` keys; else the error naming the first other."""
+        check_keys(obj, known, self.source, where)
+        return obj
 
     def mapping(self, obj: Any, where: str, required: bool = True) -> Mapping:
         if obj is None and not required:
@@ -215,35 +230,22 @@ class _Reader:
         value = obj.get(key, default)
         if value is None:
             raise self.fail(f"{where}.{key}", "missing")
-        value = _as_number(value)
+        value = as_number(value)
         if value is None:
             raise self.fail(f"{where}.{key}", f"must be a number, got {obj.get(key)!r}")
-        if not np.isfinite(value):
-            raise self.fail(f"{where}.{key}", "must be finite")
-        if positive and value <= 0:
-            raise self.fail(f"{where}.{key}", f"must be > 0, got {value:g}")
-        if nonnegative and value < 0:
-            raise self.fail(f"{where}.{key}", f"must be ≥ 0, got {value:g}")
+        value = float(value)
+        problem = range_problem(value, lo=0.0 if positive or nonnegative else None,
+                                open_lo=positive)
+        if problem:
+            raise self.fail(f"{where}.{key}", problem)
         return value
 
     def ref(self, name: Any, table: Mapping, where: str, what: str) -> Any:
         if not isinstance(name, str) or name not in table:
-            raise self.fail(where, f"unknown {what} {name!r}")
+            close = difflib.get_close_matches(str(name), list(map(str, table)), n=1)
+            raise self.fail(where, f"unknown {what} {name!r}"
+                            + (f" (did you mean {close[0]!r}?)" if close else ""))
         return table[name]
-
-
-def _as_number(value: Any) -> float | None:
-    """A YAML number; also '2.05e11', which YAML 1.1 reads as a string."""
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, int | float):
-        return float(value)
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            return None
-    return None
 
 
 @dataclass
@@ -262,11 +264,11 @@ class _Pieces:
 def model_from_dict(data: Any, source: str = "<model>") -> Model:
     """Build a :class:`Model` from a decoded YAML document (errors name ``source``)."""
     r = _Reader(source)
-    data = r.mapping(data, "model")
+    data = r.keys(r.mapping(data, "model"), TOP_KEYS, "")
     name = data.get("name") or Path(source).stem
     nodes = _nodes(r, data)
-    materials = r.mapping(data.get("materials"), "materials", required=False)
-    sections = r.mapping(data.get("sections"), "sections", required=False)
+    materials = _table(r, data, "materials", MATERIAL_KEYS)
+    sections = _table(r, data, "sections", SECTION_KEYS)
     raw_elements = r.mapping(data.get("elements"), "elements")
     if not raw_elements:
         raise r.fail("elements", "must define at least one element")
@@ -278,6 +280,10 @@ def model_from_dict(data: Any, source: str = "<model>") -> Model:
         if etype not in ELEMENT_TYPES:
             raise r.fail(f"elements.{eid}.type", f"must be one of {', '.join(ELEMENT_TYPES)},"
                          f" got {etype!r}")
+        r.keys(spec, ELEMENT_KEYS[etype], f"elements.{eid}")
+        if spec.get("mass", "consistent") not in ELEMENT_MASSES:
+            raise r.fail(f"elements.{eid}.mass", f"must be {' or '.join(ELEMENT_MASSES)}, got "
+                         f"{spec['mass']!r}")
         enodes = spec.get("nodes")
         want = (1, 2) if etype == "spring" else (2,)
         if not isinstance(enodes, list) or len(enodes) not in want:
@@ -295,7 +301,7 @@ def model_from_dict(data: Any, source: str = "<model>") -> Model:
 
     dampers = r.mapping(data.get("dampers"), "dampers", required=False)
     for did, spec in dampers.items():
-        spec = r.mapping(spec, f"dampers.{did}")
+        spec = r.keys(r.mapping(spec, f"dampers.{did}"), DAMPER_KEYS, f"dampers.{did}")
         dn = spec.get("nodes")
         if not isinstance(dn, list) or len(dn) not in (1, 2):
             raise r.fail(f"dampers.{did}.nodes", "must list 1 or 2 node ids")
@@ -322,14 +328,21 @@ def model_from_dict(data: Any, source: str = "<model>") -> Model:
                                dof_map, pieces, len(dofs))
     _discrete(r, dampers, masses, node_dofs, dof_map, pieces)
 
-    groups = r.mapping(data.get("parameters"), "parameters", required=False)
-    unknown = set(groups) - set(FAMILIES)
-    if unknown:
-        raise r.fail(f"parameters.{sorted(unknown)[0]}", f"must be one of {', '.join(FAMILIES)}")
+    groups = r.keys(r.mapping(data.get("parameters"), "parameters", required=False), FAMILIES,
+                    "parameters")
     fams = {f: _family(r, f, pieces.members[f], groups.get(f, "each"), len(dofs))
             for f in FAMILIES}
     return Model(name=str(name), nodes=nodes, dofs=dofs, elements=elements, source=source,
                  energy=energy, **fams)
+
+
+def _table(r: _Reader, data: Mapping, name: str, known: Sequence[str]) -> Mapping:
+    """``data[name]`` (materials, sections): a mapping of ids to mappings of ``known`` keys,
+    each checked whether an element uses it or not (a typo in an unused one is still one)."""
+    table = r.mapping(data.get(name), name, required=False)
+    for key, spec in table.items():
+        r.keys(r.mapping(spec, f"{name}.{key}"), known, f"{name}.{key}")
+    return table
 
 
 def _nodes(r: _Reader, data: Mapping) -> dict[str, tuple[float, float]]:
@@ -338,12 +351,12 @@ def _nodes(r: _Reader, data: Mapping) -> dict[str, tuple[float, float]]:
         raise r.fail("nodes", "must define at least one node")
     nodes = {}
     for nid, xy in raw.items():
-        coords = [_as_number(v) for v in xy] if isinstance(xy, list) else []
+        coords = [as_number(v) for v in xy] if isinstance(xy, list) else []
         if len(coords) != 2 or None in coords or not np.all(np.isfinite(coords)):
             raise r.fail(f"nodes.{nid}", f"must be [x, y] coordinates, got {xy!r}")
         if "." in str(nid):
             raise r.fail(f"nodes.{nid}", "a node id must not contain '.'")
-        nodes[str(nid)] = (coords[0], coords[1])
+        nodes[str(nid)] = (float(coords[0]), float(coords[1]))
     return nodes
 
 
@@ -381,6 +394,7 @@ def _element_matrices(r, raw, elements, nodes, materials, sections, data, dof_ma
     dtype = damping.get("type", "none")
     if dtype not in DAMPING_TYPES:
         raise r.fail("damping.type", f"must be one of {', '.join(DAMPING_TYPES)}, got {dtype!r}")
+    r.keys(damping, DAMPING_KEYS[dtype], "damping")
     d_weight = r.number(damping, "baseline", "damping", default=1.0, nonnegative=True)
     energy_parts: dict[str, list] = {"axial": [], "bending": []}
 
@@ -459,8 +473,8 @@ def _discrete(r, dampers, masses, node_dofs, dof_map, pieces) -> None:
                                                                                   :len(dn)])
     for nid, spec in masses.items():
         names = _ordered(node_dofs[nid])
-        if _as_number(spec) is not None:
-            values = {d: _as_number(spec) for d in names if d != "rz"}
+        if as_number(spec) is not None:
+            values = {d: float(as_number(spec)) for d in names if d != "rz"}
         else:
             spec = r.mapping(spec, f"masses.{nid}")
             bad = [d for d in spec if d not in names]
