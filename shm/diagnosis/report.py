@@ -211,7 +211,8 @@ def _coefficients(before: dict, after: dict, symbol: str, std_before: dict | Non
 def text(d) -> str:
     lines = [f"diagnosis of {d.model}: {d.verdict.upper()}"]
     fb = d.fit_before
-    lines.append(f"  own parameterization: misfit {fb.T / fb.expected_T:.3g}× what noise "
+    ratio = fb.T / fb.expected_T if fb.expected_T else float("nan")  # as in the table above
+    lines.append(f"  own parameterization: misfit {ratio:.3g}× what noise "
                  f"explains (p = {fb.p_value:.2g}; noise from {d.noise})")
     if d.temperature is not None:
         lines.append(f"  temperature: {d.temperature.text()}")

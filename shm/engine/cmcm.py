@@ -24,7 +24,7 @@ from shm.engine import expansion as ex
 from shm.engine.basis import Projector, real_times
 from shm.engine.joint import JointProblem, solve_joint
 from shm.engine.measurement import Measurement
-from shm.engine.modal import DENSE_LIMIT, Modes, real_modes, with_families
+from shm.engine.modal import DENSE_LIMIT, MODE_FAMILIES, Modes, massless, real_modes, with_families
 from shm.engine.model import COEFFICIENT, FAMILIES, Model, remembered
 from shm.engine.solve import LstsqResult, constrained_lstsq
 from shm.errors import ShmError
@@ -103,10 +103,16 @@ def prepare(model: Model, n_modes: int | None = None, family: str | None = None,
     serve as test vectors; default all modes up to 40. ``test_vectors`` overrides them.
     """
     K, C, M = model.K, model.C, model.M
+    if family is not None and family not in MODE_FAMILIES:
+        raise ShmError(f"unknown mode family {family!r} (use {' or '.join(MODE_FAMILIES)})",
+                       "family")
     if test_vectors is None:
         n = min(model.ndof, n_modes or 40)
         wanted = n if family is None else min(model.ndof, 2 * n + 10)
-        rm = real_modes(K, M, None if wanted >= model.ndof else wanted)
+        try:
+            rm = real_modes(K, M, None if wanted >= model.ndof else wanted)
+        except np.linalg.LinAlgError:
+            raise massless(model) from None
         phi, w2 = rm.shapes, rm.omega2
         if family is not None:
             labelled = with_families(model, Modes(np.sqrt(w2.astype(complex)), phi,

@@ -5,7 +5,8 @@ A :class:`Noise` holds, per measured mode, the std of its frequency and damping 
 every shape entry (on unit-norm shapes). :func:`stated_noise` reads it from an estimate
 (``std_frequency_hz``, ``std_damping_ratio`` and an optional top-level ``std_shape``: the
 relative std of a complex shape entry, one number or one per mode); what an estimate does not
-state is assumed at default levels and flagged 'assumed'.
+state is assumed at default levels and flagged 'assumed'. A stated std must leave the mode
+measured (:func:`check_stated_noise`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from shm.engine.model import Model
+from shm.errors import ShmError
 from shm.estimates import ModalEstimate
 
 
@@ -35,6 +37,7 @@ class Measurement:
         """The estimate on ``model``'s DOFs, with the noise it states (:func:`stated_noise`;
         ``shape_noise`` overrides its ``std_shape``)."""
         index = model.dof_indices(estimate.dofs, f"{source}: dofs")
+        check_stated_noise(estimate, source)
         lam = estimate.eigenvalues
         std = None
         if all(m.std_frequency_hz is not None for m in estimate.modes):
@@ -140,6 +143,22 @@ def eigenvalue_derivatives(eigenvalues: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- measurements
+
+def check_stated_noise(estimate: ModalEstimate, source: str = "estimate") -> None:
+    """Refuse a stated std that says the mode was not measured: a frequency std not below the
+    frequency itself, or a damping-ratio std above 1. Such a std is a mistake (e.g. 1e308 for
+    'unknown'), and its weight 1/σ² underflows to zero: every misfit and its expectation would
+    be 0, and their ratio undefined."""
+    for k, mode in enumerate(estimate.modes):
+        sf, sz = mode.std_frequency_hz, mode.std_damping_ratio
+        if sf is not None and not sf < mode.frequency_hz:
+            raise ShmError(f"{sf:g} Hz is not below the mode's frequency "
+                           f"({mode.frequency_hz:.6g} Hz): a mode known that poorly is not "
+                           "measured", source, f"modes[{k}].std_frequency_hz")
+        if sz is not None and not sz <= 1:
+            raise ShmError(f"{sz:g} is above 1: a damping ratio known that poorly is not "
+                           "measured", source, f"modes[{k}].std_damping_ratio")
+
 
 def stated_noise(estimate: ModalEstimate, measurement: Measurement,
                  shape_noise: float | None = None) -> Noise:

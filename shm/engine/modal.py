@@ -20,6 +20,7 @@ import scipy.sparse.linalg as spl
 from scipy.optimize import linear_sum_assignment
 
 from shm.engine.basis import real_times
+from shm.errors import ShmError
 
 DENSE_LIMIT = 1500  # DOFs above which sparse solvers are used
 # DOFs above which a few damped modes come from the lowest real modes (projected, then Newton on
@@ -28,6 +29,7 @@ DENSE_LIMIT = 1500  # DOFs above which sparse solvers are used
 # projected and refined (eigenvalues equal to 3e-13)
 STATE_SPACE_LIMIT = 100
 PROPORTIONAL_TOL = 1e-10
+MODE_FAMILIES = ("bending", "axial")  # what :func:`with_families` labels a frame's modes
 
 
 @dataclass(frozen=True)
@@ -211,6 +213,29 @@ def model_modes(model, n: int | None = None, alpha=None, beta=None, gamma=None,
     if family is not None:
         modes = modes.of_family(family)
     return modes.select(np.arange(min(n, len(modes)))) if n is not None else modes
+
+
+def massless(model) -> ShmError:
+    """Why the baseline's K φ = ω² M φ has no solution (eigh's Cholesky of M failed): the free
+    DOFs without mass, named — a zero density or a zero lumped mass leaves them, and the modes
+    of a model need M positive definite (condense massless DOFs out of the model first)."""
+    diagonal = model.M.diagonal()
+    empty = [d for d, m in zip(model.dofs, diagonal, strict=True) if not m > 0]
+    if not empty:
+        return ShmError("the mass matrix is not positive definite (a negative lumped mass?)",
+                        model.source)
+    more = f" (and {len(empty) - 1} more DOFs)" if len(empty) > 1 else ""
+    return ShmError(f"DOF {empty[0]} has no mass{more}: a zero density or lumped mass? "
+                    "(modes need mass at every free DOF)", model.source)
+
+
+def baseline_modes(model, n: int | None = None) -> Modes:
+    """:func:`model_modes` of the model as it stands; a mass matrix without a solution is bad
+    input (the :func:`massless` error naming the DOF), not a LinAlgError."""
+    try:
+        return model_modes(model, n)
+    except np.linalg.LinAlgError:
+        raise massless(model) from None
 
 
 def with_families(model, modes: Modes) -> Modes:
