@@ -390,6 +390,13 @@ class SqliteStore(Store):
                     raise ShmError("no such store file", str(path))
                 self.db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True,
                                           check_same_thread=False)
+                # connect reads nothing: a JSON or empty file would fail at the first query
+                # as a traceback; here it is refused, naming the file (read-only: no migration
+                # makes an empty file a store)
+                if not self.has_table("estimates"):
+                    self.db.close()
+                    raise ShmError("is not a monitor store (no estimates table: an empty file "
+                                   "or another SQLite database)", str(path))
             else:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
                 # timeout: fleet members sharing the file wait for each other's commits
