@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from shm.commands.options import in_range, one_of
 from shm.errors import ShmError
 
 
@@ -41,11 +42,21 @@ def cmd_diagnose(args) -> int:
     from shm.commands.engine import check_structure
     from shm.diagnosis.physics import GENERATORS
     from shm.diagnosis.search import diagnose
+    from shm.engine.measurement import check_stated_noise
+    from shm.engine.modal import MODE_FAMILIES
     from shm.engine.model import load_model
     from shm.estimates import read_estimate
 
+    in_range(args.significance, "--significance", lo=0, hi=1, open_lo=True, open_hi=True)
+    in_range(args.power, "--power", lo=0, hi=1, open_lo=True, open_hi=True)
+    in_range(args.max_effects, "--max-effects", lo=0)
+    in_range(args.shape_noise, "--shape-noise", lo=0, open_lo=True)
+    in_range(args.test_modes, "--test-modes", lo=1)
+    one_of(args.family, MODE_FAMILIES, "--family")
     model = load_model(args.model)
     estimates = [read_estimate(path) for path in args.modes]
+    for estimate, path in zip(estimates, args.modes, strict=True):
+        check_stated_noise(estimate, path)
     check_structure(model, estimates, args.modes, args.force)
     effects = None
     if args.effects:
@@ -54,14 +65,6 @@ def cmd_diagnose(args) -> int:
         if bad:
             raise ShmError(f"unknown effect {bad[0]!r} (use {', '.join(GENERATORS)})",
                            "--effects")
-    if not 0 < args.significance < 1:
-        raise ShmError("must be in (0, 1)", "--significance")
-    if not 0 < args.power < 1:
-        raise ShmError("must be in (0, 1)", "--power")
-    if args.max_effects < 0:
-        raise ShmError("must be ≥ 0", "--max-effects")
-    if args.shape_noise is not None and not args.shape_noise > 0:
-        raise ShmError("must be > 0", "--shape-noise")
     d = diagnose(model, estimates, effects=effects, significance=args.significance,
                  max_effects=args.max_effects, shape_noise=args.shape_noise,
                  n_modes=args.test_modes, family=args.family, power=args.power)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from shm.commands.options import in_range, one_of
 from shm.errors import ShmError
 
 # the exit statuses of ``shm update`` (its result's ``success``: see shm.engine.update)
@@ -61,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_paper(args) -> int:
     from shm.engine import paper
 
+    in_range(args.draws, "--draws", lo=1)
     wanted = args.only or ["fig2", "table1", "fig5", "fig6", "fig7", "fig8"]
     studies = []
     for name in wanted:
@@ -112,10 +114,12 @@ def check_structure(model, estimates, paths, force: bool) -> None:
 def cmd_update(args) -> int:
     from shm.engine.cmcm import prepare
     from shm.engine.measurement import Measurement
+    from shm.engine.modal import MODE_FAMILIES
     from shm.engine.model import load_model
     from shm.engine.update import update
     from shm.estimates import read_estimate
 
+    check_update_options(args, MODE_FAMILIES)
     model = load_model(args.model)
     estimate = read_estimate(args.modes)
     check_structure(model, [estimate], [args.modes], args.force)
@@ -156,13 +160,25 @@ def cmd_update(args) -> int:
     return status
 
 
+def check_update_options(args, families: tuple[str, ...]) -> None:
+    """The numeric options of ``shm update`` within their ranges, before any work: the ML
+    update needs a positive shape std and a test level in [0, 1) (0: none); a count of test
+    modes is ≥ 1; a known mass change is finite."""
+    in_range(args.shape_noise, "--shape-noise", lo=0, open_lo=True)
+    in_range(args.significance, "--significance", lo=0, hi=1, open_hi=True)
+    in_range(args.test_modes, "--test-modes", lo=1)
+    in_range(args.total_mass_change, "--total-mass-change")
+    one_of(args.family, families, "--family")
+
+
 def cmd_modes(args) -> int:
-    from shm.engine.modal import model_modes
+    from shm.engine.modal import baseline_modes
     from shm.engine.model import load_model
 
+    in_range(args.n, "-n", lo=1)
     model = load_model(args.model)
     n = args.n or min(model.ndof, 20)
-    modes = model_modes(model, n)
+    modes = baseline_modes(model, n)
     if args.json:
         print(json.dumps({
             "model": model.name, "dofs": list(model.dofs),

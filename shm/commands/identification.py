@@ -8,6 +8,7 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
+from shm.commands.options import in_range
 from shm.errors import ShmError
 from shm.estimates import DOF_PATTERN
 
@@ -171,11 +172,22 @@ def cmd_simulate_recordings(args) -> int:
     return 0
 
 
+def check_identify_options(args) -> None:
+    """The counts of ``shm identify`` within their ranges, before any recording is read:
+    bootstrap replicates ≥ 0 (0: none), segments, parts, model order and block rows ≥ 1."""
+    in_range(args.bootstrap, "--bootstrap", lo=0)
+    in_range(args.segments, "--segments", lo=1)
+    in_range(args.parts, "--parts", lo=1)
+    in_range(args.max_order, "--max-order", lo=1)
+    in_range(args.block_rows, "--block-rows", lo=1)
+
+
 def cmd_identify(args) -> int:
     from shm.estimates import write_estimate
     from shm.identify import Criteria, identify, merge_setups
     from shm.identify.recordings import read_recording
 
+    check_identify_options(args)
     target = _publish_target(args) if args.publish else None
     band = _band(args.band)
     model_hz = _model_frequencies(args.model) if args.model else None
