@@ -233,7 +233,7 @@ def mass_damping(seed: int, a: float = 3.0) -> Beam:
 
 
 def suite() -> list[Truth]:
-    """Eleven effects, each in a form of its own, and two structures without missing physics."""
+    """Twelve effects, each in a form of its own, and two structures without missing physics."""
     T = Truth
     return [
         T("none", plain),
@@ -246,6 +246,8 @@ def suite() -> list[Truth]:
           note="a 5 mm element of 0.2 EI after n5: the compliance it adds, l/(0.2 EI) − l/EI, "
                "is a rotational spring of 0.2 EI/(0.8 l)"),
         T("sensor-mass-n10", point_mass, (("lumped-mass", "n10", 0.3, None),)),
+        T("mass-n7", lambda s: point_mass(s, 7, 0.6), (("lumped-mass", "n7", 0.6, None),),
+          note="0.6 kg mid-span: f₁ 41.2 → 39.5 Hz"),
         T("mass-with-inertia-n6", lambda s: point_mass(s, 6, 0.5, 2e-4),
           (("lumped-mass", "n6", 0.5, None),),
           note="0.5 kg with 2e-4 kg·m² of rotary inertia (a 5 cm block)"),
