@@ -36,8 +36,10 @@ def unphysical(params: Parameters, x: np.ndarray) -> list[str]:
 
 
 # a covariance whose variance in some direction is below this share of the bound's is reported:
-# with every DOF of the beam measured, CMCM's min eig(ΣF) over 30 noisy draws was 1.00–1.13
-# (a scratch study, 2026-12-22); at its 10 uy DOFs 0.05–0.73
+# an estimator's variance cannot be below the Cramér–Rao bound's unless it is biased, so a
+# share below 1 beyond Monte-Carlo scatter flags an answer biased along that direction (the
+# beam with every DOF measured stays above it; at its 10 uy DOFs the expansion's bias does not:
+# tests/test_uncertainty.py)
 BOUND_SHARE = 0.9
 
 

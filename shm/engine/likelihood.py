@@ -115,10 +115,9 @@ class Likelihood:
     Each measured shape y is compared with the model's v = W·φ at its best complex scale
     c = vᴴy/‖v‖² (a nuisance: variable projection), r = c·v − y. The Jacobian is Kaufman's,
     ∂r ≈ c·∂v − v·(c·vᴴ∂v)/‖v‖²: it drops the scale's term −v·(∂vᴴr)/‖v‖², exact where r = 0.
-    Golub and Pereyra's full form was tried (scratch trials, 2026-12-22): the same answers, but
-    no surer path — the 3,792-DOF frame's 2-mode noisy draws at the default first step took 35 and 8
-    evaluations where this takes 9 and 8; the 14,220-DOF frame's 8–9 as here; with a first step
-    of 4, 5–7 on 8 of 10 of its draws but 74 and 100 (not converged) on the other 2.
+    Golub and Pereyra's full form (Golub & Pereyra 2003, "Separable nonlinear least squares")
+    gives the same answers here without a surer path to them on the large frames of
+    ``benchmarks/bench_engine.py``, at the cost of the extra term.
     """
 
     def __init__(self, pm: ParameterizedModel, measured: Measurement, noise: Noise,

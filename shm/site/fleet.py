@@ -18,8 +18,8 @@ nobody owned it (duplicates of stored estimates are dropped). The members must s
 Liveliness is the fast path, the store's leases the ground truth: a member whose every lease of
 these structures ran out more than one lease ago is presumed gone (:func:`presumed_gone`) even
 while zenoh still shows its tokens — a router that never drops a member cut off must not keep
-its structures unwatched (CI, 2026-12-20: b's tokens outlived its pulled cable by 90 s and
-more, its lease long expired).
+its structures unwatched (a member's tokens can outlive its pulled cable long after its lease
+expired: tests/test_multihost.py).
 """
 
 from __future__ import annotations
