@@ -16,13 +16,19 @@ Extra fields are kept and ignored. Every violation raises one :class:`ShmError` 
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
+from itertools import chain, compress, count
+from operator import ne
 from pathlib import Path
+from time import perf_counter
 from typing import Any
 
 import numpy as np
@@ -33,10 +39,50 @@ SCHEMA = "shm.modal/1"
 MAX_BYTES = 4_000_000
 MAX_DOFS = 100_000
 MAX_MODES = 1_000
+MAX_CHANNELS = 1_000  # environment channels (temperature, humidity, ...)
 MAX_SEQUENCE = 2**63 - 1  # what a store's integer holds
 MAX_MAGNITUDE = 1e30  # no eigenvalue (rad/s) or shape entry of a structure comes near this
 YEARS = (1970, 2200)  # a measurement's plausible year
+# a DOF name; use fullmatch (``$`` alone also matches before a final newline)
 DOF_PATTERN = re.compile(r"^[A-Za-z0-9_\-]+\.[A-Za-z][A-Za-z0-9_]*$")
+# DOF names, each followed by a newline: one match checks a whole list (none holds a newline)
+DOF_LINES = re.compile(r"(?:[A-Za-z0-9_\-]+\.[A-Za-z][A-Za-z0-9_]*\n)*")
+NUMBER_TYPES = frozenset({int, float})  # what JSON numbers decode to (bool is not one)
+SLOW_CHECK_EVERY = 4096  # entries between budget checks where entries are checked one by one
+
+
+class OverBudget(ShmError):
+    """Decoding and validating one message took longer than its :class:`Budget`."""
+
+
+@dataclass
+class Budget:
+    """The time one message may take to decode and validate, checked between stages.
+
+    Every stage is linear in the message's size, so a message overruns by at most one stage;
+    a message that is slow to check for a reason nobody foresaw is refused (``OverBudget``)
+    instead of holding the worker every other message waits behind. ``seconds=None``: none.
+    """
+
+    seconds: float | None
+    clock: Callable[[], float] = perf_counter
+    start: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.start = self.clock()
+
+    def check(self, source: str, stage: str) -> None:
+        """Raise :class:`OverBudget` naming ``stage`` once the budget is spent."""
+        if self.seconds is None:
+            return
+        spent = self.clock() - self.start
+        if spent > self.seconds:
+            raise OverBudget(f"took {spent * 1e3:.0f} ms to decode and validate (at {stage}), "
+                             f"more than the budget of {self.seconds * 1e3:g} ms "
+                             "(max_decode_seconds)", source)
+
+
+NO_BUDGET = Budget(None)
 
 
 @dataclass(frozen=True)
@@ -188,20 +234,33 @@ def _complex_pair(value: Any, source: str, name: str) -> complex:
 
 
 def _fast_shape(shape_obj: Sequence) -> np.ndarray | None:
-    """The shape as complex numbers when every entry is a pair of finite numbers (None
-    otherwise), without a function call per entry."""
+    """The shape as complex numbers when every entry is a pair of finite JSON numbers (None
+    otherwise), in C: one array conversion and one pass over the entries' types (numpy alone
+    would read a bool, or a string such as "0.5", as a number)."""
     try:
         with np.errstate(all="ignore"):
             pairs = np.array(shape_obj, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # not pairs, not numbers, a huge integer
         return None
-    if pairs.shape != (len(shape_obj), 2) or not np.all(np.isfinite(pairs)) or any(
-            type(v) is bool for pair in shape_obj for v in pair):
+    if pairs.shape != (len(shape_obj), 2) or not np.isfinite(pairs).all():
+        return None
+    if not set(map(type, chain.from_iterable(shape_obj))) <= NUMBER_TYPES:
         return None
     return pairs[:, 0] + 1j * pairs[:, 1]
 
 
-def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
+def _slow_shape(shape_obj: Sequence, source: str, where: str, budget: Budget) -> np.ndarray:
+    """The shape entry by entry, naming the first bad one (the budget checked as it goes)."""
+    out = np.empty(len(shape_obj), complex)
+    for k, v in enumerate(shape_obj):
+        if k % SLOW_CHECK_EVERY == 0:
+            budget.check(source, f"{where}.shape[{k}]")
+        out[k] = _complex_pair(v, source, f"{where}.shape[{k}]")
+    return out
+
+
+def _parse_mode(obj: Any, n_dofs: int, source: str, where: str,
+                budget: Budget = NO_BUDGET) -> MeasuredMode:
     if not isinstance(obj, Mapping):
         raise ShmError("must be an object", source, where)
     if "eigenvalue" in obj:
@@ -231,8 +290,7 @@ def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
                        f"{where}.shape")
     shape = _fast_shape(shape_obj)
     if shape is None:  # something is wrong: find it, entry by entry, and name it
-        shape = np.array([_complex_pair(v, source, f"{where}.shape[{k}]")
-                          for k, v in enumerate(shape_obj)], dtype=complex)
+        shape = _slow_shape(shape_obj, source, where, budget)
     if not np.any(shape):
         raise ShmError("is all zeros", source, f"{where}.shape")
     if np.max(np.abs(shape)) > MAX_MAGNITUDE:
@@ -254,8 +312,40 @@ def _parse_mode(obj: Any, n_dofs: int, source: str, where: str) -> MeasuredMode:
 KNOWN_FIELDS = {"schema", "structure", "time", "sequence", "dofs", "modes", "environment"}
 
 
-def estimate_from_dict(obj: Any, source: str = "estimate") -> ModalEstimate:
-    """Validate a decoded JSON object as ``shm.modal/1``."""
+def _first_bad_dof(dofs: Sequence) -> int | None:
+    """The index of the first entry that is not a DOF name ``<node>.<dof>`` (None: none).
+
+    One regular-expression match over the names joined by newlines, whose end tells which name
+    stopped it; one name at a time only when a name holds a newline itself.
+    """
+    if set(map(type, dofs)) <= {str}:
+        text = "\n".join(dofs) + "\n"
+        if text.count("\n") == len(dofs):  # no name holds a newline: line k is name k
+            end = DOF_LINES.match(text).end()
+            return None if end == len(text) else text.count("\n", 0, end)
+    return next((k for k, name in enumerate(dofs)
+                 if not isinstance(name, str) or not DOF_PATTERN.fullmatch(name)), None)
+
+
+def _check_dofs(dofs: Sequence, source: str) -> None:
+    """Every entry a DOF name, none twice — in time linear in their number, in C: one match,
+    one dict and one comparison (counting each name's occurrences, as this once did, is
+    quadratic: a minute and a half for 85,000 names)."""
+    k = _first_bad_dof(dofs)
+    if k is not None:
+        raise ShmError(f"{dofs[k]!r} is not a DOF name '<node>.<dof>'", source, f"dofs[{k}]")
+    unique = list(dict.fromkeys(dofs))  # each name once, in the order first seen
+    if len(unique) == len(dofs):
+        return
+    # before the first repeat both lists agree; at it, `unique` holds the next new name
+    k = next(compress(count(), map(ne, dofs, unique)), len(unique))
+    raise ShmError(f"{dofs[k]!r} appears more than once (first as dofs[{dofs.index(dofs[k])}])",
+                   source, f"dofs[{k}]")
+
+
+def estimate_from_dict(obj: Any, source: str = "estimate",
+                       budget: Budget = NO_BUDGET) -> ModalEstimate:
+    """Validate a decoded JSON object as ``shm.modal/1`` (within ``budget``)."""
     if not isinstance(obj, Mapping):
         raise ShmError("must be a JSON object", source)
     for key in ("schema", "structure", "time", "dofs", "modes"):
@@ -276,38 +366,55 @@ def estimate_from_dict(obj: Any, source: str = "estimate") -> ModalEstimate:
         raise ShmError("must be a non-empty list of DOF names", source, "dofs")
     if len(dofs) > MAX_DOFS:
         raise ShmError(f"has {len(dofs)} entries, more than {MAX_DOFS}", source, "dofs")
-    for k, name in enumerate(dofs):
-        if not isinstance(name, str) or not DOF_PATTERN.match(name):
-            raise ShmError(f"{name!r} is not a DOF name '<node>.<dof>'", source, f"dofs[{k}]")
-    if len(set(dofs)) != len(dofs):
-        dup = next(d for d in dofs if dofs.count(d) > 1)
-        raise ShmError(f"{dup!r} appears more than once", source, "dofs")
+    budget.check(source, "dofs")
+    _check_dofs(dofs, source)
+    budget.check(source, "modes")
     modes = obj["modes"]
     if not isinstance(modes, Sequence) or isinstance(modes, str) or not modes:
         raise ShmError("must be a non-empty list", source, "modes")
     if len(modes) > MAX_MODES:
         raise ShmError(f"has {len(modes)} modes, more than {MAX_MODES}", source, "modes")
-    parsed = tuple(_parse_mode(m, len(dofs), source, f"modes[{k}]") for k, m in enumerate(modes))
+    parsed = []
+    for k, m in enumerate(modes):
+        budget.check(source, f"modes[{k}]")
+        parsed.append(_parse_mode(m, len(dofs), source, f"modes[{k}]", budget))
     if obj.get("std_shape") is not None:
-        _check_std_shape(obj["std_shape"], len(parsed), len(dofs), source)
+        budget.check(source, "std_shape")
+        _check_std_shape(obj["std_shape"], len(parsed), len(dofs), source, budget)
     env = obj.get("environment") or {}
     if not isinstance(env, Mapping):
         raise ShmError("must be an object of numbers", source, "environment")
+    if len(env) > MAX_CHANNELS:
+        raise ShmError(f"has {len(env)} channels, more than {MAX_CHANNELS}", source,
+                       "environment")
     environment = {str(k): _finite(v, source, f"environment.{k}") for k, v in env.items()}
     return ModalEstimate(
         structure=structure,
         time=time,
         dofs=tuple(dofs),
-        modes=parsed,
+        modes=tuple(parsed),
         sequence=sequence,
         environment=environment,
         extra={k: v for k, v in obj.items() if k not in KNOWN_FIELDS},
     )
 
 
-def _check_std_shape(value: Any, n_modes: int, n_dofs: int, source: str) -> None:
+def _numbers(values: Sequence) -> np.ndarray | None:
+    """``values`` as floats when each is a finite JSON number (None otherwise), in C."""
+    if not set(map(type, values)) <= NUMBER_TYPES:
+        return None
+    try:
+        out = np.array(values, dtype=float)
+    except OverflowError:  # an integer of hundreds of digits
+        return None
+    return out if np.isfinite(out).all() else None
+
+
+def _check_std_shape(value: Any, n_modes: int, n_dofs: int, source: str,
+                     budget: Budget = NO_BUDGET) -> None:
     """``std_shape``: the relative std of a complex shape entry — one number, one per mode, or
-    one per mode and DOF (``[[...], ...]``, modes × dofs); each finite and ≥ 0."""
+    one per mode and DOF (``[[...], ...]``, modes × dofs); each finite and ≥ 0. A mode's list
+    is checked at once (numpy); entry by entry only to name a bad one."""
     def number(v: Any, where: str) -> None:
         if _finite(v, source, where) < 0:
             raise ShmError("must be ≥ 0", source, where)
@@ -323,16 +430,57 @@ def _check_std_shape(value: Any, n_modes: int, n_dofs: int, source: str) -> None
             if len(v) != n_dofs:
                 raise ShmError(f"has {len(v)} entries but 'dofs' has {n_dofs}", source,
                                f"std_shape[{k}]")
+            values = _numbers(v)
+            if values is not None:
+                negative = np.flatnonzero(values < 0)
+                if len(negative):
+                    raise ShmError("must be ≥ 0", source, f"std_shape[{k}][{negative[0]}]")
+                continue
             for i, w in enumerate(v):
+                if i % SLOW_CHECK_EVERY == 0:
+                    budget.check(source, f"std_shape[{k}][{i}]")
                 number(w, f"std_shape[{k}][{i}]")
         else:
             number(v, f"std_shape[{k}]")
 
 
-def parse_estimate(data: bytes | str, source: str = "message") -> ModalEstimate:
-    """Decode and validate JSON bytes or text (at most ``MAX_BYTES``)."""
+_pause_lock = threading.Lock()
+_pauses = [0, False]  # parses under way; whether the collector was enabled before the first
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off while a message is decoded and validated.
+
+    Decoding allocates a container per JSON list (one per shape entry); those allocations set
+    off collections that walk the whole heap of a long-running process (tenths of a second)
+    for objects that hold no cycles and are freed by their reference counts. Counted, so
+    parses in several threads leave the collector as they found it.
+    """
+    with _pause_lock:
+        if _pauses[0] == 0:
+            _pauses[1] = gc.isenabled()
+            gc.disable()
+        _pauses[0] += 1
+    try:
+        yield
+    finally:
+        with _pause_lock:
+            _pauses[0] -= 1
+            if _pauses[0] == 0 and _pauses[1]:
+                gc.enable()
+
+
+def parse_estimate(data: bytes | str, source: str = "message",
+                   budget: Budget = NO_BUDGET) -> ModalEstimate:
+    """Decode and validate JSON bytes or text (at most ``MAX_BYTES``, within ``budget``)."""
     if len(data) > MAX_BYTES:
         raise ShmError(f"is {len(data)} bytes, more than the limit of {MAX_BYTES}", source)
+    with collector_paused():
+        return _parse(data, source, budget)
+
+
+def _parse(data: bytes | str, source: str, budget: Budget) -> ModalEstimate:
     if isinstance(data, bytes | bytearray | memoryview):
         try:
             data = bytes(data).decode("utf-8")
@@ -347,7 +495,8 @@ def parse_estimate(data: bytes | str, source: str = "message") -> ModalEstimate:
         raise ShmError(str(exc), source) from None
     except RecursionError:
         raise ShmError("is nested too deeply", source) from None
-    return estimate_from_dict(obj, source)
+    budget.check(source, "JSON decoding")
+    return estimate_from_dict(obj, source, budget)
 
 
 def _reject_constant(name: str) -> float:

@@ -9,7 +9,10 @@ import pytest
 from shm.errors import ShmError
 from shm.estimates import (
     MAX_BYTES,
+    Budget,
+    OverBudget,
     eigenvalue_from,
+    estimate_from_dict,
     make_estimate,
     parse_estimate,
     read_estimate,
@@ -72,14 +75,21 @@ def mutate(path: str, value):
     ("time", "2026-12-12T13:00:00", "time"),
     ("sequence", -1, "sequence"),
     ("dofs", [], "dofs"),
-    ("dofs", ["n1.uy", "n1.uy"], "dofs"),
+    ("dofs", ["n1.uy", "n1.uy"], "dofs[1]"),
     ("dofs.0", "n1-uy", "dofs[0]"),
+    ("dofs.1", "n2.uy\n", "dofs[1]"),
+    ("dofs.0", "n1.uy\nn2.uy", "dofs[0]"),
+    ("dofs.1", 7, "dofs[1]"),
     ("modes", [], "modes"),
     ("modes.0.eigenvalue", [-1.0, -3.0], "modes[0].eigenvalue"),
     ("modes.0.eigenvalue", [1.0], "modes[0].eigenvalue"),
     ("modes.0.shape", [[1, 0]], "modes[0].shape"),
     ("modes.0.shape", [[0, 0], [0, 0]], "modes[0].shape"),
     ("modes.0.shape.1", ["a", 0], "modes[0].shape[1]"),
+    ("modes.0.shape.1", ["0.4", 0], "modes[0].shape[1]"),
+    ("modes.0.shape.1", [True, 0], "modes[0].shape[1]"),
+    ("modes.0.shape.1", [10**400, 0], "modes[0].shape[1]"),
+    ("modes.0.shape.1", [0.4], "modes[0].shape[1]"),
     ("modes.1.damping_ratio", 1.5, "modes[1].damping_ratio"),
     ("modes.1.frequency_hz", KeyError, "modes[1]"),
     ("modes.0.mpc", 2.0, "modes[0].mpc"),
@@ -121,6 +131,9 @@ def test_non_finite_from_python_objects():
     ([0.01, [0.1]], "std_shape[1]", "'dofs' has 2"),
     ([0.01, [0.1, "x"]], "std_shape[1][1]", "must be a number"),
     ([0.01, True], "std_shape[1]", "must be a number"),
+    ([0.01, [0.1, -0.2]], "std_shape[1][1]", "≥ 0"),
+    ([0.01, [0.1, "0.2"]], "std_shape[1][1]", "must be a number"),
+    ([0.01, [0.1, 10**400]], "std_shape[1][1]", "out of range"),
 ])
 def test_std_shape_is_validated_with_the_field_named(value, field, words):
     doc = {**valid(), "std_shape": value}
@@ -136,3 +149,63 @@ def test_std_shape_one_number_per_mode_or_per_entry():
         est = parse_estimate(json.dumps({**valid(), "std_shape": value}))
         np.testing.assert_allclose(est.std_shape, want)
     assert parse_estimate(json.dumps(valid())).std_shape is None
+
+
+def test_a_bad_dof_name_is_named_at_its_index_among_many():
+    doc = valid()
+    names = [f"n{k}.uy" for k in range(5000)]
+    for k, bad in ((0, "n0"), (2500, "n2500.uy.x"), (4999, "")):
+        doc["dofs"] = names[:k] + [bad] + names[k + 1:]
+        with pytest.raises(ShmError) as err:
+            estimate_from_dict(doc, "msg")
+        assert f"msg: dofs[{k}]: {bad!r} is not a DOF name" in str(err.value)
+
+
+class Counted(str):
+    """A DOF name that counts how often it is hashed or compared."""
+
+    calls = 0
+
+    def __hash__(self) -> int:
+        Counted.calls += 1
+        return super().__hash__()
+
+    def __eq__(self, other: object) -> bool:
+        Counted.calls += 1
+        return super().__eq__(other)
+
+
+def test_a_repeated_dof_is_found_in_linear_time_and_named_with_its_first():
+    """Counted, not timed: the check hashes or compares each name a few times at most (the
+    per-name count it replaces compared 2,000 names 4 million times)."""
+    n = 2000
+    names = [Counted(f"n{k}.uy") for k in range(n)]
+    names[-1] = Counted(names[-2])
+    doc = {**valid(), "dofs": names}
+    Counted.calls = 0
+    with pytest.raises(ShmError) as err:
+        estimate_from_dict(doc, "msg")
+    assert str(err.value) == (f"msg: dofs[{n - 1}]: 'n{n - 2}.uy' appears more than once "
+                              f"(first as dofs[{n - 2}])")
+    assert Counted.calls <= 4 * n
+
+
+def ticking(step: float = 1.0):
+    """A clock that advances ``step`` seconds each time it is read."""
+    now = [0.0]
+
+    def clock() -> float:
+        now[0] += step
+        return now[0]
+    return clock
+
+
+def test_a_message_over_its_budget_is_refused_naming_the_stage():
+    with pytest.raises(OverBudget) as err:
+        parse_estimate(json.dumps(valid()), "msg", Budget(0.5, clock=ticking()))
+    assert str(err.value) == ("msg: took 1000 ms to decode and validate (at JSON decoding), "
+                              "more than the budget of 500 ms (max_decode_seconds)")
+    budget = Budget(4.5, clock=ticking())  # read at the start, after decoding, then per stage
+    with pytest.raises(OverBudget, match=r"at modes\[1\]"):
+        parse_estimate(json.dumps(valid()), "msg", budget)
+    assert parse_estimate(json.dumps(valid()), "msg", Budget(None, clock=ticking())).modes

@@ -194,7 +194,7 @@ def cmd_identify(args) -> int:
         recordings.append((path, recording, dofs))
     if args.json or args.output or target:  # before the work: the estimate needs DOF names
         for path, recording, dofs in recordings:
-            bad = [c for c in (dofs or recording.channels) if not DOF_PATTERN.match(c)]
+            bad = [c for c in (dofs or recording.channels) if not DOF_PATTERN.fullmatch(c)]
             if bad:
                 raise ShmError(f"channel {bad[0]!r} is not named '<node>.<dof>' (e.g. n3.ux); "
                                f"name them with --channels {bad[0]}=n3.ux …", path)
