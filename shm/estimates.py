@@ -9,7 +9,7 @@ eigenvalues and complex mode shapes on a set of named DOFs (``<node>.<dof>``)::
                 "std_frequency_hz": 0.01, "std_damping_ratio": 0.002, "mpc": 0.98}],
      "environment": {"temperature_c": 7.5}}
 
-A mode gives either ``eigenvalue`` (continuous-time λ, Im λ > 0) or ``frequency_hz`` and
+A mode gives either ``eigenvalue`` (continuous-time λ, Im λ > 0, Re λ ≤ 0) or ``frequency_hz`` and
 ``damping_ratio``; with ω = 2π·frequency_hz the natural frequency, λ = −ζω + iω√(1−ζ²) (Eq. 4).
 Extra fields are kept and ignored. Every violation raises one :class:`ShmError` naming the field.
 """
@@ -259,15 +259,28 @@ def _slow_shape(shape_obj: Sequence, source: str, where: str, budget: Budget) ->
     return out
 
 
+def _eigenvalue(value: Any, source: str, name: str) -> complex:
+    """λ of a mode of a passive structure: Im λ > 0 (one of its conjugate pair) and Re λ ≤ 0.
+
+    Re λ > 0 is a response growing without bound (ζ < 0): an identification artefact, never
+    a structure's mode — refused like ``damping_ratio < 0``.
+    """
+    lam = _complex_pair(value, source, name)
+    if lam.imag <= 0:
+        raise ShmError(f"imaginary part must be > 0, got {lam.imag:g}", source, name)
+    if lam.real > 0:
+        raise ShmError(f"real part {lam.real:+.3g} > 0 means negative damping "
+                       f"(ζ = {-lam.real / abs(lam):.3g}), not a mode of a structure", source,
+                       name)
+    return lam
+
+
 def _parse_mode(obj: Any, n_dofs: int, source: str, where: str,
                 budget: Budget = NO_BUDGET) -> MeasuredMode:
     if not isinstance(obj, Mapping):
         raise ShmError("must be an object", source, where)
     if "eigenvalue" in obj:
-        lam = _complex_pair(obj["eigenvalue"], source, f"{where}.eigenvalue")
-        if lam.imag <= 0:
-            raise ShmError(f"imaginary part must be > 0, got {lam.imag:g}", source,
-                           f"{where}.eigenvalue")
+        lam = _eigenvalue(obj["eigenvalue"], source, f"{where}.eigenvalue")
     elif "frequency_hz" in obj and "damping_ratio" in obj:
         f = _finite(obj["frequency_hz"], source, f"{where}.frequency_hz")
         zeta = _finite(obj["damping_ratio"], source, f"{where}.damping_ratio")

@@ -83,6 +83,7 @@ def mutate(path: str, value):
     ("modes", [], "modes"),
     ("modes.0.eigenvalue", [-1.0, -3.0], "modes[0].eigenvalue"),
     ("modes.0.eigenvalue", [1.0], "modes[0].eigenvalue"),
+    ("modes.0.eigenvalue", [3.1, 268.5], "modes[0].eigenvalue"),
     ("modes.0.shape", [[1, 0]], "modes[0].shape"),
     ("modes.0.shape", [[0, 0], [0, 0]], "modes[0].shape"),
     ("modes.0.shape.1", ["a", 0], "modes[0].shape[1]"),
@@ -149,6 +150,18 @@ def test_std_shape_one_number_per_mode_or_per_entry():
         est = parse_estimate(json.dumps({**valid(), "std_shape": value}))
         np.testing.assert_allclose(est.std_shape, want)
     assert parse_estimate(json.dumps(valid())).std_shape is None
+
+
+def test_an_eigenvalue_of_negative_damping_is_refused_like_a_negative_damping_ratio():
+    doc = valid()
+    doc["modes"][1]["eigenvalue"] = [3.1, 268.5]  # ζ = −0.0115: a response growing unbounded
+    del doc["modes"][1]["frequency_hz"], doc["modes"][1]["damping_ratio"]
+    with pytest.raises(ShmError) as err:
+        parse_estimate(json.dumps(doc), "F.json")
+    assert str(err.value) == ("F.json: modes[1].eigenvalue: real part +3.1 > 0 means negative "
+                              "damping (ζ = -0.0115), not a mode of a structure")
+    doc["modes"][1]["eigenvalue"] = [0.0, 268.5]  # undamped, like damping_ratio 0: accepted
+    assert parse_estimate(json.dumps(doc)).modes[1].damping_ratio == 0.0
 
 
 def test_a_bad_dof_name_is_named_at_its_index_among_many():
