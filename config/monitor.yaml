@@ -111,6 +111,9 @@ fleet:                           # several `shm run` processes sharing these str
   member: null                   # this process's name (or shm run --member NAME); null: owns all
   settle: 1.0                    # s to learn the other members before claiming structures
 max_message_bytes: 1000000
+max_decode_seconds: 0.25         # s a message may take to decode and validate; slower ones are
+                                 # rejected, counted over_budget (null: no limit). Linear in its
+                                 # size: one at max_message_bytes takes ~0.03 s
 max_future: 86400                # s an estimate's time may lie after its receipt (null: any)
 backfill: false                  # true: chart estimates measured before the last charted one
                                  # (false: recorded, not charted — late or time going back)

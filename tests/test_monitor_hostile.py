@@ -12,6 +12,7 @@ import time
 import pytest
 
 import shm.monitor.pipeline as pipeline_module
+from shm.estimates import MAX_DOFS, Budget
 from shm.monitor.config import config_from_dict
 from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored
@@ -61,6 +62,8 @@ HUGE = str(10**400)
     (lambda g: _mode(g[4], 53, eigenvalue=[-1.0, 1e300]), "out of range"),
     (lambda g: _mode(g[4], 54, eigenvalue=[-1.0, 1e20]), "outside"),
     (lambda g: _mode(g[4], 55, eigenvalue=[-1.0, 1e-3]), "outside"),
+    (lambda g: _mode(g[4], 58, eigenvalue=[3.1, 268.5]), "modes[0].eigenvalue: real part +3.1 > 0 "
+     "means negative damping"),
     (lambda g: _with(g[4], 56, modes=g[4]["modes"][:1] * 40), "40 modes, more than"),
     (lambda g: json.dumps(_with(g[4], 57)).replace(
         str(g[4]["modes"][0]["eigenvalue"][1]), HUGE, 1).encode(), "out of range"),
@@ -130,3 +133,91 @@ def test_internal_errors_are_logged_once_per_kind_per_minute(pipe, monkeypatch, 
         send(p, _with(good[4], 400))
     last = [r for r in caplog.records if "internal error" in r.getMessage()][-1]
     assert "199 more since the last report" in last.getMessage() and last.exc_info is None
+
+
+LIMIT = 1_000_000  # max_message_bytes' default, the pipe's
+
+
+def largest(make, limit: int = LIMIT) -> bytes:
+    """``make(n)`` for the largest n whose message fits in ``limit`` bytes (sizes grow
+    linearly in n)."""
+    small, big = len(make(1000)), len(make(2000))
+    n = 1000 + int((limit - small) * 1000 / (big - small))
+    while len(make(n)) > limit:
+        n -= 1 + n // 1000
+    out = make(n)
+    assert 0.99 * limit < len(out) <= limit
+    return out
+
+
+def many_dofs(doc, sequence: int, last: str | None = None, shape_tail=None,
+              names: str = "x{}.uy"):
+    """``doc`` measured at n DOFs (each mode's shape with them), its last DOF ``last``
+    (None: a new name) and its last shape entry ``shape_tail`` (None: a number pair)."""
+    def make(n: int) -> bytes:
+        out = _with(doc, sequence)
+        out["dofs"] = [names.format(k) for k in range(n)]
+        if last is not None:
+            out["dofs"][-1] = last if last != "repeat" else out["dofs"][-2]
+        for mode in out["modes"]:
+            mode["shape"] = [[0.1, -0.02]] * n
+            if shape_tail is not None:
+                mode["shape"][-1] = shape_tail
+        return json.dumps(out, separators=(",", ":")).encode()
+    return make
+
+
+def names_only(doc, sequence: int):
+    """The most DOF names a message may hold (MAX_DOFS), the last a repeat, no modes, and
+    ``n`` bytes of an extra field."""
+    def make(n: int) -> bytes:
+        out = _with(doc, sequence, dofs=[f"{k}.x" for k in range(MAX_DOFS)], modes=[])
+        out["dofs"][-1] = out["dofs"][-2]
+        out["note"] = "x" * n
+        return json.dumps(out, separators=(",", ":")).encode()
+    return make
+
+
+@pytest.mark.parametrize(("make", "reason"), [
+    (lambda g: largest(many_dofs(g[4], 80, "repeat")), "appears more than once (first as dofs["),
+    (lambda g: largest(names_only(g[4], 81)), "appears more than once (first as dofs["),
+    (lambda g: largest(many_dofs(g[4], 82, "x.u-y")), "'x.u-y' is not a DOF name"),
+    (lambda g: largest(many_dofs(g[4], 83, shape_tail=[0.1, "0"])), "must be a number"),
+    (lambda g: largest(many_dofs(g[4], 84, shape_tail=[0.1])), "must be a pair"),
+    (lambda g: largest(many_dofs(g[4], 85)), "unknown DOF 'x0.uy'"),
+    (lambda g: largest(many_dofs(g[4], 86, names="n1.u{}")), "unknown DOF 'n1.u0'"),
+])
+def test_messages_at_the_size_limit_are_refused_naming_the_field(pipe, make, reason):
+    """Bad at their very end, the most a message can hold (each check linear in its size:
+    benchmarks/bench_parse.py measures how long they take)."""
+    p, good = pipe
+    used = p.detectors["paper-beam"].used
+    rejected = p.counters["paper-beam"]["rejected"]
+    out = send(p, make(good))
+    assert isinstance(out, Refused) and reason in out.reason, out.reason[:300]
+    assert "internal error" not in out.reason and len(out.reason) < 300
+    assert p.counters["paper-beam"]["rejected"] == rejected + 1
+    assert p.detectors["paper-beam"].used == used
+    assert isinstance(send(p, good[4]), Accepted)
+
+
+def test_a_message_over_the_decode_budget_is_refused_and_counted(pipe, monkeypatch):
+    p, good = pipe
+    now = [0.0]
+
+    def clock() -> float:  # a second passes at every reading: the budget (0.25 s) is spent
+        now[0] += 1.0
+        return now[0]
+
+    monkeypatch.setattr(pipeline_module, "Budget", lambda s: Budget(s, clock=clock))
+    assert p.cfg.max_decode_seconds == 0.25
+    used = p.detectors["paper-beam"].used
+    out = send(p, _with(good[4], 90))
+    assert isinstance(out, Refused), out
+    assert out.reason == ("paper-beam estimate: took 1000 ms to decode and validate (at JSON "
+                          "decoding), more than the budget of 250 ms (max_decode_seconds)")
+    counts = p.counters["paper-beam"]
+    assert counts["over_budget"] == 1 and p.state("paper-beam")["counters"]["over_budget"] == 1
+    assert p.detectors["paper-beam"].used == used
+    monkeypatch.undo()
+    assert isinstance(send(p, _with(good[4], 90)), Accepted)  # refused, not recorded as seen

@@ -182,6 +182,9 @@ class MonitorConfig:
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
     max_message_bytes: int = 1_000_000
+    # s one message may take to decode and validate (None: no limit); linear in its size, so
+    # a message at max_message_bytes takes a tenth of this: only the unforeseen exceed it
+    max_decode_seconds: float | None = 0.25
     fit: bool = True  # per-estimate fit of the updated model (one small eigen-solve)
     max_future: float | None = 86_400.0  # s an estimate's time may lie after its receipt
     backfill: bool = False  # chart estimates measured before the last charted one
@@ -297,9 +300,9 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
     """Validate a decoded configuration; relative paths are resolved against ``base``."""
     base = base or Path(".")
     top = _Fields(data, "", source, {"zenoh", "key_prefix", "structures", "detection", "store",
-                                     "queue", "max_message_bytes", "fit", "rerun", "recovery",
-                                     "fleet", "advisories", "temperature", "max_future",
-                                     "backfill"})
+                                     "queue", "max_message_bytes", "max_decode_seconds", "fit",
+                                     "rerun", "recovery", "fleet", "advisories", "temperature",
+                                     "max_future", "backfill"})
     prefix = top.text("key_prefix", "shm")
     if not all(KEY_CHUNK.match(c) for c in prefix.split("/")):
         raise top.fail("key_prefix", f"{prefix!r} is not a zenoh key of plain chunks")
@@ -338,6 +341,8 @@ def config_from_dict(data: Any, source: str = "<config>", base: Path | None = No
         recovery=_recovery(top.raw("recovery"), source),
         fleet=_fleet(top.raw("fleet"), source),
         max_message_bytes=top.number("max_message_bytes", 1_000_000, lo=1, integer=True),
+        max_decode_seconds=top.number("max_decode_seconds", 0.25, lo=0, open_lo=True,
+                                      optional=True),
         fit=top.flag("fit", True),
         max_future=top.number("max_future", 86_400.0, lo=0, optional=True),
         backfill=top.flag("backfill", False),

@@ -22,7 +22,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from shm.errors import ShmError
-from shm.estimates import ModalEstimate, format_time, parse_time
+from shm.estimates import Budget, ModalEstimate, format_time, parse_time
 from shm.monitor.advisor import Advice, Advisor, Entry
 from shm.monitor.checks import augmented, run_check, run_diagnosis
 from shm.monitor.compensate import Compensator, at_reference
@@ -230,6 +230,8 @@ class Pipeline:
             out = self._stages(msg, structure)
         except Rejected as exc:
             out = Refused(structure, msg.key, exc.reason, len(msg.payload), msg.received)
+            if exc.counter and counts is not None:
+                counts[exc.counter] += 1
         except Exception as exc:  # a bug must not stop the service: reject and log
             self._internal_error(exc, msg.key)
             out = Refused(structure, msg.key, f"internal error: {type(exc).__name__}: {exc}",
@@ -272,10 +274,11 @@ class Pipeline:
             raise Rejected(f"unknown structure {structure!r} (monitored: "
                            f"{', '.join(sorted(self.structures))})")
         source = f"{structure} estimate"
-        estimate = decode(msg.payload, source, self.cfg.max_message_bytes)
+        budget = Budget(self.cfg.max_decode_seconds)
+        estimate = decode(msg.payload, source, self.cfg.max_message_bytes, budget)
         if estimate.sequence is not None:
             source = f"{structure} estimate {estimate.sequence}"
-        measurement = validate(estimate, structure, monitored, source)
+        measurement = validate(estimate, structure, monitored, source, budget)
         sequence = -1 if estimate.sequence is None else estimate.sequence
         time = format_time(estimate.time)
         key = (structure, sequence, time)

@@ -20,7 +20,7 @@ from shm.engine.modal import DENSE_LIMIT, Modes, mac, model_modes, pair_modes, r
 from shm.engine.model import Model, load_model
 from shm.engine.update import UpdateResult, update
 from shm.errors import ShmError
-from shm.estimates import ModalEstimate, parse_estimate
+from shm.estimates import NO_BUDGET, Budget, ModalEstimate, OverBudget, parse_estimate
 from shm.monitor.config import StructureConfig
 
 log = logging.getLogger(__name__)
@@ -30,11 +30,16 @@ FREQUENCY_FACTOR = 10.0  # how far beyond the model's modes an estimate's freque
 
 
 class Rejected(Exception):
-    """A message the service refuses; ``reason`` is one line naming what is wrong."""
+    """A message the service refuses; ``reason`` is one line naming what is wrong, ``counter``
+    the structure's counter it also counts in besides ``rejected`` (None: none)."""
 
-    def __init__(self, reason: str):
+    def __init__(self, reason: str, counter: str | None = None):
         super().__init__(reason)
         self.reason = reason
+        self.counter = counter
+
+
+OVER_BUDGET = "over_budget"  # the counter of messages slower to check than max_decode_seconds
 
 
 @dataclass(frozen=True)
@@ -94,19 +99,34 @@ def structure_of_key(key: str, prefix: str) -> str | None:
     return parts[0] if len(parts) == 2 and parts[1] == "modal" and parts[0] else None
 
 
-def decode(payload: bytes, source: str, max_bytes: int) -> ModalEstimate:
-    """Bytes → a format-valid estimate (size first, then ``shm.modal/1``)."""
+def decode(payload: bytes, source: str, max_bytes: int, budget: Budget = NO_BUDGET
+           ) -> ModalEstimate:
+    """Bytes → a format-valid estimate (size first, then ``shm.modal/1`` within ``budget``)."""
     if len(payload) > max_bytes:
         raise Rejected(f"oversized: {len(payload)} bytes, more than the limit of {max_bytes}")
     try:
-        return parse_estimate(payload, source)
+        return parse_estimate(payload, source, budget)
+    except OverBudget as exc:
+        raise Rejected(str(exc), OVER_BUDGET) from None
     except ShmError as exc:
         raise Rejected(str(exc)) from None
 
 
+def check_budget(budget: Budget, source: str, stage: str) -> None:
+    """:meth:`Budget.check` as a rejection counted ``over_budget``."""
+    try:
+        budget.check(source, stage)
+    except OverBudget as exc:
+        raise Rejected(str(exc), OVER_BUDGET) from None
+
+
 def validate(estimate: ModalEstimate, key_structure: str, monitored: Monitored,
-             source: str) -> Measurement:
-    """Check the estimate against the structure: name, DOFs, expansion; → a Measurement."""
+             source: str, budget: Budget = NO_BUDGET) -> Measurement:
+    """Check the estimate against the structure: name, DOFs, expansion; → a Measurement.
+
+    ``budget`` is the one :func:`decode` started: checked before and after the linear steps.
+    """
+    check_budget(budget, source, "validation")
     if estimate.structure != key_structure:
         raise Rejected(f"{source}: structure: {estimate.structure!r} was published on the key "
                        f"of {key_structure!r}")
@@ -127,6 +147,7 @@ def validate(estimate: ModalEstimate, key_structure: str, monitored: Monitored,
             measurement = Measurement.from_estimate(model, estimate, source)
     except ShmError as exc:
         raise Rejected(str(exc)) from None
+    check_budget(budget, source, "validation")
     std = measurement.std_eigenvalue
     if std is not None and not np.all(np.isfinite(std)):
         k = int(np.flatnonzero(~np.isfinite(std))[0])
