@@ -69,7 +69,7 @@ class CheckResult:
     generation: int
     sequence: int
     p_value: float
-    ratio: float
+    ratio: float | None  # T/E[T]; None when the check could not run (JSON has no NaN)
     seconds: float
     error: str | None = None
     inline: bool = False
@@ -81,7 +81,7 @@ def run_check(job: CheckJob) -> CheckResult:
         p, ratio = job.check.run(job.estimate)
         error = None
     except Exception as exc:  # a check that cannot run says nothing: within noise
-        p, ratio, error = 1.0, float("nan"), f"{type(exc).__name__}: {exc}"
+        p, ratio, error = 1.0, None, f"{type(exc).__name__}: {exc}"
     return CheckResult(job.structure, job.generation, job.sequence, p, ratio,
                        time.perf_counter() - start, error, job.inline)
 

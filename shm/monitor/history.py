@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 from shm.errors import ShmError
+from shm.jsonsafe import dumps
 from shm.monitor.config import MonitorConfig, StructureConfig
 from shm.monitor.stages import Monitored
 from shm.monitor.store import Store
@@ -57,7 +57,7 @@ def export_json(store: Store, structure: str | None = None) -> str:
            "rejected": store.rejected(structure)}
     if store.has_table("advisories"):  # stores written before advisories have none
         out["advisories"] = store.advisories(structure)
-    return json.dumps(out, indent=1)
+    return dumps(out, "the history export", indent=1)
 
 
 def structures_for(store: Store, cfg: MonitorConfig | None) -> dict[str, Monitored]:

@@ -29,6 +29,7 @@ from typing import Any
 
 from shm.errors import ShmError
 from shm.estimates import format_time
+from shm.jsonsafe import dumps
 
 log = logging.getLogger(__name__)
 
@@ -180,7 +181,7 @@ class Store:
                     "reason, record, payload, member) VALUES (?,?,?,?,?,?,?,?,?) ON CONFLICT "
                     "(structure, sequence, time) DO NOTHING RETURNING id",
                     (e["structure"], e["sequence"], e["time"], e["received"], e["status"],
-                     e["reason"], json.dumps(e["record"]), e["payload"],
+                     e["reason"], dumps(e["record"], "a stored record"), e["payload"],
                      e.get("member"))).fetchone()
                 rowid = None if row is None else int(row[0])
                 ids.append(rowid)
@@ -199,7 +200,8 @@ class Store:
                     "INSERT INTO advisories (structure, kind, verdict, time, first_sequence, "
                     "last_sequence, published, advisory) VALUES (?,?,?,?,?,?,?,?)",
                     (v["structure"], v.get("kind", "advisory"), v.get("verdict"), v.get("time"),
-                     seq[0], seq[-1], int(bool(v.get("publish"))), json.dumps(v)))
+                     seq[0], seq[-1], int(bool(v.get("publish"))),
+                     dumps(v, "a stored advisory")))
             for r in batch.rejected:
                 self._x("INSERT INTO rejected (structure, key, received, reason, size) "
                         "VALUES (?,?,?,?,?)", (r["structure"], r["key"][:MAX_REASON],
@@ -210,8 +212,8 @@ class Store:
                     "INSERT INTO state (structure, detector, counters) VALUES (?,?,?) "
                     "ON CONFLICT (structure) DO UPDATE SET detector=excluded.detector, "
                     "counters=excluded.counters",
-                    (structure, None if detector is None else json.dumps(detector),
-                     json.dumps(counters)))
+                    (structure, None if detector is None else dumps(detector, "a stored detector"),
+                     dumps(counters, "stored counters")))
         return ids
 
     # -- leases: which fleet member owns a structure ----------------------------------------
@@ -281,7 +283,7 @@ class Store:
             "INSERT INTO alerts (estimate_id, structure, element, parameter, kind, "
             "severity, state, time, sequence, alert) VALUES (?,?,?,?,?,?,?,?,?,?)",
             (estimate_id, a["structure"], a["element"], a["parameter"], a["kind"],
-             a["severity"], a["state"], a["time"], a["sequence"], json.dumps(a)))
+             a["severity"], a["state"], a["time"], a["sequence"], dumps(a, "a stored alert")))
 
     def close(self) -> None:
         self.db.close()

@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass
 
 from shm.errors import ShmError
+from shm.jsonsafe import dumps
 
 REBASELINE = "control/rebaseline"
 MAX_REQUEST_BYTES = 4096
@@ -53,4 +54,4 @@ def parse_rebaseline(payload: bytes | None, where: str) -> RebaselineRequest:
 
 
 def request(reason: str, by: str | None = None) -> bytes:
-    return json.dumps({"reason": reason, **({"by": by} if by else {})}).encode()
+    return dumps({"reason": reason, **({"by": by} if by else {})}, "a rebaseline request").encode()

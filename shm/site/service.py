@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from shm.errors import ShmError
+from shm.jsonsafe import dumps
 from shm.monitor.checks import start_workers
 from shm.monitor.config import MonitorConfig, ZenohConfig
 from shm.monitor.deliver import deliver, public
@@ -460,7 +461,7 @@ class Service:
 
         def fail(message: str) -> None:
             log.warning("%s: %s", key, message)
-            query.reply_err(json.dumps({"error": message}))
+            query.reply_err(dumps({"error": message}, "a control error reply"))
 
         if final or structure not in self.links:
             return fail(f"{key}: the service is stopping or no longer owns {structure}")
@@ -481,7 +482,7 @@ class Service:
                 self.pipeline = self._restore()  # back to what the store holds
                 return fail(f"{key}: the store could not record it; nothing changed")
             self._refresh_state(structure)
-        query.reply(key, json.dumps(public(advice.advisories[0])))
+        query.reply(key, dumps(public(advice.advisories[0]), "a rebaseline reply"))
 
     def _wake(self) -> None:
         """A check or diagnosis finished: let the worker apply it now."""
@@ -556,7 +557,7 @@ class Service:
                 self._put(r.structure, "rejected", body)
 
     def _put(self, structure: str, leaf: str, body: dict[str, Any]) -> None:
-        data = json.dumps(body).encode()
+        data = dumps(body, f"a {leaf} message").encode()
         try:
             link = self.links.get(structure)
             pub = link.publishers.get(leaf) if link is not None else None
@@ -590,7 +591,7 @@ class Service:
             state["fleet"] = {"member": self.cfg.fleet.member, "owned": sorted(self.links),
                               "leases": dict(sorted(self.leases.items())),
                               "fenced": self.fenced}
-        self._state[structure] = json.dumps(state).encode()
+        self._state[structure] = dumps(state, "a state reply").encode()
 
     def _store_bytes(self) -> int:
         """The store's size, read at most once a second (on PostgreSQL a round trip: not one
