@@ -249,6 +249,29 @@ def _fast_shape(shape_obj: Sequence) -> np.ndarray | None:
     return pairs[:, 0] + 1j * pairs[:, 1]
 
 
+def _fast_shapes(modes: Sequence, n_dofs: int) -> np.ndarray | None:
+    """Every mode's shape at once (modes × DOFs, complex) when each mode's ``shape`` is a list
+    of ``n_dofs`` pairs of finite JSON numbers; None otherwise (each mode is then checked on its
+    own, and what is wrong named). One conversion for all: numpy's fixed cost per call is
+    much of a small estimate's."""
+    try:
+        shapes = [m["shape"] for m in modes]
+    except (TypeError, KeyError, IndexError):  # a mode not an object, or without a shape
+        return None
+    if not all(type(v) is list and len(v) == n_dofs for v in shapes):
+        return None
+    try:
+        with np.errstate(all="ignore"):
+            pairs = np.array(shapes, dtype=float)
+    except (TypeError, ValueError, OverflowError):  # not pairs, not numbers, a huge integer
+        return None
+    if pairs.shape != (len(shapes), n_dofs, 2) or not np.isfinite(pairs).all():
+        return None
+    if not set(map(type, chain.from_iterable(chain.from_iterable(shapes)))) <= NUMBER_TYPES:
+        return None
+    return pairs[..., 0] + 1j * pairs[..., 1]
+
+
 def _slow_shape(shape_obj: Sequence, source: str, where: str, budget: Budget) -> np.ndarray:
     """The shape entry by entry, naming the first bad one (the budget checked as it goes)."""
     out = np.empty(len(shape_obj), complex)
@@ -257,6 +280,20 @@ def _slow_shape(shape_obj: Sequence, source: str, where: str, budget: Budget) ->
             budget.check(source, f"{where}.shape[{k}]")
         out[k] = _complex_pair(v, source, f"{where}.shape[{k}]")
     return out
+
+
+def _shape(shape_obj: Any, n_dofs: int, source: str, where: str, budget: Budget
+           ) -> np.ndarray:
+    """One mode's shape: ``n_dofs`` pairs [re, im] of finite numbers."""
+    if not isinstance(shape_obj, Sequence) or isinstance(shape_obj, str):
+        raise ShmError("missing or not a list of [re, im] pairs", source, f"{where}.shape")
+    if len(shape_obj) != n_dofs:
+        raise ShmError(f"has {len(shape_obj)} entries but 'dofs' has {n_dofs}", source,
+                       f"{where}.shape")
+    shape = _fast_shape(shape_obj)
+    if shape is None:  # something is wrong: find it, entry by entry, and name it
+        shape = _slow_shape(shape_obj, source, where, budget)
+    return shape
 
 
 def _eigenvalue(value: Any, source: str, name: str) -> complex:
@@ -276,7 +313,8 @@ def _eigenvalue(value: Any, source: str, name: str) -> complex:
 
 
 def _parse_mode(obj: Any, n_dofs: int, source: str, where: str,
-                budget: Budget = NO_BUDGET) -> MeasuredMode:
+                budget: Budget = NO_BUDGET, shape: np.ndarray | None = None) -> MeasuredMode:
+    """One mode; ``shape``: its shape already converted and checked (:func:`_fast_shapes`)."""
     if not isinstance(obj, Mapping):
         raise ShmError("must be an object", source, where)
     if "eigenvalue" in obj:
@@ -295,18 +333,11 @@ def _parse_mode(obj: Any, n_dofs: int, source: str, where: str,
     if abs(lam) > MAX_MAGNITUDE:
         raise ShmError(f"|λ| = {abs(lam):.3g} rad/s is out of range (> {MAX_MAGNITUDE:g})",
                        source, where)
-    shape_obj = obj.get("shape")
-    if not isinstance(shape_obj, Sequence) or isinstance(shape_obj, str):
-        raise ShmError("missing or not a list of [re, im] pairs", source, f"{where}.shape")
-    if len(shape_obj) != n_dofs:
-        raise ShmError(f"has {len(shape_obj)} entries but 'dofs' has {n_dofs}", source,
-                       f"{where}.shape")
-    shape = _fast_shape(shape_obj)
-    if shape is None:  # something is wrong: find it, entry by entry, and name it
-        shape = _slow_shape(shape_obj, source, where, budget)
-    if not np.any(shape):
+    if shape is None:
+        shape = _shape(obj.get("shape"), n_dofs, source, where, budget)
+    if not shape.any():
         raise ShmError("is all zeros", source, f"{where}.shape")
-    if np.max(np.abs(shape)) > MAX_MAGNITUDE:
+    if np.abs(shape).max() > MAX_MAGNITUDE:
         k = int(np.argmax(np.abs(shape)))
         raise ShmError(f"|entry| = {abs(shape[k]):.3g} is out of range (> {MAX_MAGNITUDE:g})",
                        source, f"{where}.shape[{k}]")
@@ -387,10 +418,12 @@ def estimate_from_dict(obj: Any, source: str = "estimate",
         raise ShmError("must be a non-empty list", source, "modes")
     if len(modes) > MAX_MODES:
         raise ShmError(f"has {len(modes)} modes, more than {MAX_MODES}", source, "modes")
+    shapes = _fast_shapes(modes, len(dofs))
     parsed = []
     for k, m in enumerate(modes):
         budget.check(source, f"modes[{k}]")
-        parsed.append(_parse_mode(m, len(dofs), source, f"modes[{k}]", budget))
+        parsed.append(_parse_mode(m, len(dofs), source, f"modes[{k}]", budget,
+                                  None if shapes is None else shapes[k]))
     if obj.get("std_shape") is not None:
         budget.check(source, "std_shape")
         _check_std_shape(obj["std_shape"], len(parsed), len(dofs), source, budget)
@@ -438,6 +471,10 @@ def _check_std_shape(value: Any, n_modes: int, n_dofs: int, source: str,
     if len(value) != n_modes:
         raise ShmError(f"has {len(value)} entries but there are {n_modes} modes", source,
                        "std_shape")
+    if all(type(v) is list and len(v) == n_dofs for v in value):  # all at once when all fine
+        flat = _numbers(list(chain.from_iterable(value)))
+        if flat is not None and not (flat < 0).any():
+            return
     for k, v in enumerate(value):
         if isinstance(v, Sequence) and not isinstance(v, str):
             if len(v) != n_dofs:
