@@ -272,8 +272,27 @@ def _fast_shapes(modes: Sequence, n_dofs: int) -> np.ndarray | None:
     return pairs[..., 0] + 1j * pairs[..., 1]
 
 
+def _first_odd_pair(shape_obj: Sequence) -> int | None:
+    """The index of the first entry that is not a list of two JSON numbers (None: none), with
+    the cheapest test per entry (no number converted)."""
+    for k, v in enumerate(shape_obj):
+        if type(v) is not list or len(v) != 2 or type(v[0]) not in NUMBER_TYPES \
+                or type(v[1]) not in NUMBER_TYPES:
+            return k
+    return None
+
+
 def _slow_shape(shape_obj: Sequence, source: str, where: str, budget: Budget) -> np.ndarray:
-    """The shape entry by entry, naming the first bad one (the budget checked as it goes)."""
+    """The shape entry by entry, naming a bad one (the budget checked as it goes).
+
+    The first entry of the wrong form (not a list of two numbers) is looked for first, cheaply,
+    and named when it is bad (a Python caller's tuple is not); else every entry is converted
+    and the first bad one named — a number too large or not finite.
+    """
+    k = _first_odd_pair(shape_obj)
+    if k is not None:
+        _complex_pair(shape_obj[k], source, f"{where}.shape[{k}]")
+    budget.check(source, f"{where}.shape")
     out = np.empty(len(shape_obj), complex)
     for k, v in enumerate(shape_obj):
         if k % SLOW_CHECK_EVERY == 0:

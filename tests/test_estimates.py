@@ -91,6 +91,7 @@ def mutate(path: str, value):
     ("modes.0.shape.1", [True, 0], "modes[0].shape[1]"),
     ("modes.0.shape.1", [10**400, 0], "modes[0].shape[1]"),
     ("modes.0.shape.1", [0.4], "modes[0].shape[1]"),
+    ("modes.0.shape.1", (0.4, 0, 1), "modes[0].shape[1]"),
     ("modes.1.damping_ratio", 1.5, "modes[1].damping_ratio"),
     ("modes.1.frequency_hz", KeyError, "modes[1]"),
     ("modes.0.mpc", 2.0, "modes[0].mpc"),
@@ -162,6 +163,15 @@ def test_an_eigenvalue_of_negative_damping_is_refused_like_a_negative_damping_ra
                               "damping (ζ = -0.0115), not a mode of a structure")
     doc["modes"][1]["eigenvalue"] = [0.0, 268.5]  # undamped, like damping_ratio 0: accepted
     assert parse_estimate(json.dumps(doc)).modes[1].damping_ratio == 0.0
+
+
+def test_a_number_too_large_for_a_float_is_named():
+    doc = valid()
+    doc["modes"][0]["shape"][1] = [123456789, 0]
+    text = json.dumps(doc).replace("123456789", "1e999")  # decodes to inf, not JSON's NaN
+    with pytest.raises(ShmError) as err:
+        parse_estimate(text, "msg")
+    assert str(err.value) == "msg: modes[0].shape[1]: must be finite"
 
 
 def test_a_bad_dof_name_is_named_at_its_index_among_many():
