@@ -54,6 +54,10 @@ def test_example_config_loads():
     ({"structures": {"b": {"model": "paper-beam"}}, "detection": {"ewma_lambda": "x"}},
      "detection.ewma_lambda"),
     ({"structures": {"b": {"model": "paper-beam"}}, "bogus": 1}, "bogus"),
+    ({"structures": {"b": {"model": "paper-beam"}}, "max_decode_seconds": 0},
+     "max_decode_seconds"),
+    ({"structures": {"b": {"model": "paper-beam"}}, "max_decode_seconds": "1s"},
+     "max_decode_seconds"),
     ({"structures": {"b": {"model": "paper-beam"}}, "rerun": {"connect": "http://x"}},
      "rerun.connect"),
 ])
@@ -141,6 +145,13 @@ def test_too_few_modes_is_unusable():
     out = pipe.process(Message("shm/paper-beam/modal", est.to_json().encode(), time.time()))
     assert isinstance(out, Accepted) and out.status == "unusable"
     assert "fewer than min_modes 3" in out.record["reason"]
+
+
+def test_the_decode_budget_defaults_to_a_quarter_second_and_null_turns_it_off():
+    base = {"structures": {"b": {"model": "paper-beam"}}}
+    assert config_from_dict(base).max_decode_seconds == 0.25
+    assert config_from_dict({**base, "max_decode_seconds": None}).max_decode_seconds is None
+    assert config_from_dict({**base, "max_decode_seconds": 2}).max_decode_seconds == 2
 
 
 def test_every_bad_kind_is_rejected(beam):
