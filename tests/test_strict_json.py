@@ -24,7 +24,7 @@ from monitor_support import running
 
 import shm.monitor.checks as checks_module
 import shm.monitor.pipeline as pipeline_module
-from shm.jsonsafe import dumps, strict_loads
+from shm.monitor.jsonsafe import dumps, strict_loads
 from shm.simulate.estimates import BAD_KINDS, Damage, Scenario, Simulator, publish
 from shm.site.control import REBASELINE, request
 
@@ -75,11 +75,11 @@ def stored_texts(path: Path) -> dict[str, list[str]]:
 
 def no_repairs(caplog) -> list[str]:
     """Payloads the edge had to repair (a NaN or ±∞ reached it): should be none."""
-    return [r.getMessage() for r in caplog.records if r.name == "shm.jsonsafe"]
+    return [r.getMessage() for r in caplog.records if r.name == "shm.monitor.jsonsafe"]
 
 
 def test_the_edge_writes_null_for_a_non_finite_number_and_says_so(caplog):
-    with caplog.at_level(logging.DEBUG, logger="shm.jsonsafe"):
+    with caplog.at_level(logging.DEBUG, logger="shm.monitor.jsonsafe"):
         text = dumps({"ratio": float("nan"), "x": [1.0, float("inf")]}, "a test payload")
         again = dumps({"ratio": float("-inf")}, "a test payload")
     assert strict_loads(text) == {"ratio": None, "x": [1.0, None]}
@@ -94,7 +94,7 @@ def test_the_edge_writes_null_for_a_non_finite_number_and_says_so(caplog):
 
 
 def test_a_healthy_run_publishes_replies_and_stores_strict_json(tmp_path, caplog):
-    caplog.set_level(logging.INFO, logger="shm.jsonsafe")
+    caplog.set_level(logging.INFO, logger="shm.monitor.jsonsafe")
     scenario = Scenario(count=70, seed=5, damage=(Damage(3.0, "e4", -0.3, 0.2),))
     with running(tmp_path, detection={"baseline_estimates": 20}) as (service, client, cfg):
         raw = Raw(client, cfg)
@@ -126,7 +126,7 @@ def test_a_healthy_run_publishes_replies_and_stores_strict_json(tmp_path, caplog
 
 def test_a_hostile_run_with_failing_checks_publishes_strict_json(tmp_path, caplog,
                                                                   monkeypatch):
-    caplog.set_level(logging.INFO, logger="shm.jsonsafe")
+    caplog.set_level(logging.INFO, logger="shm.monitor.jsonsafe")
 
     def broken(self, estimate):  # the misfit check cannot run: its ratio is not known
         raise FloatingPointError("a check that fails")

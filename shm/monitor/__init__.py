@@ -11,5 +11,6 @@ Stages (each a small module): :mod:`~shm.monitor.config` (YAML, validated at sta
 :mod:`~shm.monitor.checks` (advisories: misfit checks, diagnoses, adoption),
 :mod:`~shm.monitor.pipeline` (one message through them), :mod:`~shm.monitor.deliver` (commit,
 then send), :mod:`~shm.monitor.store` (SQLite history), :mod:`~shm.monitor.viz` and
-:mod:`~shm.monitor.drawer` (Rerun), :mod:`~shm.monitor.history` (export, rebuild a recording).
+:mod:`~shm.monitor.drawer` (Rerun), :mod:`~shm.monitor.history` (export, rebuild a recording),
+:mod:`~shm.monitor.jsonsafe` (strict JSON out: null, never NaN).
 """

@@ -8,8 +8,8 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from shm.errors import ShmError
-from shm.jsonsafe import dumps
 from shm.monitor.config import MonitorConfig, StructureConfig
+from shm.monitor.jsonsafe import dumps
 from shm.monitor.stages import Monitored
 from shm.monitor.store import Store
 from shm.monitor.viz import COUNTS, rebuild

@@ -29,7 +29,7 @@ from typing import Any
 
 from shm.errors import ShmError
 from shm.estimates import format_time
-from shm.jsonsafe import dumps
+from shm.monitor.jsonsafe import dumps
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ import json
 from dataclasses import dataclass
 
 from shm.errors import ShmError
-from shm.jsonsafe import dumps
+from shm.monitor.jsonsafe import dumps
 
 REBASELINE = "control/rebaseline"
 MAX_REQUEST_BYTES = 4096

@@ -32,12 +32,12 @@ from pathlib import Path
 from typing import Any
 
 from shm.errors import ShmError
-from shm.jsonsafe import dumps
 from shm.monitor.checks import start_workers
 from shm.monitor.config import MonitorConfig, ZenohConfig
 from shm.monitor.deliver import deliver, public
 from shm.monitor.detect import Detector
 from shm.monitor.drawer import Drawer
+from shm.monitor.jsonsafe import dumps
 from shm.monitor.pipeline import Accepted, Message, Pipeline, Refused
 from shm.monitor.stages import Monitored
 from shm.monitor.store import Batch, Fenced, open_store
