@@ -19,6 +19,7 @@ COMMANDS = [
     "shm.commands.service",  # run, simulate, demo, history
     "shm.commands.site",  # watch, state, rebaseline, owners, backup, router-config, router
     "shm.commands.diagnosis",  # diagnose
+    "shm.commands.publish",  # publish
 ]
 
 
