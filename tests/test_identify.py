@@ -472,8 +472,11 @@ def test_cli_identify_publishes_the_estimate_over_zenoh(chain_csv, capsys):
 
         session.declare_subscriber("shm/*/modal", keep)
         code = main(["identify", str(chain_csv), "--structure", "chain", "--bootstrap", "0",
-                     "--publish", "--connect", f"tcp/127.0.0.1:{port}", "--mode", "peer"])
-        assert code == 0 and arrived.wait(10)
+                     "--publish", "--connect", f"tcp/127.0.0.1:{port}", "--mode", "peer",
+                     "--answer-timeout", "0.5"])
+        assert arrived.wait(10)
+    # a bare subscriber, not the service: nobody answers, which is not success
+    assert code == 1 and "unanswered: chain" in capsys.readouterr().err
     key, payload = got[0]
     estimate = parse_estimate(payload)
     assert key == "shm/chain/modal" and len(estimate.modes) == 5

@@ -87,3 +87,30 @@ def test_bad_input_is_status_2_naming_the_file_and_nothing_is_sent(tmp_path, cap
 def test_publish_needs_an_endpoint(capsys):
     assert main(["publish", str(GOOD)]) == 2
     assert "--connect" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def beam_record(tmp_path_factory):
+    """5 s of the beam's 10 transverse sensors at 4 kHz (lightly damped)."""
+    path = tmp_path_factory.mktemp("rec") / "beam.npz"
+    gamma = [f"--gamma=e{k}=0.005" for k in range(1, 11)]
+    assert main(["simulate-recordings", "paper-beam", "-o", str(path), "--duration", "5",
+                 "--sample-rate", "4000", "--dofs", *[f"n{k}.uy" for k in range(1, 11)],
+                 "--excite", "n1.uy", "n4.uy", "n7.uy", "n10.uy", "--seed", "3",
+                 *gamma]) == 0
+    return path
+
+
+def test_identify_publish_reports_the_answer_and_fails_on_a_rejection(tmp_path, capsys,
+                                                                      beam_record):
+    capsys.readouterr()
+    with running(tmp_path) as (_service, _client, cfg):
+        args = ["identify", str(beam_record), "--bootstrap", "0", "--structure", "paper-beam",
+                "--publish", *_where(cfg)]
+        future = main([*args, "--start-time", "2099-01-01T00:00:00Z"])
+        future_err = capsys.readouterr().err
+        past = main([*args, "--start-time", "2026-01-01T00:00:00Z"])
+        past_err = capsys.readouterr().err
+    assert future == 1 and "rejected: paper-beam 4070908800: time: 2099-01-01T00:00:00Z" \
+        in future_err and "max_future" in future_err
+    assert past == 0 and "accepted: paper-beam 1767225600 (updated, charted)" in past_err

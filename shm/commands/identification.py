@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from shm.commands.options import in_range
+from shm.commands.site import tls_arguments
 from shm.errors import ShmError
 from shm.estimates import DOF_PATTERN
 
@@ -106,6 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prefix", help="key prefix (default: the config's, else shm)")
     p.add_argument("--mode", default="client", choices=["client", "peer"],
                    help="zenoh session mode of the publisher (default client)")
+    p.add_argument("--answer-timeout", type=float, default=30.0,
+                   help="--publish: seconds to wait for the service's answer (default 30)")
+    tls_arguments(p)
     p.set_defaults(func=cmd_identify)
 
 
@@ -189,6 +193,7 @@ def cmd_identify(args) -> int:
 
     check_identify_options(args)
     target = _publish_target(args) if args.publish else None
+    in_range(args.answer_timeout, "--answer-timeout", lo=0)
     band = _band(args.band)
     model_hz = _model_frequencies(args.model) if args.model else None
     start = _start_time(args.start_time)
@@ -253,10 +258,14 @@ def cmd_identify(args) -> int:
             write_estimate(estimate, args.output)
         if args.json:
             print(estimate.to_json())
-        if target:
-            _publish(estimate, *target)
     if not args.json:
         print("\n".join([result.table(), *notes]))
+    if target:  # the service's answer on stderr: stdout holds the table or the estimate
+        from shm.commands.publish import send_and_report
+        from shm.site.submit import Outgoing
+
+        return send_and_report([Outgoing.of(estimate, structure)], target, 10.0,
+                               args.answer_timeout, out=sys.stderr)
     return 0
 
 
@@ -333,40 +342,14 @@ def _start_time(text: str | None):
     return when if when.tzinfo else when.replace(tzinfo=UTC)
 
 
-def _publish_target(args) -> tuple[tuple[str, ...], str, str]:
-    """(endpoints, prefix, mode) from --connect/--config/--prefix, checked before the work."""
-    connect, prefix = list(args.connect), args.prefix
-    if args.config:
-        from shm.monitor.config import load_config
+def _publish_target(args):
+    """--publish: where to (zenoh settings and prefix), checked before the work."""
+    from shm.commands.publish import publish_target
 
-        cfg = load_config(args.config)
-        prefix = prefix or cfg.key_prefix
-        connect = connect or [e.replace("0.0.0.0", "127.0.0.1") for e in cfg.zenoh.listen]
-    if not connect:
+    if not args.connect and not args.config:
         raise ShmError("give --connect ENDPOINT (e.g. tcp/127.0.0.1:7447) or --config",
                        "--publish")
-    return tuple(connect), prefix or "shm", args.mode
-
-
-def _publish(estimate, connect: tuple[str, ...], prefix: str, mode: str,
-             wait_s: float = 10.0) -> None:
-    """Put one estimate on ``<prefix>/<structure>/modal`` (congestion control BLOCK) once a
-    subscriber matches the key; none within ``wait_s`` is an error, not a silent loss. (A
-    one-shot process keeps no publisher cache: it is gone before anyone could ask it.)"""
-    from shm.monitor.config import ZenohConfig
-    from shm.site.intake import estimate_publisher, wait_for_subscriber
-    from shm.site.transport import open_session
-
-    key = f"{prefix}/{estimate.structure}/modal"
-    session = open_session(ZenohConfig(mode=mode, connect=connect))
-    try:
-        if not wait_for_subscriber(session, key, wait_s):
-            raise ShmError(f"no subscriber on {key} at {', '.join(connect)} within "
-                           f"{wait_s:g} s (is the service running?)", "--publish")
-        estimate_publisher(session, key, cache=0).put(estimate.to_json().encode())
-        print(f"published to {key}", file=sys.stderr)
-    finally:
-        session.close()
+    return publish_target(args)
 
 
 def _channel_lists(paths: list[str], channels: list[list[str]] | None) \
