@@ -33,7 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fix a coefficient exactly, e.g. e1.alpha=0 (repeatable)")
     p.add_argument("--total-mass-change", type=float, help="known Σβₙmₙ (kg), exact")
     p.add_argument("--expansion", default="auto",
-                   choices=["auto", "complete", "guyan", "serep", "dynamic"])
+                   choices=["auto", "complete", "guyan", "serep", "dynamic"],
+                   help="how measured shapes are expanded to the model's DOFs (auto: "
+                        "complete when every DOF is measured, else dynamic)")
     p.add_argument("--estimator", default="ml", choices=["ml", "cmcm"],
                    help="ml: the CMCM answer refined to maximum likelihood (default); cmcm: the "
                         "CMCM answer itself")

@@ -30,9 +30,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", action="append", default=[],
                    help="zenoh endpoint of the service (repeatable; default from --config)")
     p.add_argument("--config", help="take the endpoints and key prefix of this monitor config")
-    p.add_argument("--mode", default="peer", choices=("peer", "client"))
-    p.add_argument("--prefix", default=None, help="key prefix (default shm)")
-    p.add_argument("--structure", default="paper-beam")
+    p.add_argument("--mode", default="peer", choices=("peer", "client"),
+                   help="zenoh session mode of the publisher")
+    p.add_argument("--prefix", default=None, help="key prefix (default: the config's, else shm)")
+    p.add_argument("--structure", default="paper-beam",
+                   help="structure named in the estimates and their key")
     p.add_argument("--model", default=None, help="truth model (default: the structure name)")
     p.add_argument("--count", type=int, default=1000, help="number of estimates")
     p.add_argument("--interval-hours", type=float, default=2.0, help="simulated hours apart")
@@ -44,15 +46,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dofs", default="ux,uy",
                    help="measured DOFs: 'ux,uy' (translations, the default), 'all' (rotations "
                         "too), a DOF type such as 'uy', or a list of names")
-    p.add_argument("--noise-frequency", type=float, default=5e-4)
-    p.add_argument("--noise-damping", type=float, default=0.02)
-    p.add_argument("--noise-shape", type=float, default=2e-3)
+    p.add_argument("--noise-frequency", type=float, default=5e-4,
+                   help="relative std of each mode's frequency")
+    p.add_argument("--noise-damping", type=float, default=0.02,
+                   help="relative std of each mode's damping ratio")
+    p.add_argument("--noise-shape", type=float, default=2e-3,
+                   help="relative std of each shape entry")
     p.add_argument("--missing", type=float, default=0.0, help="probability a mode is missing")
     p.add_argument("--spurious", type=float, default=0.0,
                    help="probability of a spurious mode per estimate")
     p.add_argument("--bad-every", type=int, default=0,
                    help="a malformed message after every N estimates (all kinds in turn)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the noise and defects")
     p.add_argument("--start", metavar="ISO8601",
                    help="time of the first estimate (default: the history ends now, so that "
                         "the service charts every estimate after what it already has)")
@@ -94,12 +99,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-adopt", action="store_true",
                    help="--concealed: do not adopt the augmented model")
     p.add_argument("--store", help="keep the history in this SQLite file (default: temporary)")
-    p.add_argument("--days", type=float, default=140.0)
+    p.add_argument("--days", type=float, default=140.0,
+                   help="simulated days (default: 140; --concealed: 30)")
     p.add_argument("--rate", type=float, default=400.0, help="estimates per second")
     p.add_argument("--dofs", default="ux,uy",
                    help="measured DOFs (see simulate; default the translations, 'all' for "
                         "rotations too)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="random seed of the scenario")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_demo)
 
@@ -108,7 +114,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", help="store file (default: the one in --config)")
     p.add_argument("--config", help="monitor YAML file (for the store and the models)")
     p.add_argument("--structure", help="only this structure")
-    p.add_argument("--format", choices=("csv", "json"), default="csv")
+    p.add_argument("--format", choices=("csv", "json"), default="csv",
+                   help="format of the export")
     p.add_argument("--output", "-o", help="write the export here (default: stdout)")
     p.add_argument("--rrd", help="rebuild a Rerun recording of the history into this file")
     p.set_defaults(func=cmd_history)

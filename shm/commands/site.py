@@ -16,7 +16,8 @@ from shm.errors import ShmError
 def client_arguments(p: argparse.ArgumentParser, mode: str = "client") -> None:
     p.add_argument("--config", help="monitor config: its endpoints and key prefix")
     p.add_argument("--connect", action="append", default=[], help="zenoh endpoint (repeatable)")
-    p.add_argument("--mode", default=mode, choices=("peer", "client"))
+    p.add_argument("--mode", default=mode, choices=("peer", "client"),
+                   help="zenoh session mode")
     tls_arguments(p)
 
 
