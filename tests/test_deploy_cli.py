@@ -52,7 +52,7 @@ def test_sensor_service_and_dashboard_through_the_router(tmp_path, capsys):
     assert state["counters"]["accepted"] == 20 and state["missed"] == 0
     assert state["fleet"] == {"member": "edge-1", "owned": ["paper-beam"],
                               "leases": {"paper-beam": 1}, "fenced": 0}
-    assert owners == {"members": ["edge-1"], "owners": {"paper-beam": ["edge-1"]}}
+    assert owners == {"members": ["edge-1"], "owners": {"paper-beam": ["edge-1"]}, "lone": []}
 
 
 def test_publisher_certificate_cannot_read_state(tmp_path, capsys):

@@ -8,9 +8,12 @@ import argparse
 import contextlib
 import json
 import sys
+import time
 from pathlib import Path
 
 from shm.errors import ShmError
+
+OWNERS_SETTLE = 3.0  # s shm owners asks again while it sees no service at all
 
 
 def client_arguments(p: argparse.ArgumentParser, mode: str = "client") -> None:
@@ -53,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_rebaseline)
 
     p = sub.add_parser("owners", help="which service process owns which structure",
-                       description="The fleet's liveliness view: members and owners.")
+                       description="The liveliness view: the fleet's members and the owner "
+                       "of each structure, and the structures watched by a service outside "
+                       "any fleet ('lone'). No service at all is an error (exit 2).")
     client_arguments(p)
     p.set_defaults(func=cmd_owners)
 
@@ -186,16 +191,27 @@ def cmd_rebaseline(args: argparse.Namespace) -> int:
 
 
 def cmd_owners(args: argparse.Namespace) -> int:
-    from shm.site.fleet import members_view, owners_view
+    from shm.site.fleet import members_view, owners_view, served_view
     from shm.site.transport import open_session
 
     connect, prefix = endpoints(args)
     session = open_session(client_zenoh(args, connect))
+    deadline = time.monotonic() + OWNERS_SETTLE
     try:
-        view = {"members": members_view(session, prefix or "shm"),
-                "owners": owners_view(session, prefix or "shm")}
+        while True:  # a peer session learns the others' tokens a moment after it opens
+            view = {"members": members_view(session, prefix or "shm"),
+                    "owners": owners_view(session, prefix or "shm")}
+            # a service outside a fleet holds p/<s>/service but no owner token: shown as lone
+            served = served_view(session, prefix or "shm")
+            view["lone"] = sorted(set(served) - set(view["owners"]))
+            if any(view.values()) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
     finally:
         session.close()
+    if not any(view.values()):
+        raise ShmError("no service answered (none running, or not reachable from here)",
+                       f"{prefix or 'shm'}/*/service")
     print(json.dumps(view, indent=1))
     return 0
 

@@ -175,6 +175,14 @@ def owners_view(session, prefix: str, timeout: float = 2.0) -> dict[str, list[st
     return {s: sorted(m) for s, m in sorted(out.items())}
 
 
+def served_view(session, prefix: str, timeout: float = 2.0) -> list[str]:
+    """The structures some service process watches (its ``p/<s>/service`` token), fleet
+    member or not (``shm owners`` shows those no member owns as a lone service's)."""
+    return sorted({str(r.ok.key_expr).split("/")[-2]
+                   for r in session.liveliness().get(f"{prefix}/*/service", timeout=timeout)
+                   if r.ok is not None})
+
+
 def members_view(session, prefix: str, timeout: float = 2.0) -> list[str]:
     return sorted(str(r.ok.key_expr).rsplit("/", 1)[1]
                   for r in session.liveliness().get(member_key(prefix), timeout=timeout)
