@@ -67,6 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="monitor YAML file (for the store path)")
     p.add_argument("--store", help="store file (default: the one in --config)")
     p.add_argument("--output", "-o", required=True, help="the copy to write")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite --output when it exists (default: refuse)")
     p.set_defaults(func=cmd_backup)
 
     p = sub.add_parser("router-config", help="zenohd configuration with mTLS and access rules",
@@ -222,6 +224,8 @@ def cmd_backup(args: argparse.Namespace) -> int:
     path = args.store or (load_monitor_config(args.config).store if args.config else None)
     if not path:
         raise ShmError("give --store FILE or --config", "backup")
+    if Path(args.output).exists() and not args.force:  # a backup must not destroy another
+        raise ShmError("exists already (give --force to overwrite it)", args.output)
     n = backup(path, args.output)
     print(f"shm backup: {path} -> {args.output} ({n} estimates, integrity ok)",
           file=sys.stderr)
