@@ -60,16 +60,15 @@ class TopFormatter(HelpFormatter, argparse.RawDescriptionHelpFormatter):
 
 
 def version() -> str:
-    """The installed package's version (importlib.metadata), else the source tree's."""
+    """The installed package's version (importlib.metadata: what pip installed is what
+    runs); a source tree run without being installed says so rather than guess."""
     from importlib.metadata import PackageNotFoundError
     from importlib.metadata import version as installed
 
     try:
         return installed("shm")
-    except PackageNotFoundError:  # run from a checkout that is not installed
-        from shm import __version__
-
-        return __version__
+    except PackageNotFoundError:
+        return "(version unknown: not installed; pip install -e .)"
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,7 +2,7 @@
 
 Layers, bottom to top (a module may import its own package and any package below it, never one
 beside or above): errors/estimates → engine → identify, diagnosis → monitor → site → simulate →
-commands/cli → the top-level ``shm`` API.
+commands/cli → the top-level ``shm`` API and ``python -m shm`` (``__main__``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "shm"
 LAYERS = {"errors": 0, "estimates": 1, "engine": 2, "identify": 3, "diagnosis": 3,
-          "monitor": 4, "site": 5, "simulate": 6, "commands": 7, "cli": 7, "": 8}
+          "monitor": 4, "site": 5, "simulate": 6, "commands": 7, "cli": 7, "": 8,
+          "__main__": 9}
 
 
 def module_name(path: Path) -> str:
@@ -80,7 +81,7 @@ def test_no_import_circles():
 
 
 @pytest.mark.parametrize("package", [p for p in LAYERS if p not in ("", "errors", "estimates",
-                                                                    "cli")])
+                                                                    "cli", "__main__")])
 def test_each_package_says_what_it_is_and_may_import(package):
     doc = importlib.import_module(f"shm.{package}").__doc__ or ""
     assert "May import" in doc, f"shm.{package}'s docstring does not say what it may import"
