@@ -77,11 +77,19 @@ PUTS = [
     Case("dashboard subscribes to estimates", "pub_beam", "shm/paper-beam/modal", "dashboard",
          False),
     Case("publisher subscribes to alerts", "service", "shm/paper-beam/alerts", "pub_beam", False),
+    Case("publisher hears its structure's updates", "service", "shm/paper-beam/updates",
+         "pub_beam", True),
+    Case("publisher hears its structure's rejections", "service", "shm/paper-beam/rejected",
+         "pub_beam", True),
+    Case("publisher hears another structure's updates", "service", "shm/lab/updates",
+         "pub_beam", False),
 ]
 SESSIONS = {"service": "shm-service", "pub_beam": "publisher-paper-beam",
             "pub_lab": "publisher-lab", "dashboard": "dashboard", "dashboard2": "dashboard",
             "intruder": "intruder", "operator": "operator"}
-OBSERVED = {"service": ["shm/*/modal"], "pub_beam": ["shm/*/alerts"],
+OBSERVED = {"service": ["shm/*/modal"],
+            "pub_beam": ["shm/*/alerts", "shm/paper-beam/updates", "shm/paper-beam/rejected",
+                         "shm/lab/updates"],
             "dashboard": ["shm/*/alerts", "shm/*/advisories", "shm/*/rejected",
                           "shm/*/updates", "shm/*/modal"],
             "dashboard2": ["shm/*/alerts"]}

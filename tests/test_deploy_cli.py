@@ -78,3 +78,21 @@ def test_run_rejects_a_bad_member_name(capsys):
 @pytest.fixture(autouse=True)
 def _in_root(monkeypatch):
     monkeypatch.chdir(DEPLOY.parent)
+
+
+def test_a_publisher_hears_the_answers_to_its_own_estimates(tmp_path, capsys):
+    """``shm publish`` with the sensor's certificate through the site's router: the rules let
+    publisher-paper-beam hear p/paper-beam/updates and /rejected, so it is told "accepted"."""
+    certs = make_certs(tmp_path / "certs")
+    example = DEPLOY.parent / "config" / "examples" / "paper-beam.json"
+    with Router(tmp_path, certs) as router:
+        service = Service(site_config(tmp_path, router))
+        try:
+            service.start()
+            capsys.readouterr()
+            code = main(["publish", str(example), "--connect", router.endpoint,
+                         *_tls(certs, "publisher-paper-beam")])
+            out = capsys.readouterr().out
+        finally:
+            service.stop()
+    assert code == 0 and out == "accepted: paper-beam 17 (updated, charted)\n"

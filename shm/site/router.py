@@ -6,7 +6,10 @@ router (TLS, access control), used where no zenohd binary can be installed (test
 Access control (default deny; subjects are the common names of the clients' certificates):
 
 * ``publisher-<s>`` may put estimates on ``p/<s>/modal`` only (and run the advanced
-  publisher's cache, heartbeats and token under ``p/<s>/modal/@adv/**``);
+  publisher's cache, heartbeats and token under ``p/<s>/modal/@adv/**``), and hear the
+  service's answers to them — ``p/<s>/updates`` and ``p/<s>/rejected`` of its own structure,
+  nothing else — so that ``shm publish`` and ``shm identify --publish`` can say whether an
+  estimate was accepted;
 * the service (``--service`` names, default ``shm-service``) may subscribe to estimates, put
   ``alerts``, ``advisories``, ``rejected`` and ``updates``, answer ``state`` and hold the
   ``service``, ``owner`` and ``@fleet`` liveliness tokens — nobody else may;
@@ -76,11 +79,14 @@ def access_control(prefix: str, structures: Iterable[str], services: Sequence[st
     any_est, any_adv = f"{p}/*/modal", f"{p}/*/modal/@adv/**"
     for s in sorted(structures):
         est, adv = f"{p}/{s}/modal", f"{p}/{s}/modal/@adv/**"
+        answers = [f"{p}/{s}/updates", f"{p}/{s}/rejected"]
         acl.role(f"publisher-{s}", [f"publisher-{s}"], [
             ("put", ["put", "reply"], "ingress", [est, adv]),
             ("cache", ["declare_queryable", "liveliness_token"], "ingress", [adv]),
             ("recovery-queries", ["query"], "egress", [adv]),
             ("see-subscribers", ["declare_subscriber"], "egress", [any_est, any_adv]),
+            ("answers", ["declare_subscriber"], "ingress", answers),
+            ("hear-answers", ["put"], "egress", answers),
         ])
     outputs = [f"{p}/*/{leaf}" for leaf in OUTPUT_LEAVES]
     state = [f"{p}/*/state"]
