@@ -62,7 +62,9 @@ def test_an_estimate_nobody_answers_is_unanswered_exit_1(tmp_path, capsys):
                      "--mode", "peer", "--timeout", "1"])
         assert heard.wait(1, 5)
     assert code == 1
-    assert capsys.readouterr().out == "unanswered: paper-beam 17 (no answer within 1 s)\n"
+    assert capsys.readouterr().out == (
+        "unanswered: paper-beam 17 (no answer within 1 s; nor could its state be read from "
+        "here, so a duplicate (which gets no answer) cannot be told apart)\n")
 
 
 @pytest.mark.parametrize("content, words", [

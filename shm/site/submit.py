@@ -196,7 +196,8 @@ def submit(session, prefix: str, estimates: Sequence[Outgoing], wait_s: float = 
     structures = list(dict.fromkeys(o.structure for o in estimates))
     answers = [Answer(o) for o in estimates]
     ears = _Ears(session, prefix, structures)
-    publishers = []
+    publishers: list = []
+    before: dict[str, dict[str, int] | None] = {}
     try:
         for s in structures:
             key = f"{prefix}/{s}/modal"
@@ -217,6 +218,9 @@ def submit(session, prefix: str, estimates: Sequence[Outgoing], wait_s: float = 
     for a in answers:
         if a.outcome == UNANSWERED and not a.note:
             a.note = f"no answer within {answer_s:g} s"
+            if before.get(a.sent.structure) is None:  # e.g. a publisher's certificate
+                a.note += "; nor could its state be read from here, so a duplicate " \
+                          "(which gets no answer) cannot be told apart"
     return answers
 
 
