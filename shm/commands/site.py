@@ -8,15 +8,19 @@ import argparse
 import contextlib
 import json
 import sys
+import time
 from pathlib import Path
 
 from shm.errors import ShmError
+
+OWNERS_SETTLE = 3.0  # s shm owners asks again while it sees no service at all
 
 
 def client_arguments(p: argparse.ArgumentParser, mode: str = "client") -> None:
     p.add_argument("--config", help="monitor config: its endpoints and key prefix")
     p.add_argument("--connect", action="append", default=[], help="zenoh endpoint (repeatable)")
-    p.add_argument("--mode", default=mode, choices=("peer", "client"))
+    p.add_argument("--mode", default=mode, choices=("peer", "client"),
+                   help="zenoh session mode")
     tls_arguments(p)
 
 
@@ -52,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_rebaseline)
 
     p = sub.add_parser("owners", help="which service process owns which structure",
-                       description="The fleet's liveliness view: members and owners.")
+                       description="The liveliness view: the fleet's members and the owner "
+                       "of each structure, and the structures watched by a service outside "
+                       "any fleet ('lone'). No service at all is an error (exit 2).")
     client_arguments(p)
     p.set_defaults(func=cmd_owners)
 
@@ -61,6 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="monitor YAML file (for the store path)")
     p.add_argument("--store", help="store file (default: the one in --config)")
     p.add_argument("--output", "-o", required=True, help="the copy to write")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite --output when it exists (default: refuse)")
     p.set_defaults(func=cmd_backup)
 
     p = sub.add_parser("router-config", help="zenohd configuration with mTLS and access rules",
@@ -185,16 +193,27 @@ def cmd_rebaseline(args: argparse.Namespace) -> int:
 
 
 def cmd_owners(args: argparse.Namespace) -> int:
-    from shm.site.fleet import members_view, owners_view
+    from shm.site.fleet import members_view, owners_view, served_view
     from shm.site.transport import open_session
 
     connect, prefix = endpoints(args)
     session = open_session(client_zenoh(args, connect))
+    deadline = time.monotonic() + OWNERS_SETTLE
     try:
-        view = {"members": members_view(session, prefix or "shm"),
-                "owners": owners_view(session, prefix or "shm")}
+        while True:  # a peer session learns the others' tokens a moment after it opens
+            view = {"members": members_view(session, prefix or "shm"),
+                    "owners": owners_view(session, prefix or "shm")}
+            # a service outside a fleet holds p/<s>/service but no owner token: shown as lone
+            served = served_view(session, prefix or "shm")
+            view["lone"] = sorted(set(served) - set(view["owners"]))
+            if any(view.values()) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
     finally:
         session.close()
+    if not any(view.values()):
+        raise ShmError("no service answered (none running, or not reachable from here)",
+                       f"{prefix or 'shm'}/*/service")
     print(json.dumps(view, indent=1))
     return 0
 
@@ -205,6 +224,8 @@ def cmd_backup(args: argparse.Namespace) -> int:
     path = args.store or (load_monitor_config(args.config).store if args.config else None)
     if not path:
         raise ShmError("give --store FILE or --config", "backup")
+    if Path(args.output).exists() and not args.force:  # a backup must not destroy another
+        raise ShmError("exists already (give --force to overwrite it)", args.output)
     n = backup(path, args.output)
     print(f"shm backup: {path} -> {args.output} ({n} estimates, integrity ok)",
           file=sys.stderr)
