@@ -106,3 +106,14 @@ def test_the_readme_python_example_runs_as_written(capsys):
     alpha, gamma, success = printed[0].split()[:3]
     assert abs(float(alpha) + 0.25) < 1e-6 and abs(float(gamma) - 5.0) < 1e-5
     assert success == "True"
+
+
+@pytest.mark.parametrize("package", ["engine", "identify", "diagnosis", "monitor", "site",
+                                     "simulate", "commands"])
+def test_the_architecture_page_names_every_module(package):
+    """docs/ARCHITECTURE.md's table row of each package lists exactly its modules."""
+    page = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
+    row = next(line for line in page.splitlines() if line.startswith(f"| `shm.{package}` |"))
+    listed = set(row.rsplit("|", 2)[-2].replace("`", "").replace(" ", "").split(","))
+    modules = {p.stem for p in (PACKAGE / package).glob("*.py") if p.stem != "__init__"}
+    assert listed == modules, (sorted(modules - listed), sorted(listed - modules))
