@@ -92,10 +92,10 @@ def power_line(d, t: Truth) -> str:
 
 
 def exact_clamp(model) -> None:
-    """The condensed clamp from its exact modes (no noise; assumed noise levels)."""
+    """The condensed clamp from its exact first 3 bending modes (no noise; assumed noise)."""
     b = clamp_rotation(100)
     for label, dofs in (("every DOF", list(model.dofs)), ("10 uy", SENSORS)):
-        lam, shapes = bending_modes(b, dofs)
+        lam, shapes = bending_modes(b, dofs, 3)
         d = diagnose(model, [make_estimate("paper-beam", dofs, lam, shapes)], n_modes=10,
                      family="bending")
         found = "; ".join(f"{e.text()} ({e.value / 2e6 - 1:+.1%})" for e in d.effects)

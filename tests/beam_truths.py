@@ -123,8 +123,10 @@ def condense(b: Beam, name: str) -> Beam:
 
 
 def bending_modes(b: Beam, dofs: list[str], n_modes: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """The lowest ``n_modes`` complex modes with transverse motion (scipy's state-space
-    eigensolver): eigenvalues and shapes at ``dofs``."""
+    """The lowest ``n_modes`` bending modes — complex modes moving more along y than along x
+    (scipy's state-space eigensolver; a high bending mode's rotations outweigh its
+    translations, so the share of uy in the whole vector does not tell it) — eigenvalues and
+    shapes at ``dofs``."""
     n = len(b.dofs)
     A = np.block([[np.zeros((n, n)), np.eye(n)],
                   [-np.linalg.solve(b.M, b.K), -np.linalg.solve(b.M, b.C)]])
@@ -133,9 +135,10 @@ def bending_modes(b: Beam, dofs: list[str], n_modes: int = 4) -> tuple[np.ndarra
     lam, vec = lam[up], vec[:n, up]
     order = np.argsort(np.abs(lam))
     lam, vec = lam[order], vec[:, order]
-    uy = [b.dofs.index(d) for d in b.dofs if d.endswith(".uy")]
+    ux = [k for k, d in enumerate(b.dofs) if d.endswith(".ux")]
+    uy = [k for k, d in enumerate(b.dofs) if d.endswith(".uy")]
     bend = [k for k in range(len(lam))
-            if np.linalg.norm(vec[uy, k]) > 0.1 * np.linalg.norm(vec[:, k])][:n_modes]
+            if np.linalg.norm(vec[uy, k]) > np.linalg.norm(vec[ux, k])][:n_modes]
     return lam[bend], vec[np.ix_([b.dofs.index(d) for d in dofs], bend)]
 
 

@@ -6,8 +6,7 @@ import json
 
 import numpy as np
 import pytest
-import scipy.linalg as sl
-from beam_truths import damper, plain, point_mass
+from beam_truths import bending_modes, damper, plain, point_mass
 
 from shm.cli import main
 from shm.diagnosis.power import critical_value, detection_probability, minimum_detectable
@@ -23,20 +22,8 @@ SEED = 100  # the beam's element deviations
 
 
 def bending(b, n: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """The lowest ``n`` complex modes moving more along uy than ux, at the 10 uy sensors."""
-    m = len(b.dofs)
-    A = np.block([[np.zeros((m, m)), np.eye(m)],
-                  [-np.linalg.solve(b.M, b.K), -np.linalg.solve(b.M, b.C)]])
-    lam, vec = sl.eig(A)
-    up = lam.imag > 0
-    lam, vec = lam[up], vec[:m, up]
-    order = np.argsort(np.abs(lam))
-    lam, vec = lam[order], vec[:, order]
-    uy = [i for i, d in enumerate(b.dofs) if d.endswith(".uy")]
-    ux = [i for i, d in enumerate(b.dofs) if d.endswith(".ux")]
-    keep = [k for k in range(len(lam))
-            if np.linalg.norm(vec[uy, k]) > np.linalg.norm(vec[ux, k])][:n]
-    return lam[keep], vec[np.ix_([b.dofs.index(d) for d in SENSORS], keep)]
+    """The lowest ``n`` bending modes at the 10 uy sensors."""
+    return bending_modes(b, SENSORS, n)
 
 
 def estimate(b, rng: np.random.Generator | None):

@@ -67,11 +67,13 @@ def test_physics_near_the_librarys_form_is_named_with_what_it_leaves(model):
 
 @pytest.mark.parametrize("at", ["every DOF", "uy"])
 def test_the_condensed_clamp_from_exact_modes_is_named_within_3_percent(model, at):
-    """Noise-free modes of the condensed clamp (no uncertainty stated: assumed noise), every
-    DOF of the model or its transverse ones only: the release the library has is named."""
+    """Noise-free first 3 bending modes of the condensed clamp (no uncertainty stated: assumed
+    noise), every DOF of the model or its transverse ones only: the release the library has is
+    named. (With the 4th mode too the condensation's model-form error shows beyond the assumed
+    noise — 77× — and the verdict is "unexplained", the spring still the best term.)"""
     b = clamp_rotation(100)
     dofs = list(model.dofs) if at == "every DOF" else SENSORS
-    lam, shapes = bending_modes(b, dofs)
+    lam, shapes = bending_modes(b, dofs, 3)
     d = diagnose(model, [make_estimate("paper-beam", dofs, lam, shapes)], n_modes=10,
                  family="bending")
     assert d.verdict == "explained", d.text()

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.linalg as sl
-from beam_truths import plain
+from beam_truths import bending_modes, plain
 
 from shm.identify import identify
 from shm.identify.plan import spectrum_peaks
@@ -30,16 +29,8 @@ def damped_beam():
 
 
 def bending_hz(b) -> np.ndarray:
-    """The lowest four bending frequencies (modes moving more along y than along x)."""
-    n = len(b.dofs)
-    lam, vec = sl.eig(np.block([[np.zeros((n, n)), np.eye(n)],
-                                [-np.linalg.solve(b.M, b.K), -np.linalg.solve(b.M, b.C)]]))
-    up = lam.imag > 0
-    lam, vec = lam[up], vec[:n, up]
-    ux = [k for k, d in enumerate(b.dofs) if d.endswith(".ux")]
-    uy = [k for k, d in enumerate(b.dofs) if d.endswith(".uy")]
-    bend = np.linalg.norm(vec[uy], axis=0) > np.linalg.norm(vec[ux], axis=0)
-    return np.sort(np.abs(lam[bend]))[:4] / (2 * np.pi)
+    """The lowest four bending frequencies."""
+    return np.abs(bending_modes(b, SENSORS)[0]) / (2 * np.pi)
 
 
 @pytest.mark.parametrize(("share", "seconds"), [(0.30, 30.0), (0.35, 30.0), (0.39, 30.0),
