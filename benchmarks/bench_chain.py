@@ -149,9 +149,8 @@ def summarise(element, loss, args, modes, identify_s, history, final) -> dict:
     onset = args.learn + args.healthy
     paired = Counter(len(r["pairing"].get("modes", [])) for r in records)
     charted = [r for r in records if r.get("detection", {}).get("charted")]
-    notes = Counter((r.get("detection", {}).get("note") or "").split(":")[0] + ": "
-                    + (r.get("detection", {}).get("note") or "").split(":")[1][:60]
-                    for r in records if not r.get("detection", {}).get("charted"))
+    notes = Counter((r["detection"].get("note") or "")[:80] for r in records
+                    if not r["detection"].get("charted"))
     raised = [a for a in history["alerts"] if a["state"] == "raised"]
     false = [a for a in raised if a["sequence"] < onset
              or (a["element"], a["parameter"]) != (element, "alpha")]
@@ -170,7 +169,6 @@ def summarise(element, loss, args, modes, identify_s, history, final) -> dict:
                              for a in false],
             "delay_records": min(hits) if hits else None,
             "chart_sigma": chart["sigma"], "limit_width": width,
-            "mdl_asymptotic": width,
             "mdl_within": None if width is None else width / (1 - (1 - lam) ** n),
             "identify_s_median": sorted(identify_s)[len(identify_s) // 2]}
 
@@ -207,7 +205,7 @@ def main_(argv=None) -> int:
             print(f"  false alarms {len(r['false_alarms'])} {r['false_alarms'] or ''}")
             print(f"  detection delay {r['delay_records']} damaged records; chart σ "
                   f"{r['chart_sigma']:.4f}, limit width {r['limit_width']:.4f}: minimum "
-                  f"detectable loss {100 * r['mdl_asymptotic']:.1f} % (seen long enough), "
+                  f"detectable loss {100 * r['limit_width']:.1f} % (seen long enough), "
                   f"{100 * r['mdl_within']:.1f} % within {args.within} records")
             print(f"  identify median {r['identify_s_median']:.1f} s per record; case "
                   f"{r['seconds']:.0f} s")

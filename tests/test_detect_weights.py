@@ -39,6 +39,8 @@ def test_mixed_precision_keeps_the_false_alarm_rate():
     alone = sum(raised(np.full(20_000, S0), seed)[0] for seed in range(3))
     weighted = sum(raised(mixed, seed)[0] for seed in range(3))
     unweighted = sum(raised(mixed, seed, weighted=False)[0] for seed in range(3))
+    print(f"false alarms over 3 × 20,000 estimates (L = 3): all precise {alone}, half 3× less "
+          f"precise {weighted} weighted, {unweighted} at full gain")  # pytest -s shows them
     assert alone > 20  # enough to compare
     assert weighted <= 1.2 * alone + 3 * np.sqrt(alone), (weighted, alone)
     assert unweighted > 5 * alone  # what charting them at full gain does

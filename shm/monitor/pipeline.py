@@ -355,7 +355,7 @@ class Pipeline:
             entry = estimate.select(pairing.measured)
             if comp.in_use:
                 entry = at_reference(entry, comp.relation, comp.cfg.channel)
-            values = {k: dict(v) for k, v in feed[-1].coefficients.items()} \
+            values = {k: dict(v) for k, v in feed[-1].coefficients.items() if k != "std"} \
                 if feed and feed[-1].sequence == record["sequence"] else None
             test = record.get("fit_test") or {}
             fit = (test["p_value"], test["chi2"] / test["dof"]) if test.get("dof") else None
