@@ -70,3 +70,16 @@ def test_a_given_band_is_taken_as_it_is():
     result = identify(simulate(amb, 30.0, 2.0, seed=65), band=(20.0, 0.9 * f[3]),
                       n_bootstrap=0)
     assert "above" not in result.settings and 0 < result.frequencies.max() < 0.9 * f[3]
+
+
+def test_a_mode_seen_on_both_sides_of_the_edge_is_published_once():
+    from shm.identify.core import IdentifiedMode, across_the_edge
+
+    shape = np.array([0.2, 0.6, 1.0 + 0j])
+    def mode(f, std, phi=shape):
+        return IdentifiedMode(f, 0.01, complex(-0.01 * f, f), phi, 1.0, std_frequency_hz=std)
+    low, seam = mode(300.0, 0.1), mode(859.0, 2.0)
+    again, other = mode(861.0, 1.0), mode(1400.0, 3.0, np.array([1.0, -0.5, 0.3 + 0j]))
+    kept = across_the_edge([low, seam], [again, other])
+    assert kept == (low, again, other)  # the seam's better estimate replaces the worse
+    assert across_the_edge([low, again], [seam]) == (low, again)

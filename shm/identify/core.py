@@ -264,7 +264,7 @@ def identify(recording: Recording, dofs: Sequence[str] | None = None,
                                                _in_band(user_criteria, above), n_segments,
                                                n_parts)
         upper = _bootstrapped(upper, upper_segments, n_bootstrap, seed, progress)
-        result = replace(result, modes=result.modes + upper.modes)
+        result = replace(result, modes=across_the_edge(result.modes, upper.modes))
         result.settings.update(above=above,
                                above_hz=[round(float(f), 4) for f in upper.frequencies])
     if powers:
@@ -342,6 +342,25 @@ def drop_shadows(modes: list[IdentifiedMode]
                            f"{mac(m.shape, host.shape):.3f}, {apart:.1%} apart, its frequency "
                            f"std {ratio:.0f}× that mode's)"))
     return kept, shadows
+
+
+def across_the_edge(below: Sequence[IdentifiedMode], above: Sequence[IdentifiedMode]
+                    ) -> tuple[IdentifiedMode, ...]:
+    """The modes of a band and of the band above it, a mode seen on both sides of their
+    common edge (within ``SHADOW_SPACING``, MAC ≥ ``SHADOW_MAC``) once: the better determined
+    estimate of it (the smaller frequency std; the band's own without stds)."""
+    kept = list(below)
+    for m in above:
+        k = next((i for i, o in enumerate(kept)
+                  if abs(m.frequency_hz / o.frequency_hz - 1) <= SHADOW_SPACING
+                  and mac(m.shape, o.shape) >= SHADOW_MAC), None)
+        if k is None:
+            kept.append(m)
+        elif m.std_frequency_hz is not None and (kept[k].std_frequency_hz is None
+                                                 or m.std_frequency_hz
+                                                 < kept[k].std_frequency_hz):
+            kept[k] = m
+    return tuple(kept)
 
 
 def _shadows(m: IdentifiedMode, host: IdentifiedMode) -> bool:
